@@ -1,0 +1,27 @@
+"""Shared fixtures: the project's FMUs are built once per test session."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestrator.build import FMUS, build_fmu
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder the FMUs are built into (lazily, by :func:`fmu_path`)."""
+    return tmp_path_factory.mktemp("fmus")
+
+
+@pytest.fixture(scope="session")
+def fmu_path(fmu_dir: Path):
+    """``fmu_path("HelixPlant")`` builds that FMU once per session and returns its path."""
+    cache: dict[str, Path] = {}
+
+    def get(model: str) -> Path:
+        if model not in cache:
+            cache[model] = build_fmu(FMUS[model], fmu_dir)
+        return cache[model]
+
+    return get
