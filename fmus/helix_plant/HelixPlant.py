@@ -1,0 +1,212 @@
+"""HelixPlant FMU: thin pythonfmu wrapper around the :mod:`helixplant` physics package.
+
+Every variable is declared once in ``VARIABLES``; ``step`` unpacks the inputs,
+advances the physics once, and packs the outputs.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pythonfmu import DefaultExperiment
+
+try:
+    import helixplant_fmuglue as glue
+except ImportError:  # running from the source tree
+    import helixcosim_fmuglue as glue
+
+from helixplant import (ACTUATOR_PARAMS, SENS_PARAMS, STATE_NAMES, HelixGeometry, MagnetState,
+                        PlantIntegrator, PlantModel, PlantParams)
+
+Var = glue.Var
+SENS_UNITS = {"f": "Hz", "p": "m", "moment": "A.m2", "eta1": "Pa.s", "eta2": "Pa.s",
+              "eta_gel": "Pa.s", "E_gel": "Pa", "k_gel": "1", "m_head": "A.m2"}
+STATE_UNITS = {"x": "m", "y": "m", "z": "m", "alpha": "rad", "beta": "rad", "gamma": "rad"}
+MAGNET = (("magnet_x", "m", "actuator magnet position x (or offset from the robot CoM in position_mode 1)", 0.0),
+          ("magnet_y", "m", "actuator magnet position y (or offset)", 0.0),
+          ("magnet_z", "m", "actuator magnet position z (or offset)", 0.075),
+          ("magnet_vx", "m/s", "actuator magnet velocity x", 0.0),
+          ("magnet_vy", "m/s", "actuator magnet velocity y", 0.0),
+          ("magnet_vz", "m/s", "actuator magnet velocity z", 0.0),
+          ("magnet_mx", "A.m2", "actuator dipole moment x, lab frame", 0.0),
+          ("magnet_my", "A.m2", "actuator dipole moment y, lab frame", 18.89),
+          ("magnet_mz", "A.m2", "actuator dipole moment z, lab frame", 0.0),
+          ("magnet_wx", "rad/s", "actuator magnet spin angular velocity x, lab frame", -2 * math.pi * 5.0),
+          ("magnet_wy", "rad/s", "actuator magnet spin angular velocity y, lab frame", 0.0),
+          ("magnet_wz", "rad/s", "actuator magnet spin angular velocity z, lab frame", 0.0))
+MAGNET_NAMES = tuple(m[0] for m in MAGNET)
+
+GEOMETRY = (("length", "m", "helix axial length L", 11.7e-3),
+            ("pitch", "m", "helix pitch lambda", 3.0e-3),
+            ("helix_radius", "m", "helix centre-line radius R (d_r/2)", 0.6e-3),
+            ("filament_radius", "m", "filament radius a (d_t/2)", 0.06e-3),
+            ("head_radius", "m", "radius of the equal-volume sphere modelling the NdFeB disk head", 0.5715e-3),
+            ("head_position", "m", "axial position of the head centre (helix spans 0..L on the body e1 axis)", -0.5715e-3),
+            ("rho_head", "kg/m3", "head density (NdFeB)", 7500.0),
+            ("rho_tail", "kg/m3", "helix material density (photopolymer resin)", 1200.0))
+REALS = (("eta1", "Pa.s", "viscosity of medium 1", 5.0),
+         ("eta2", "Pa.s", "viscosity of medium 2 (Newtonian model)", 10.0),
+         ("rho1", "kg/m3", "density of medium 1", 971.0),
+         ("rho2", "kg/m3", "density of medium 2", 971.0),
+         ("eta_gel", "Pa.s", "gel viscosity (medium2_model = 1)", 4.39),
+         ("E_gel", "Pa", "gel elastic modulus (Kelvin-Voigt term only)", 688.0),
+         ("k_gel", "1", "gel factor on translational resistance (calibrated: 2 Hz oil->gel slow-down)", 5.0),
+         ("interface_x", "m", "a point of the interface plane, x", 0.048),
+         ("interface_y", "m", "a point of the interface plane, y", 0.0),
+         ("interface_z", "m", "a point of the interface plane, z", 0.0),
+         ("interface_nx", "1", "interface normal x (towards medium 2)", 1.0),
+         ("interface_ny", "1", "interface normal y", 0.0),
+         ("interface_nz", "1", "interface normal z", 0.0),
+         ("interface_width", "m", "width of the smooth medium indicator (0 = sharp)", 1e-4),
+         ("m_head", "A.m2", "magnitude of the head's dipole moment", 6.23e-4),
+         ("g", "m/s2", "gravitational acceleration (along -z)", 9.81),
+         ("max_step", "s", "largest internal RK4 step", 2e-3))
+INITIAL = tuple((f"{n}0", STATE_UNITS[n], f"initial {n}", 0.0) for n in STATE_NAMES)
+INTS = (("handedness", "helix handedness: +1 right, -1 left", 1),
+        ("n_segments", "number of arc-length segments of the tail", 96),
+        ("drag_model", "local drag coefficients: 0 Lighthill, 1 Gray-Hancock", 0),
+        ("medium2_model", "medium 2: 0 Newtonian (eta2), 1 viscoelastic gel", 0),
+        ("position_mode", "magnet position input: 0 absolute, 1 offset from the robot CoM (ideal radial control)", 1))
+BOOLS = (("magnetic_force", "include the magnetic force (m.grad)B", True),
+         ("gravity", "include gravity and buoyancy", True),
+         ("gel_kelvin_voigt", "gel viscosity |eta*| = sqrt(eta_gel^2 + (E/3w)^2)", False),
+         ("buoyancy_torque_printed", "use Eq. 5 as printed instead of the physical buoyancy torque", False),
+         ("internal_magnet", "ignore magnet inputs after initialisation and move the magnet uniformly "
+                             "from its initial input state (standalone use)", False))
+
+
+def _variables() -> tuple[Var, ...]:
+    vs = [Var(n, "parameter", u, d, s) for n, u, d, s in GEOMETRY + REALS + INITIAL]
+    vs += [Var(n, "parameter", "1", d, s, type="Integer") for n, d, s in INTS]
+    vs += [Var(n, "parameter", "1", d, s, type="Boolean") for n, d, s in BOOLS]
+    vs += [Var(f"sens_{q}", "parameter", "1", f"integrate the sensitivities with respect to {q}",
+               False, type="Boolean") for q in SENS_PARAMS]
+    vs += [Var(n, "input", u, d, s) for n, u, d, s in MAGNET]
+    for q in ACTUATOR_PARAMS:
+        vs += [Var(f"d{n}_d{q}", "input", "1",
+                   f"derivative of {n} with respect to actuator parameter {q} "
+                   f"[{u}/{SENS_UNITS[q]}]", 0.0) for n, u, _, _ in MAGNET]
+    vs += [Var(n, "output", STATE_UNITS[n], f"state {n} (CoM position / ZYX Euler angle)", 0.0)
+           for n in STATE_NAMES]
+    vs += [Var(n, "output", "m/s", f"lab-frame CoM velocity {n[-1]}", 0.0) for n in ("vx", "vy", "vz")]
+    vs += [Var(n, "output", "rad/s", f"lab-frame angular velocity {n[-1]}", 0.0) for n in ("wx", "wy", "wz")]
+    vs += [Var("spin_rate", "output", "rad/s", "robot rotation rate about its own axis", 0.0)]
+    vs += [Var(n, "output", "1", f"helix axis direction (body e1) in the lab frame, {n[-1]}", 0.0)
+           for n in ("axis_x", "axis_y", "axis_z")]
+    vs += [Var(n, "output", "T", f"magnetic field at the robot's head, {n[-1]}", 0.0) for n in ("Bx", "By", "Bz")]
+    vs += [Var(n, "output", "rad/s", f"angular velocity of the field vector at the robot, {n[-1]}", 0.0)
+           for n in ("field_rate_x", "field_rate_y", "field_rate_z")]
+    vs += [Var(n, "output", "N", f"magnetic force on the robot, {n[-1]}", 0.0) for n in ("Fm_x", "Fm_y", "Fm_z")]
+    vs += [Var("tail_fraction", "output", "1", "fraction of the tail past the interface (in medium 2)", 0.0),
+           Var("head_medium", "output", "1", "medium the head centre is in (1 or 2)", 1, type="Integer"),
+           Var("n_rhs", "output", "1", "right-hand-side evaluations so far", 0, type="Integer")]
+    vs += [Var(f"S_{s}_{q}", "output", "1", f"sensitivity d{s}/d{q} [{STATE_UNITS[s]}/{SENS_UNITS[q]}]", 0.0)
+           for s in STATE_NAMES for q in SENS_PARAMS]
+    return tuple(vs)
+
+
+class HelixPlant(glue.TableSlave):
+    """Helical microrobot in two media driven by a rotating permanent magnet (6-DOF RFT)."""
+
+    VARIABLES = _variables()
+    description = ("6-DOF resistive-force-theory model of a magnetic helical microrobot swimming "
+                   "across a fluid/fluid or fluid/gel interface, with its forward sensitivity ODE")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=0.01)
+    STATE_ATTRIBUTES = ("_x", "_S", "_mag", "_n_rhs")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._x = None
+        self._S = None
+        self._mag = None
+        self._n_rhs = 0
+        self._integ = None
+
+    # ------------------------------------------------------------ parameters
+    def plant_params(self) -> PlantParams:
+        v = self.v
+        geom = HelixGeometry(**{n: v[n] for n, *_ in GEOMETRY}, handedness=v["handedness"])
+        return PlantParams(
+            geometry=geom, n_segments=v["n_segments"],
+            drag_model={0: "lighthill", 1: "gray_hancock"}.get(v["drag_model"], f"<{v['drag_model']}>"),
+            medium2_model={0: "newtonian", 1: "gel"}.get(v["medium2_model"], f"<{v['medium2_model']}>"),
+            interface_point=(v["interface_x"], v["interface_y"], v["interface_z"]),
+            interface_normal=(v["interface_nx"], v["interface_ny"], v["interface_nz"]),
+            position_mode=v["position_mode"],
+            **{n: v[n] for n in ("eta1", "eta2", "rho1", "rho2", "eta_gel", "E_gel", "k_gel",
+                                 "interface_width", "m_head", "g", "max_step", "magnetic_force",
+                                 "gravity", "gel_kelvin_voigt", "buoyancy_torque_printed")})
+
+    def check_parameters(self) -> list[str]:
+        problems = []
+        for name in ("drag_model", "medium2_model"):
+            if self.v[name] not in (0, 1):
+                problems.append(f"{name} = {self.v[name]!r} must be 0 or 1")
+        try:
+            problems += self.plant_params().problems()
+        except (TypeError, ValueError) as exc:
+            problems.append(str(exc))
+        for n in (f"{s}0" for s in STATE_NAMES):
+            if not math.isfinite(self.v[n]):
+                problems.append(f"{n} = {self.v[n]!r} must be finite")
+        if not problems and abs(math.cos(self.v["beta0"])) < 1e-6:
+            problems.append(f"beta0 = {self.v['beta0']!r} is at the Euler-angle singularity")
+        return problems
+
+    def setup(self) -> None:
+        model = PlantModel(self.plant_params())
+        active = [q for q in SENS_PARAMS if self.v[f"sens_{q}"]]
+        self._integ = PlantIntegrator(model, [self.v[f"{s}0"] for s in STATE_NAMES], active)
+        self._x, self._S = self._integ.x, self._integ.S
+        mag = self._read_magnet()
+        self._mag = mag if self.v["internal_magnet"] else None
+        self._publish(mag)
+
+    # ---------------------------------------------------------------- step
+    def _read_magnet(self) -> MagnetState:
+        self.check_finite(MAGNET_NAMES)
+        v = self.v
+        vec = lambda *names: np.array([v[n] for n in names])  # noqa: E731
+        mag = MagnetState(vec("magnet_x", "magnet_y", "magnet_z"), vec("magnet_vx", "magnet_vy", "magnet_vz"),
+                          vec("magnet_mx", "magnet_my", "magnet_mz"), vec("magnet_wx", "magnet_wy", "magnet_wz"))
+        if self._integ is not None and self._integ._act_cols:
+            names = [f"d{n}_d{q}" for q in ACTUATOR_PARAMS for n in MAGNET_NAMES]
+            self.check_finite(names)
+            d = np.array([v[n] for n in names]).reshape(len(ACTUATOR_PARAMS), 12).T  # (12, 3)
+            mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin = d[0:3], d[3:6], d[6:9], d[9:12]
+        if float(mag.moment @ mag.moment) == 0.0:
+            raise glue.FmuInputError("actuator dipole moment (magnet_mx, magnet_my, magnet_mz) = "
+                                     f"{mag.moment.tolist()} is zero")
+        return mag
+
+    def step(self, t: float, h: float) -> None:
+        mag = self._mag if self._mag is not None else self._read_magnet()
+        integ = self._integ
+        integ.x, integ.S, integ.n_rhs = self._x, self._S, self._n_rhs
+        integ.advance(h, mag)
+        end = mag.advanced(h)
+        if self._mag is not None:
+            self._mag = end
+        self._x, self._S, self._n_rhs = integ.x, integ.S, integ.n_rhs
+        self._publish(end)
+
+    def _publish(self, mag: MagnetState) -> None:
+        out = self._integ.outputs(mag)
+        v = self.v
+        for i, s in enumerate(STATE_NAMES):
+            v[s] = float(self._x[i])
+        for name, vec in (("v", out["U"]), ("w", out["omega"])):
+            for i, c in enumerate("xyz"):
+                v[f"{name}{c}"] = float(vec[i])
+        for prefix, vec in (("axis_", out["axis"]), ("B", out["B"]), ("field_rate_", out["field_rate"]),
+                            ("Fm_", out["F_m"])):
+            for i, c in enumerate("xyz"):
+                v[f"{prefix}{c}"] = float(vec[i])
+        v["spin_rate"] = out["spin_rate"]
+        v["tail_fraction"] = out["tail_fraction"]
+        v["head_medium"] = 2 if out["head_sigma"] > 0.5 else 1
+        v["n_rhs"] = int(self._n_rhs)
+        S = self._S
+        for j, q in enumerate(self._integ.active):
+            for i, s in enumerate(STATE_NAMES):
+                v[f"S_{s}_{q}"] = float(S[i, j])
