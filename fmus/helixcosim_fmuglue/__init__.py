@@ -185,6 +185,13 @@ class TableSlave(Fmi2Slave):
         raise NotImplementedError
 
     def exit_initialization_mode(self) -> bool:
+        """Check the parameters and build the physics.
+
+        A refusal is logged with status fmi2Error and the instance is marked failed:
+        every later ``doStep`` returns fmi2Discard with the same reason.  (pythonfmu 0.7
+        turns an exception here into fmi2Fatal, after which a host's ``freeInstance``
+        crashes the process; a logged error keeps the host alive and able to free.)
+        """
         try:
             problems = self.check_parameters()
             if problems:
@@ -193,19 +200,18 @@ class TableSlave(Fmi2Slave):
         except Exception as exc:  # reported to the host as a logged error status
             self.failed = f"{type(exc).__name__}: {exc}"
             self.log(f"{self.instance_name}: initialisation refused: {self.failed}", Fmi2Status.error)
-            # pythonfmu maps an exception here to fmi2Fatal (the only refusal it can signal)
-            raise
+            return False
         self.initialized = True
         return True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if not self.initialized:
-            self.log(f"{self.instance_name}: doStep at t={current_time} before initialisation "
-                     "ended", Fmi2Status.error)
-            return False
         if self.failed is not None:
-            self.log(f"{self.instance_name}: doStep after an earlier failure ({self.failed})",
-                     Fmi2Status.error)
+            self.log(f"{self.instance_name}: doStep at t={current_time} s refused after an earlier "
+                     f"failure: {self.failed}", Fmi2Status.error)
+            return False
+        if not self.initialized:
+            self.log(f"{self.instance_name}: doStep at t={current_time} s before initialisation "
+                     "ended", Fmi2Status.error)
             return False
         if not (step_size > 0.0 and math.isfinite(step_size)):
             self.log(f"{self.instance_name}: communication step {step_size!r} at t={current_time} "

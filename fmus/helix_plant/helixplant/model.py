@@ -115,7 +115,7 @@ class PlantParams:
     gravity: bool = True
     g: float = 9.81
     buoyancy_torque_printed: bool = False
-    position_mode: int = 0
+    position_mode: int = 1
     max_step: float = 2e-3
 
     def problems(self) -> list[str]:

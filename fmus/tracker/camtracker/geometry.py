@@ -1,0 +1,186 @@
+"""Geometry of the two orthogonal camera views.
+
+Lab frame: ``x``, ``y``, ``z`` in metres.  Camera 1 looks along ``-z`` and sees
+the x–y plane; camera 2 looks along ``-x`` and sees the y–z plane (the set-up of
+Venezian & Khalil, two FLIR Blackfly cameras in the x–y and y–z planes).  The
+cameras are modelled as orthographic (telecentric) projections onto their image
+planes: a camera keeps the two lab coordinates of its plane and drops the third.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "CAM1_AXES",
+    "CAM2_AXES",
+    "helix_axis",
+    "rotation_matrix",
+    "project",
+    "quantise",
+    "projected_axis",
+    "axis_from_views",
+]
+
+#: Lab coordinates (indices into ``(x, y, z)``) seen by camera 1: the x–y plane.
+CAM1_AXES: tuple[int, int] = (0, 1)
+#: Lab coordinates seen by camera 2: the y–z plane.
+CAM2_AXES: tuple[int, int] = (1, 2)
+
+
+def rotation_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """Body-to-lab rotation ``R = Rz(gamma) @ Ry(beta) @ Rx(alpha)``.
+
+    Parameters
+    ----------
+    alpha, beta, gamma : float
+        Roll about x, pitch about y, yaw about z [rad].
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+        Rotation matrix; column ``i`` is body axis ``e_{i+1}`` in lab coordinates.
+    """
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    rz = np.array([[cg, -sg, 0.0], [sg, cg, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+    return rz @ ry @ rx
+
+
+def helix_axis(alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """Helix axis (body ``e1``) in the lab frame, ``R[:, 0]``.
+
+    ``R[:, 0] = (cos(beta) cos(gamma), cos(beta) sin(gamma), -sin(beta))``; it does
+    not depend on the roll ``alpha`` (rotation about the helix axis itself).
+
+    Parameters
+    ----------
+    alpha, beta, gamma : float
+        Orientation angles [rad], ``R = Rz(gamma) Ry(beta) Rx(alpha)``.
+
+    Returns
+    -------
+    axis : ndarray, shape (3,)
+        Unit vector [1].
+    """
+    del alpha  # the axis is invariant under roll about itself
+    cb = math.cos(beta)
+    return np.array([cb * math.cos(gamma), cb * math.sin(gamma), -math.sin(beta)])
+
+
+def project(point: np.ndarray, axes: Sequence[int]) -> np.ndarray:
+    """Orthographic projection of a lab-frame vector onto a camera's image plane.
+
+    Parameters
+    ----------
+    point : ndarray, shape (3,)
+        Lab-frame vector (a position [m] or a direction [1]).
+    axes : sequence of 2 int
+        The lab coordinates the camera sees (:data:`CAM1_AXES`, :data:`CAM2_AXES`).
+
+    Returns
+    -------
+    ndarray, shape (2,)
+        The two image-plane coordinates, in the units of ``point``.
+    """
+    return np.asarray(point, dtype=float)[list(axes)]
+
+
+def quantise(value: np.ndarray, pixel: float) -> np.ndarray:
+    """Round image-plane coordinates to the nearest pixel centre.
+
+    The pixel grid is aligned with the lab origin (a pixel centre at 0).  This is
+    a mid-tread uniform quantiser with step ``pixel``; for noise much wider than a
+    pixel its error is uniform on ``[-pixel/2, pixel/2]`` (variance ``pixel**2/12``).
+
+    Parameters
+    ----------
+    value : ndarray, shape (n,)
+        Coordinates [m].
+    pixel : float
+        Pixel pitch on the object plane, field of view / resolution [m]; > 0.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Quantised coordinates [m].
+    """
+    return pixel * np.rint(np.asarray(value, dtype=float) / pixel)
+
+
+def projected_axis(axis: np.ndarray, axes: Sequence[int], noise: np.ndarray) -> np.ndarray:
+    """The helix axis as one camera sees it: its projection plus image-plane error.
+
+    The camera sees the projected axis ``p = project(axis)`` (direction and
+    foreshortening, i.e. apparent length over body length) and measures
+    ``p + noise``.  With ``noise`` isotropic of standard deviation ``s`` per
+    component, an axis lying in the image plane (``|p| = 1``) gets an angle error
+    of standard deviation ``s`` [rad] and an equal relative error of apparent
+    length; an axis seen end-on (``p = 0``) gets a measurement of pure noise,
+    as a blob with no clear direction does.
+
+    Parameters
+    ----------
+    axis : ndarray, shape (3,)
+        True unit axis in the lab frame [1].
+    axes : sequence of 2 int
+        Lab coordinates the camera sees.
+    noise : ndarray, shape (2,)
+        Error added to the projected axis [1] (``axis_sigma`` times standard normals).
+
+    Returns
+    -------
+    ndarray, shape (2,)
+        Measured projected axis [1].
+    """
+    return project(axis, axes) + np.asarray(noise, dtype=float)
+
+
+def axis_from_views(a1: np.ndarray | None, a2: np.ndarray | None,
+                    var1: float = 0.0, var2: float = 0.0) -> np.ndarray:
+    """Reconstruct the 3D axis direction from the two projected axes.
+
+    Camera 1 gives ``a1 ~ (ax, ay)``, camera 2 gives ``a2 ~ (ay, az)``.  The result
+    is ``(a1[0], ay, a2[1])`` normalised, with the shared component fused by
+    inverse-variance weighting, ``ay = (a1[1] var2 + a2[0] var1) / (var1 + var2)``
+    (the plain mean when both variances are zero).  Using the foreshortened
+    projections rather than the two image angles alone keeps the reconstruction
+    well posed when the axis lies in the x–z plane, where both viewing planes
+    coincide.
+
+    Parameters
+    ----------
+    a1 : ndarray, shape (2,), or None
+        Camera 1 projected axis [1]; None when camera 1 has no frame yet.
+    a2 : ndarray, shape (2,), or None
+        Camera 2 projected axis [1]; None when camera 2 has no frame yet.
+    var1, var2 : float
+        Variances of the per-component errors of ``a1`` and ``a2`` [1], >= 0.
+
+    Returns
+    -------
+    axis : ndarray, shape (3,)
+        Unit vector [1]; ``(1, 0, 0)`` when nothing is known.  Components only a
+        missing camera could see are 0.
+    """
+    if a1 is None and a2 is None:
+        return np.array([1.0, 0.0, 0.0])
+    if a2 is None:
+        d = np.array([a1[0], a1[1], 0.0])
+    elif a1 is None:
+        d = np.array([0.0, a2[0], a2[1]])
+    else:
+        if var1 + var2 > 0.0:
+            ay = (a1[1] * var2 + a2[0] * var1) / (var1 + var2)
+        else:
+            ay = 0.5 * (a1[1] + a2[0])
+        d = np.array([a1[0], ay, a2[1]])
+    n = float(np.linalg.norm(d))
+    if n == 0.0:
+        return np.array([1.0, 0.0, 0.0])
+    return d / n
