@@ -47,6 +47,9 @@ def local_coefficients(geom: HelixGeometry, model: str = "lighthill", eta: float
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix [v]x with [v]x w = v x w; v of shape (..., 3)."""
     v = np.asarray(v)
+    if v.ndim == 1:
+        a, b, c = v.tolist()
+        return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
     z = np.zeros(v.shape[:-1])
     return np.stack([
         np.stack([z, -v[..., 2], v[..., 1]], -1),

@@ -16,10 +16,14 @@ MU0 = 4e-7 * np.pi
 K_MU = MU0 / (4 * np.pi)  # = 1e-7 T m / A
 
 
+def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[:, None] * b[None, :]
+
+
 def h_matrix(p: np.ndarray) -> np.ndarray:
     """H = 3 p̂p̂ᵀ − I (Eq. 2–3)."""
     ph = p / np.linalg.norm(p)
-    return 3 * np.outer(ph, ph) - np.eye(3)
+    return 3 * _outer(ph, ph) - np.eye(3)
 
 
 def field(p: np.ndarray, M: np.ndarray) -> np.ndarray:
@@ -40,8 +44,8 @@ def field_and_jacobians(p: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.nd
     r3, r5, r7 = r * r2, r2 * r2 * r, r2 * r2 * r2 * r
     Mp = M @ p
     B = K_MU * (3 * Mp * p / r5 - M / r3)
-    ppT = np.outer(p, p)
-    dB_dp = K_MU * (3 * (np.outer(p, M) + np.outer(M, p) + Mp * np.eye(3)) / r5 - 15 * Mp * ppT / r7)
+    ppT = _outer(p, p)
+    dB_dp = K_MU * (3 * (_outer(p, M) + _outer(M, p) + Mp * np.eye(3)) / r5 - 15 * Mp * ppT / r7)
     dB_dM = K_MU * (3 * ppT / r5 - np.eye(3) / r3)
     return B, dB_dp, dB_dM
 
@@ -76,13 +80,13 @@ def force_and_jacobians(p: np.ndarray, M: np.ndarray, m: np.ndarray
     lin = Mp * m + mp * M + Mm * p
     F = k * (lin / r5 - 5 * Mp * mp * p / r7)
     I = np.eye(3)
-    ppT = np.outer(p, p)
-    dF_dp = k * ((np.outer(m, M) + np.outer(M, m) + Mm * I) / r5
-                 - 5 * np.outer(lin, p) / r7
-                 - 5 * (np.outer(p, mp * M + Mp * m) + Mp * mp * I) / r7
+    ppT = _outer(p, p)
+    dF_dp = k * ((_outer(m, M) + _outer(M, m) + Mm * I) / r5
+                 - 5 * _outer(lin, p) / r7
+                 - 5 * (_outer(p, mp * M + Mp * m) + Mp * mp * I) / r7
                  + 35 * Mp * mp * ppT / r9)
-    dF_dM = k * ((np.outer(m, p) + mp * I + np.outer(p, m)) / r5 - 5 * mp * ppT / r7)
-    dF_dm = k * ((np.outer(M, p) + Mp * I + np.outer(p, M)) / r5 - 5 * Mp * ppT / r7)
+    dF_dM = k * ((_outer(m, p) + mp * I + _outer(p, m)) / r5 - 5 * mp * ppT / r7)
+    dF_dm = k * ((_outer(M, p) + Mp * I + _outer(p, M)) / r5 - 5 * Mp * ppT / r7)
     return F, dF_dp, dF_dM, dF_dm
 
 

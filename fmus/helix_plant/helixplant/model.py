@@ -25,7 +25,7 @@ import numpy as np
 
 from .drag import head_matrices, local_coefficients, segment_matrices, skew
 from .geometry import HelixGeometry, discretise
-from .magnet import field as dipole_field, field_and_jacobians, force_and_jacobians
+from .magnet import field as dipole_field, field_and_jacobians, force as dipole_force, force_and_jacobians
 
 __all__ = [
     "PLANT_PARAMS", "ACTUATOR_PARAMS", "SENS_PARAMS", "STATE_NAMES", "PlantParams",
@@ -154,19 +154,32 @@ class PlantParams:
         return replace(self, **values)
 
 
+_KX = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+_KZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+
 def rotation_zyx(a: float, b: float, c: float) -> tuple[np.ndarray, np.ndarray]:
-    """R = Rz(c) Ry(b) Rx(a) and its partials dR/d(a, b, c), shape (3, 3), (3, 3, 3)."""
+    """R = Rz(c) Ry(b) Rx(a) and its partials dR/d(a, b, c), shape (3, 3), (3, 3, 3).
+
+    dR/da = R [e_x]x, dR/db = R [Rx(a)ᵀ e_y]x, dR/dc = [e_z]x R.
+    """
     ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
-    Ry = np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
-    Rz = np.array([[cc, -sc, 0.0], [sc, cc, 0.0], [0.0, 0.0, 1.0]])
-    dRx = np.array([[0.0, 0.0, 0.0], [0.0, -sa, -ca], [0.0, ca, -sa]])
-    dRy = np.array([[-sb, 0.0, cb], [0.0, 0.0, 0.0], [-cb, 0.0, -sb]])
-    dRz = np.array([[-sc, -cc, 0.0], [cc, -sc, 0.0], [0.0, 0.0, 0.0]])
-    RzRy = Rz @ Ry
-    R = RzRy @ Rx
-    dR = np.stack([RzRy @ dRx, Rz @ dRy @ Rx, dRz @ Ry @ Rx])
+    R = np.array([
+        [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
+        [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
+        [-sb, cb * sa, cb * ca],
+    ])
+    # [Rx(a)^T e_y]x with Rx(a)^T e_y = (0, ca, -sa)
+    Ky = np.array([[0.0, sa, ca], [-sa, 0.0, 0.0], [-ca, 0.0, 0.0]])
+    dR = np.stack([R @ _KX, R @ Ky, _KZ @ R])
     return R, dR
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for two 3-vectors (much faster than np.cross for single vectors)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _upper_left(W: np.ndarray) -> np.ndarray:
@@ -303,11 +316,13 @@ class PlantModel:
             B, dB_dd, dB_dM = field_and_jacobians(d, M)
         else:
             B, dB_dd, dB_dM = dipole_field(d, M), None, None
-        if p.magnetic_force:
+        if p.magnetic_force and jac:
             F_m, dF_dd, dF_dM, dF_dm = force_and_jacobians(d, M, m)
+        elif p.magnetic_force:
+            F_m = dipole_force(d, M, m)
         else:
             F_m = np.zeros(3)
-        tau = np.cross(m, B) + np.cross(hl, F_m)
+        tau = cross(m, B) + cross(hl, F_m)
 
         # media: segment positions in the lab frame
         qs = self.points @ R.T + r
@@ -322,7 +337,7 @@ class PlantModel:
         V = self.volume
         F_g = (self.mass - rho_f * V) * self.gvec
         fb = ((self.mass - rho_f * V) if p.buoyancy_torque_printed else -rho_f * V) * self.gvec
-        tau = tau + np.cross(cvl, fb)
+        tau = tau + cross(cvl, fb)
         F = F_m + F_g
 
         # resistance matrix, body frame
@@ -353,8 +368,8 @@ class PlantModel:
         info = None
         if aux:
             info = {"U": U, "omega": R @ wb, "B": B, "axis": R[:, 0], "tail_fraction": float(sig.mean()),
-                    "head_sigma": sh, "F_m": F_m, "tau_m": np.cross(m, B), "R": R,
-                    "dB_dd": dB_dd, "dB_dM": dB_dM, "head_velocity": U + np.cross(R @ wb, hl)}
+                    "head_sigma": sh, "F_m": F_m, "tau_m": cross(m, B), "R": R,
+                    "dB_dd": dB_dd, "dB_dM": dB_dM, "head_velocity": U + cross(R @ wb, hl)}
         return g, J, info
 
     def _jacobian(self, R, dR, r, hl, em_l, m, m_mag, d, B, dB_dd, dB_dM, F_m, dF, qs, dsig, sh,
@@ -398,21 +413,21 @@ class PlantModel:
         dRT = np.transpose(dR, (0, 2, 1))
         Jf6[:3, 3:6] += (dRT @ F).T
         Jf6[3:, 3:6] += (dRT @ tau).T
-        # resistance matrix derivative
+        # resistance matrix derivative, applied to v: (dM/dz) v, shape (6, NZ), without forming dM/dz
         a1, b1, a2, b2 = ab
-        DM = np.zeros((6, 6, NZ))
+        DMv = (np.outer(Xa1 @ v, Dab[0]) + np.outer(Xb1 @ v, Dab[1])
+               + np.outer(Xa2 @ v, Dab[2]) + np.outer(Xb2 @ v, Dab[3]))
         if np.any(dsig) or dsh != 0.0:
             Dsig = np.empty((len(dsig), 6))
             Dsig[:, 0:3] = dsig[:, None] * self.n_if
             nR = self.n_if @ dR  # (3 angles, 3)
             Dsig[:, 3:6] = dsig[:, None] * (self.points @ nR.T)
-            DW = (Dsig.T @ self.G_flat).reshape(6, 6, 6).transpose(1, 2, 0)  # (6, 6, 6 cols)
-            PDW = _upper_left(DW)
-            DM[:, :, 0:6] = ((a2 - a1) * PDW + (b2 - b1) * (DW - PDW)
-                             + ((a2 - a1) * self.A_head + (b2 - b1) * self.B_head)[:, :, None] * Jsh[None, None, 0:6])
-        DM += (Xa1[:, :, None] * Dab[0] + Xb1[:, :, None] * Dab[1]
-               + Xa2[:, :, None] * Dab[2] + Xb2[:, :, None] * Dab[3])
-        Jv = Minv @ (Jf6 - np.einsum("ijk,j->ik", DM, v))
+            Gv = self.G @ v                                   # (N, 6): G_i v
+            PGv = np.zeros_like(Gv)
+            PGv[:, :3] = self.G[:, :3, :3] @ v[:3]            # translational block only
+            DMv[:, 0:6] += (a2 - a1) * (PGv.T @ Dsig) + (b2 - b1) * ((Gv - PGv).T @ Dsig)
+            DMv[:, 0:6] += np.outer(((a2 - a1) * self.A_head + (b2 - b1) * self.B_head) @ v, Jsh[0:6])
+        Jv = Minv @ (Jf6 - DMv)
         JU = R @ Jv[:3]
         JU[:, 3:6] += (dR @ Ub).T
         Jw = Jv[3:]

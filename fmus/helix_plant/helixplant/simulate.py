@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .magnet import left_jacobian_so3, rotation_matrix_axis_angle
-from .model import ACTUATOR_PARAMS, IM, IOM, IPM, ITH, NZ, PLANT_PARAMS, SENS_PARAMS, PlantModel
+from .model import cross, ACTUATOR_PARAMS, IM, IOM, IPM, ITH, NZ, PLANT_PARAMS, SENS_PARAMS, PlantModel
 
 __all__ = ["MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate"]
 
@@ -66,6 +66,20 @@ class MagnetState:
             dM = dM - tau * (_skew(M) @ left_jacobian_so3(phi) @ self.d_spin)
         return MagnetState(self.pos + self.vel * tau, self.vel.copy(), M, self.spin.copy(),
                            self.d_pos + tau * self.d_vel, self.d_vel.copy(), dM, self.d_spin.copy())
+
+    def at(self, tau: float, derivatives: bool) -> tuple:
+        """(p_m, M, Ω, d(p_m, M, Ω)/d(f, p, moment) or None) after ``tau`` seconds (lean form
+        of :meth:`advanced` for the integrator's stages)."""
+        phi = self.spin * tau
+        Rot = rotation_matrix_axis_angle(phi)
+        M = Rot @ self.moment
+        pos = self.pos + self.vel * tau
+        if not derivatives:
+            return pos, M, self.spin, None
+        dM = Rot @ self.d_moment
+        if tau != 0.0:
+            dM = dM - tau * (_skew(M) @ left_jacobian_so3(phi) @ self.d_spin)
+        return pos, M, self.spin, np.vstack([self.d_pos + tau * self.d_vel, dM, self.d_spin])
 
     def input_derivative(self) -> np.ndarray:
         """d(p_m, M, Ω)/d(f, p, moment), shape (9, 3): rows in the layout of z[6:15]."""
@@ -138,15 +152,15 @@ class PlantIntegrator:
         self.n_rhs = 0
 
     # -------------------------------------------------------------------
-    def _aug_rhs(self, x, S, mag: MagnetState):
+    def _aug_rhs(self, x, S, mag: tuple):
         self.n_rhs += 1
+        pos, M, Om, dU = mag
         if not self.active:
-            g, _, _ = self.model.rhs(x, mag.pos, mag.moment, mag.spin)
-            return g, S
-        g, J, _ = self.model.rhs(x, mag.pos, mag.moment, mag.spin, jac=True)
+            return self.model.rhs(x, pos, M, Om)[0], S
+        g, J, _ = self.model.rhs(x, pos, M, Om, jac=True)
         Bm = np.empty((6, len(self.active)))
         if self._act_cols:
-            Ju = J[:, 6:15] @ mag.input_derivative()
+            Ju = J[:, 6:15] @ dU
             for i, q in self._act_cols:
                 Bm[:, i] = Ju[:, q]
         for i, c in self._plant_cols:
@@ -157,18 +171,21 @@ class PlantIntegrator:
         """Advance by ``h`` seconds with the magnet at ``mag`` at the step start."""
         n = max(1, math.ceil(h / self.model.params.max_step - 1e-9))
         dt = h / n
+        deriv = bool(self._act_cols)
         x, S = self.x, self.S
+        m1 = mag.at(0.0, deriv)
         for k in range(n):
             t0 = k * dt
-            m0 = mag.advanced(t0)
-            mh = mag.advanced(t0 + 0.5 * dt)
-            m1 = mag.advanced(t0 + dt)
+            m0 = m1
+            mh = mag.at(t0 + 0.5 * dt, deriv)
+            m1 = mag.at(t0 + dt, deriv)
             k1x, k1s = self._aug_rhs(x, S, m0)
             k2x, k2s = self._aug_rhs(x + 0.5 * dt * k1x, S + 0.5 * dt * k1s, mh)
             k3x, k3s = self._aug_rhs(x + 0.5 * dt * k2x, S + 0.5 * dt * k2s, mh)
             k4x, k4s = self._aug_rhs(x + dt * k3x, S + dt * k3s, m1)
             x = x + dt / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x)
-            S = S + dt / 6.0 * (k1s + 2 * k2s + 2 * k3s + k4s)
+            if self.active:
+                S = S + dt / 6.0 * (k1s + 2 * k2s + 2 * k3s + k4s)
             if not np.all(np.isfinite(x)):
                 raise FloatingPointError(f"state became non-finite ({x.tolist()}) at substep {k}")
         self.x, self.S = x, S
@@ -180,8 +197,8 @@ class PlantIntegrator:
         pabs = mag.pos + self.x[:3] if m.params.position_mode == 1 else mag.pos
         dvel = info["head_velocity"] - (mag.vel + (info["U"] if m.params.position_mode == 1 else 0.0))
         B = info["B"]
-        Bdot = info["dB_dd"] @ dvel + info["dB_dM"] @ np.cross(mag.spin, mag.moment)
-        field_rate = np.cross(B, Bdot) / float(B @ B)
+        Bdot = info["dB_dd"] @ dvel + info["dB_dM"] @ cross(mag.spin, mag.moment)
+        field_rate = cross(B, Bdot) / float(B @ B)
         info.update(xdot=g, field_rate=field_rate, spin_rate=float(info["omega"] @ info["axis"]),
                     magnet_abs=pabs)
         return info
