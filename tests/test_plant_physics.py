@@ -340,3 +340,45 @@ def test_result_independent_of_communication_step():
     a = simulate(model, np.zeros(6), mag, t_end=0.4, h=0.002)
     b = simulate(model, np.zeros(6), mag, t_end=0.4, h=0.02)
     assert np.allclose(a["x"][::10], b["x"], rtol=0, atol=1e-12)
+
+
+def test_rotation_matrix_is_zyx_product():
+    from helixplant.model import rotation_zyx
+
+    def rx(t):
+        return np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+
+    def ry(t):
+        return np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+
+    def rz(t):
+        return np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+
+    a, b, c = 0.3, -0.7, 1.2
+    R, dR = rotation_zyx(a, b, c)
+    assert np.allclose(R, rz(c) @ ry(b) @ rx(a), atol=1e-15)
+    h = 1e-6
+    num = [(rz(c) @ ry(b) @ rx(a + h) - rz(c) @ ry(b) @ rx(a - h)) / (2 * h),
+           (rz(c) @ ry(b + h) @ rx(a) - rz(c) @ ry(b - h) @ rx(a)) / (2 * h),
+           (rz(c + h) @ ry(b) @ rx(a) - rz(c - h) @ ry(b) @ rx(a)) / (2 * h)]
+    assert np.allclose(dR, num, atol=1e-9)
+
+
+@pytest.mark.parametrize("frame", ["lab", "body"])
+def test_resistance_matrix_spd_and_consistent_with_rhs(frame):
+    """Symmetric positive definite, and the balance M v = f holds for the velocities g returns."""
+    params = PlantParams(interface_point=(0.003, 0, 0), eta2=9.0, gravity=False)
+    model = PlantModel(params)
+    x = np.array([0.0, 1e-3, -2e-3, 0.4, 0.3, -0.2])
+    Mres = model.resistance_matrix(x, frame=frame)
+    assert np.allclose(Mres, Mres.T, rtol=0, atol=1e-12 * np.abs(Mres).max())
+    assert np.all(np.linalg.eigvalsh(Mres) > 0)
+    if frame == "lab":
+        pm, M, Om = np.array([0, 0, 0.075]), np.array([0, 10.0, 15.0]), np.zeros(3)
+        _, _, info = model.rhs(x, pm, M, Om, aux=True)
+        R = info["R"]
+        tau = info["tau_m"] + np.cross(R @ model.head, info["F_m"])
+        f = Mres @ np.concatenate([info["U"], info["omega"]])
+        assert np.allclose(f, np.concatenate([info["F_m"], tau]), rtol=1e-9, atol=1e-18)
+        # dissipation U.F + w.tau >= 0
+        assert np.concatenate([info["U"], info["omega"]]) @ f > 0

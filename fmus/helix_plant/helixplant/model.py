@@ -270,6 +270,39 @@ class PlantModel:
             D[0, ITH] = D[1, ITH] = 1.0
         return (eta1, eta1, a2, b2), D
 
+    def resistance_matrix(self, x: np.ndarray, Om: np.ndarray | None = None,
+                          frame: str = "lab") -> np.ndarray:
+        """The 6x6 resistance matrix about the CoM at state ``x`` (Eqs. 6-8).
+
+        Parameters
+        ----------
+        x : ndarray, shape (6,)
+        Om : ndarray, shape (3,), optional
+            Field rotation vector [rad/s] (only the Kelvin-Voigt gel uses it).
+        frame : {"lab", "body"}
+            "lab" returns blockdiag(R, R) M_body blockdiag(R, R)ᵀ.
+
+        Returns
+        -------
+        ndarray, shape (6, 6) [N s/m, N s, N m s]
+        """
+        R, _ = rotation_zyx(x[3], x[4], x[5])
+        r = np.asarray(x[:3], float)
+        sig, _ = self._step((self.points @ R.T + r) @ self.n_if - self.c_if)
+        sh = float(self._step(float((r + R @ self.head) @ self.n_if) - self.c_if)[0])
+        (a1, b1, a2, b2), _ = self._medium_coefficients(np.zeros(3) if Om is None else Om, False)
+        W = (sig @ self.G_flat).reshape(6, 6)
+        PW = _upper_left(W)
+        M = (a1 * (self.T_tail - PW + (1 - sh) * self.A_head) + a2 * (PW + sh * self.A_head)
+             + b1 * (self.Q_tail - (W - PW) + (1 - sh) * self.B_head) + b2 * ((W - PW) + sh * self.B_head))
+        if frame == "body":
+            return M
+        if frame != "lab":
+            raise ValueError(f"frame = {frame!r} must be 'lab' or 'body'")
+        T = np.zeros((6, 6))
+        T[:3, :3] = T[3:, 3:] = R
+        return T @ M @ T.T
+
     # ------------------------------------------------------------- rhs
     def rhs(self, x: np.ndarray, pm: np.ndarray, M: np.ndarray, Om: np.ndarray,
             jac: bool = False, aux: bool = False):
