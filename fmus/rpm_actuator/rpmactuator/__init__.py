@@ -1,1 +1,27 @@
-"""placeholder"""
+"""Physics of the rotating-permanent-magnet (RPM) actuator, without pythonfmu.
+
+* :mod:`rpmactuator.dipole` — point-dipole field, ``H = 3 r̂r̂ᵀ − I`` and the
+  rotation-axis map of Eq. 3;
+* :mod:`rpmactuator.follower` — the profiled, critically damped follower used by
+  the motor and the manipulator, solved in closed form with its sensitivities;
+* :mod:`rpmactuator.model` — the actuator (magnet, motor, manipulator, modes
+  0–3, presets) and its outputs with exact derivatives;
+* :mod:`rpmactuator.interface` — the variable tables the FMU is built from.
+"""
+from __future__ import annotations
+
+from .dipole import (MU0, DipoleGeometryError, dipole_field, field_axis_for_spin_axis, h_inverse,
+                     h_matrix, rodrigues, spin_axis_for_field_axis)
+from .follower import FollowerLimits, FollowerState, parabola_response, ramp_response
+from .interface import INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, STATE_OUTPUTS, Signal
+from .model import (PRESETS, ActuatorInputError, ActuatorInputs, ActuatorParameterError,
+                    ActuatorParams, ActuatorState, RpmActuatorModel, WorkspaceError)
+
+__all__ = [
+    "MU0", "DipoleGeometryError", "dipole_field", "field_axis_for_spin_axis", "h_inverse",
+    "h_matrix", "rodrigues", "spin_axis_for_field_axis",
+    "FollowerLimits", "FollowerState", "parabola_response", "ramp_response",
+    "INPUTS", "OUTPUTS", "PARAMETERS", "SENSITIVITY_PARAMETERS", "STATE_OUTPUTS", "Signal",
+    "PRESETS", "ActuatorInputError", "ActuatorInputs", "ActuatorParameterError", "ActuatorParams",
+    "ActuatorState", "RpmActuatorModel", "WorkspaceError",
+]

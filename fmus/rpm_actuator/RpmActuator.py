@@ -1,0 +1,93 @@
+"""RpmActuator: FMI 2.0 co-simulation slave of the rotating-permanent-magnet actuator.
+
+A thin wrapper: the variables come from :mod:`rpmactuator.interface`, the
+physics from :class:`rpmactuator.model.RpmActuatorModel`.  All outputs are
+computed in ``do_step`` (no direct feedthrough).  See the README for the
+equations and the modes.
+"""
+from __future__ import annotations
+
+import math
+
+import pythonfmu
+from pythonfmu.enums import Fmi2Status
+
+try:
+    import rpmactuator_fmuglue as glue
+except ImportError:  # source tree
+    import helixcosim_fmuglue as glue
+
+from rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS
+from rpmactuator.model import (ActuatorInputError, ActuatorInputs, ActuatorParameterError,
+                               ActuatorParams, RpmActuatorModel)
+
+_INPUT_NAMES = tuple(s.name for s in INPUTS)
+_OUTPUT_NAMES = tuple(s.name for s in OUTPUTS)
+
+
+class RpmActuator(glue.TableSlave):
+    """Rotating permanent magnet on a manipulator: dipole moment, spin and pose, with derivatives."""
+
+    description = ("Rotating permanent magnet (N45 35x20 mm, 18.89 A.m2) on a geared, "
+                   "position-controlled motor and a Cartesian manipulator; outputs the magnet "
+                   "pose, moment, spin and their exact derivatives w.r.t. f, p and moment")
+    default_experiment = pythonfmu.DefaultExperiment(start_time=0.0, stop_time=10.0,
+                                                     step_size=0.01)
+    VARIABLES = (
+        *(glue.Var(s.name, "parameter", s.unit, s.description, s.start, s.type) for s in PARAMETERS),
+        *(glue.Var(s.name, "input", s.unit, s.description, s.start, s.type) for s in INPUTS),
+        *(glue.Var(s.name, "output", s.unit, s.description, s.start, s.type, depends=())
+          for s in OUTPUTS),
+    )
+    STATE_ATTRIBUTES = ("model", "state", "n_steps", "time")
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.model: RpmActuatorModel | None = None  # rebuilt from the parameters in setup()
+        self.state = None
+        self.n_steps = 0
+        self.time = 0.0
+
+    def check_parameters(self) -> list[str]:
+        try:
+            return ActuatorParams.from_mapping(self.v).problems()
+        except (TypeError, ValueError) as exc:
+            return [str(exc)]
+
+    def setup(self) -> None:
+        try:
+            self.model = RpmActuatorModel(ActuatorParams.from_mapping(self.v))
+        except ActuatorParameterError as exc:
+            raise glue.FmuInputError(str(exc)) from None
+        preset = self.v["preset"]
+        if preset:
+            eff = self.model.eff
+            self.log(f"{self.instance_name}: preset {preset} in use: p = {eff['p']!r} m, "
+                     f"f = {eff['f']!r} Hz, travel_speed = {eff['travel_speed']!r} m/s "
+                     "(the parameters p, f, travel_speed are overridden)", Fmi2Status.ok)
+        self.state = self.model.initial_state()
+        self.n_steps = 0
+        self.time = 0.0
+        self._publish()
+
+    def step(self, t: float, h: float) -> None:
+        self.check_finite(_INPUT_NAMES)
+        try:
+            inputs = ActuatorInputs.from_mapping(self.v)
+            state, warnings = self.model.step(self.state, inputs, h)
+        except ActuatorInputError as exc:
+            raise glue.FmuInputError(str(exc)) from None
+        for msg in warnings:
+            self.log(f"{self.instance_name}: t = {t!r} s: {msg}", Fmi2Status.warning)
+        self.state = state
+        self.n_steps += 1
+        self.time = t + h  # the master's time, never accumulated
+        self._publish()
+
+    def _publish(self) -> None:
+        out = self.model.outputs(self.state)
+        for name in _OUTPUT_NAMES:
+            value = out[name]
+            if not math.isfinite(value):
+                raise FloatingPointError(f"output {name} = {value!r} is not finite")
+            self.v[name] = value

@@ -1,0 +1,579 @@
+"""The rotating-permanent-magnet actuator: motor, manipulator, modes, sensitivities.
+
+Lab frame: the robot swims along +x, gravity is along −z, the magnet sits above
+the robot (offset direction ``ê = (0, 0, 1)`` by default, distance ``p``).
+
+The magnet's dipole moment is perpendicular to its spin axis ``â`` (the N45
+disk is magnetised along its own axis and spun about a diameter)::
+
+    M(t) = ‖M‖ (cos φ û + sin φ (â × û))
+
+with ``φ`` the magnet phase (motor dynamics, :mod:`rpmactuator.follower`) and
+``û ⊥ â`` a reference direction carried with the magnet.  Its angular velocity
+is ``w = φ̇ â + w_axis`` (``w_axis``: reorientation of the spin axis, mode 0).
+
+Modes (parameter ``mode``):
+
+0. direct commands: the manipulator follows ``vel_cmd`` (``cmd_kind`` 0) or
+   ``pos_cmd`` (``cmd_kind`` 1) from ``magnet0``; the spin axis follows
+   ``axis_cmd`` or, with ``axis_from_field``, ``Ω̂ = H ω̂_h / ‖H ω̂_h‖`` for the
+   wanted field axis ``field_axis`` at the robot (Eq. 3), with a first-order
+   geodesic lag ``axis_tau``;
+1. open-loop radial travel: the magnet starts at ``robot0 + p ê`` and the
+   manipulator follows a velocity command ``travel_speed`` along +x; spin axis
+   ``−spin_sign · x``, so that on the robot's line the field turns about
+   ``+spin_sign · x`` (radial position: ``H⁻¹ Ω̂ = −Ω̂``, brief §9);
+2. ideal radial control (the paper's simulations): the magnet stays at the
+   constant offset ``p ê`` from the robot's centre of mass; the position
+   outputs ARE that offset (plant parameter ``position_mode = 1``) and the
+   velocity outputs are zero; spin axis ``−spin_sign · x`` as in mode 1;
+3. ideal axial control: as 2, with the spin axis ``spin_sign · (−ê)`` along
+   the line from the magnet to the robot (the field turns with the magnet).
+
+The published derivatives with respect to ``q = (f, p, moment)`` are exact:
+the motor and manipulator states carry forward sensitivities propagated by the
+same closed-form solution as the state (:func:`rpmactuator.follower.advance`).
+Inputs are treated as independent of ``q`` (partial derivatives of this FMU
+alone; the coupled loop is the orchestrator's business).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .dipole import (MU0, DipoleGeometryError, perpendicular_unit, rodrigues,
+                     spin_axis_for_field_axis, unit)
+from .follower import (FollowerLimits, FollowerState, advance, position_profile,
+                       velocity_profile)
+from .interface import INPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, sensitivity_name
+
+__all__ = [
+    "ActuatorParameterError",
+    "ActuatorInputError",
+    "WorkspaceError",
+    "PRESETS",
+    "ActuatorParams",
+    "ActuatorInputs",
+    "ActuatorState",
+    "RpmActuatorModel",
+]
+
+_XYZ = ("x", "y", "z")
+#: index of each sensitivity parameter in the sensitivity arrays
+IQ = {q: i for i, (q, _) in enumerate(SENSITIVITY_PARAMETERS)}
+NQ = len(SENSITIVITY_PARAMETERS)
+
+#: presets: the paper's experiments (§4.2, Figs. 7-8).  The end-effector speed was
+#: "adjusted experimentally" and not published; the robot's measured maximum speed
+#: in oil stands in for it.
+PRESETS: dict[int, dict[str, float]] = {
+    1: {"p": 0.075, "f": 3.0, "travel_speed": 2.71e-3},
+    2: {"p": 0.082, "f": 2.0, "travel_speed": 2.5e-3},
+}
+
+
+class ActuatorParameterError(ValueError):
+    """Parameters the actuator refuses; the message names every problem."""
+
+
+class ActuatorInputError(ValueError):
+    """An input the actuator refuses; the message names the input and its value."""
+
+
+class WorkspaceError(ActuatorInputError):
+    """The magnet would leave its workspace box."""
+
+
+_PARAM_DEFAULTS = {s.name: s.start for s in PARAMETERS}
+_PARAM_TYPES = {s.name: s.type for s in PARAMETERS}
+_CONV: dict[str, Callable[[Any], Any]] = {"Real": float, "Integer": int, "Boolean": bool}
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """All parameters, by their FMU names (see :data:`rpmactuator.interface.PARAMETERS`).
+
+    Build with :meth:`from_mapping`; :meth:`problems` lists what is wrong and
+    :meth:`effective` applies the preset.
+    """
+
+    values: Mapping[str, Any] = field(default_factory=lambda: dict(_PARAM_DEFAULTS))
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any] | None = None,
+                     **overrides: Any) -> "ActuatorParams":
+        """Defaults updated with the parameters found in ``mapping`` and with ``overrides``.
+
+        Names in ``mapping`` that are not parameters are ignored (it may be an
+        FMU's whole variable table); unknown names in ``overrides`` are refused.
+
+        Raises
+        ------
+        ActuatorParameterError
+            For an unknown name in ``overrides``.
+        """
+        vals = dict(_PARAM_DEFAULTS)
+        if mapping is not None:
+            vals.update({k: x for k, x in mapping.items() if k in _PARAM_TYPES})
+        for k, x in overrides.items():
+            if k not in _PARAM_TYPES:
+                raise ActuatorParameterError(f"unknown parameter {k!r}")
+            vals[k] = x
+        for k in vals:
+            vals[k] = _CONV[_PARAM_TYPES[k]](vals[k])
+        return cls(vals)
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+    def vec(self, prefix: str) -> NDArray[np.float64]:
+        """The three parameters ``<prefix>x, <prefix>y, <prefix>z`` as an array, shape (3,)."""
+        return np.array([self.values[prefix + c] for c in _XYZ], dtype=float)
+
+    def effective(self) -> dict[str, Any]:
+        """Parameter values with the preset applied."""
+        vals = dict(self.values)
+        vals.update(PRESETS.get(int(vals["preset"]), {}))
+        return vals
+
+    def problems(self) -> list[str]:
+        """Everything wrong with these parameters, each naming the variable and value."""
+        v = self.values
+        out: list[str] = []
+        for name, typ in _PARAM_TYPES.items():
+            if typ == "Real" and not math.isfinite(v[name]):
+                out.append(f"{name} = {v[name]!r} is not finite")
+        if out:
+            return out
+
+        def choice(name: str, allowed: tuple[int, ...]) -> None:
+            if v[name] not in allowed:
+                out.append(f"{name} = {v[name]!r} is not one of {allowed}")
+
+        choice("mode", (0, 1, 2, 3))
+        choice("preset", (0, *PRESETS))
+        choice("spin_sign", (-1, 1))
+        choice("cmd_kind", (0, 1))
+        eff = self.effective()
+        for name in ("moment", "p", "gear_ratio", "motor_wn", "motor_speed_max", "motor_acc_max",
+                     "arm_wn", "arm_v_max", "arm_a_max", "axis_tau"):
+            x = eff[name]
+            if not x > 0.0:
+                src = f" (from preset {v['preset']})" if name in PRESETS.get(v["preset"], {}) else ""
+                out.append(f"{name} = {x!r}{src} must be > 0")
+        if out:
+            return out
+        motor_speed = abs(2.0 * math.pi * eff["f"]) * eff["gear_ratio"]
+        if motor_speed > eff["motor_speed_max"]:
+            out.append(f"f = {eff['f']!r} Hz needs a motor speed of {motor_speed:.6g} rad/s "
+                       f"(gear_ratio {eff['gear_ratio']!r}) above motor_speed_max = "
+                       f"{eff['motor_speed_max']!r} rad/s")
+        mode = v["mode"]
+        off = self.vec("offset_")
+        if not np.linalg.norm(off) > 0.0:
+            out.append(f"offset_x/y/z = {off.tolist()!r} has no direction")
+        elif mode in (1, 2) and abs(unit(off)[0]) > 1e-9:
+            out.append(f"offset_x/y/z = {off.tolist()!r} is not perpendicular to x, "
+                       f"as the radial mode {mode} needs")
+        for c in _XYZ:
+            lo, hi = v[f"ws_{c}min"], v[f"ws_{c}max"]
+            if not lo < hi:
+                out.append(f"ws_{c}min = {lo!r} must be < ws_{c}max = {hi!r}")
+        if mode == 1 and abs(eff["travel_speed"]) > eff["arm_v_max"]:
+            out.append(f"travel_speed = {eff['travel_speed']!r} m/s exceeds arm_v_max = "
+                       f"{eff['arm_v_max']!r} m/s")
+        if mode == 0:
+            if not np.linalg.norm(self.vec("axis0_")) > 0.0:
+                out.append(f"axis0_x/y/z = {self.vec('axis0_').tolist()!r} has no direction")
+        if out:
+            return out
+        lo = np.array([v[f"ws_{c}min"] for c in _XYZ])
+        hi = np.array([v[f"ws_{c}max"] for c in _XYZ])
+        if mode == 0:
+            start, label = self.vec("magnet0_"), "magnet0"
+        elif mode == 1:
+            start, label = self.vec("robot0_") + eff["p"] * unit(off), "robot0 + p*offset"
+        else:
+            start, label = None, ""
+        if start is not None:
+            for i, c in enumerate(_XYZ):
+                if not lo[i] <= start[i] <= hi[i]:
+                    out.append(f"{label}: start {c} = {float(start[i])!r} m is outside the "
+                               f"workspace [ws_{c}min, ws_{c}max] = [{float(lo[i])!r}, "
+                               f"{float(hi[i])!r}]")
+        return out
+
+
+_INPUT_DEFAULTS = {s.name: float(s.start) for s in INPUTS}
+
+
+@dataclass(frozen=True)
+class ActuatorInputs:
+    """Input values by their FMU names (see :data:`rpmactuator.interface.INPUTS`)."""
+
+    values: Mapping[str, float] = field(default_factory=lambda: dict(_INPUT_DEFAULTS))
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, float] | None = None,
+                     **overrides: float) -> "ActuatorInputs":
+        """Defaults updated with the inputs found in ``mapping`` and with ``overrides``.
+
+        Raises
+        ------
+        ActuatorInputError
+            For an unknown name in ``overrides`` or a non-finite value.
+        """
+        vals = dict(_INPUT_DEFAULTS)
+        for k in _INPUT_DEFAULTS:
+            if mapping is not None and k in mapping:
+                vals[k] = float(mapping[k])
+        for k, x in overrides.items():
+            if k not in vals:
+                raise ActuatorInputError(f"unknown input {k!r}")
+            vals[k] = float(x)
+        for k, x in vals.items():
+            if not math.isfinite(x):
+                raise ActuatorInputError(f"{k} = {x!r} is not finite")
+        return cls(vals)
+
+    def vec(self, prefix: str) -> NDArray[np.float64]:
+        """``<prefix>x, <prefix>y, <prefix>z`` as an array, shape (3,)."""
+        return np.array([self.values[prefix + c] for c in _XYZ], dtype=float)
+
+
+@dataclass(frozen=True)
+class ActuatorState:
+    """Complete internal state (picklable, compared bit for bit by the tests).
+
+    Attributes
+    ----------
+    motor : FollowerState
+        Magnet phase [rad] and its reference (magnet side).
+    arm : tuple of FollowerState or None
+        Manipulator axes x, y, z [m] (modes 0, 1); ``None`` in the ideal modes.
+    axis : ndarray, shape (3,)
+        Unit spin axis ``â``.
+    ref : ndarray, shape (3,)
+        Unit reference direction ``û ⊥ â`` (phase 0).
+    axis_rate : ndarray, shape (3,)
+        Angular velocity of the spin-axis reorientation [rad/s].
+    n_steps : int
+        Steps taken.
+    warned : frozenset of str
+        Warnings already issued (each is issued once).
+    """
+
+    motor: FollowerState
+    arm: tuple[FollowerState, FollowerState, FollowerState] | None
+    axis: NDArray[np.float64]
+    ref: NDArray[np.float64]
+    axis_rate: NDArray[np.float64]
+    n_steps: int = 0
+    warned: frozenset[str] = frozenset()
+
+
+class RpmActuatorModel:
+    """The actuator for one set of parameters.
+
+    Parameters
+    ----------
+    params : ActuatorParams
+        Checked here; :class:`ActuatorParameterError` lists every problem.
+    """
+
+    def __init__(self, params: ActuatorParams) -> None:
+        problems = params.problems()
+        if problems:
+            raise ActuatorParameterError("; ".join(problems))
+        self.params = params
+        eff = params.effective()
+        self.eff = eff
+        self.mode: int = int(eff["mode"])
+        self.moment: float = float(eff["moment"])
+        self.f: float = float(eff["f"])
+        self.p: float = float(eff["p"])
+        self.gear: float = float(eff["gear_ratio"])
+        self.offset_dir = unit(params.vec("offset_"), "offset")
+        self.motor_lim = FollowerLimits(float(eff["motor_wn"]),
+                                        float(eff["motor_speed_max"]) / self.gear,
+                                        float(eff["motor_acc_max"]) / self.gear)
+        self.arm_lim = FollowerLimits(float(eff["arm_wn"]), float(eff["arm_v_max"]),
+                                      float(eff["arm_a_max"]))
+        self.ws_lo = np.array([eff[f"ws_{c}min"] for c in _XYZ], dtype=float)
+        self.ws_hi = np.array([eff[f"ws_{c}max"] for c in _XYZ], dtype=float)
+        self.spin_sign = int(eff["spin_sign"])
+        self.use_f_cmd = bool(eff["use_f_cmd"])
+        self.start_at_rest = bool(eff["start_at_rest"])
+        self.cmd_kind = int(eff["cmd_kind"])
+        self.axis_from_field = bool(eff["axis_from_field"])
+        self.axis_tau = float(eff["axis_tau"])
+        self.travel_speed = float(eff["travel_speed"])
+
+    # ------------------------------------------------------------ initial state
+    def initial_state(self) -> ActuatorState:
+        """State at the start time (depends on the parameters only)."""
+        nq = NQ
+        wn = self.motor_lim.wn
+        omega = 2.0 * math.pi * self.f
+        phase0 = float(self.eff["phase0"])
+        if self.start_at_rest:
+            motor = FollowerState.at_rest(phase0, nq)
+        else:
+            s_w = np.zeros(nq)
+            s_w[IQ["f"]] = 2.0 * math.pi
+            motor = FollowerState.steady_ramp(phase0, omega, wn, nq, s_v=s_w)
+
+        arm = None
+        if self.mode == 0:
+            start = self.params.vec("magnet0_")
+            arm = tuple(FollowerState.at_rest(start[i], nq) for i in range(3))
+            axis = unit(self.params.vec("axis0_"), "axis0")
+            ref = perpendicular_unit(axis, ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)))
+        else:
+            if self.mode in (1, 2):  # radial: the field turns opposite to the magnet
+                axis = -self.spin_sign * np.array([1.0, 0.0, 0.0])
+            else:
+                axis = -self.spin_sign * self.offset_dir
+            ref = perpendicular_unit(axis, (self.offset_dir, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)))
+            if self.mode == 1:
+                start = self.params.vec("robot0_") + self.p * self.offset_dir
+                axes = []
+                for i in range(3):
+                    s_y = np.zeros(nq)
+                    s_y[IQ["p"]] = self.offset_dir[i]
+                    v = self.travel_speed if i == 0 else 0.0
+                    if self.start_at_rest or v == 0.0:
+                        axes.append(FollowerState.at_rest(start[i], nq, s_y=s_y))
+                    else:
+                        axes.append(FollowerState.steady_ramp(start[i], v, self.arm_lim.wn, nq,
+                                                              s_y=s_y))
+                arm = tuple(axes)
+        return ActuatorState(motor=motor, arm=arm, axis=axis, ref=ref, axis_rate=np.zeros(3))
+
+    # --------------------------------------------------------------------- step
+    def step(self, state: ActuatorState, inputs: ActuatorInputs, h: float
+             ) -> tuple[ActuatorState, list[str]]:
+        """Advance by one communication step; the inputs are held over it.
+
+        Parameters
+        ----------
+        state : ActuatorState
+        inputs : ActuatorInputs
+        h : float
+            Step length [s], > 0.
+
+        Returns
+        -------
+        state : ActuatorState
+            State at the end of the step (the input state is not modified).
+        warnings : list of str
+            New warnings (each kind is reported once per run).
+
+        Raises
+        ------
+        ActuatorInputError
+            For an input the actuator refuses (the state is left unchanged).
+        WorkspaceError
+            If the magnet would leave its workspace box.
+        """
+        if not (h > 0.0 and math.isfinite(h)):
+            raise ActuatorInputError(f"step size h = {h!r} must be a positive finite number")
+        u = inputs.values
+        warned = set(state.warned)
+        warnings: list[str] = []
+
+        def warn_once(key: str, msg: str) -> None:
+            if key not in warned:
+                warned.add(key)
+                warnings.append(msg)
+
+        # motor ------------------------------------------------------------
+        mlim = self.motor_lim
+        s_target = np.zeros(NQ)
+        if self.use_f_cmd:
+            f_target = u["f_cmd"]
+        else:
+            f_target = self.f
+            s_target[IQ["f"]] = 2.0 * math.pi
+        w_target = 2.0 * math.pi * f_target
+        if abs(w_target) > mlim.v_max:
+            warn_once("f_cmd", f"f_cmd = {f_target!r} Hz exceeds the motor speed limit "
+                      f"({mlim.v_max / (2 * math.pi):.6g} Hz at the magnet); clipped")
+        motor, _, _ = advance(state.motor, velocity_profile(state.motor.v, w_target, mlim,
+                                                            s_target), h, mlim.wn)
+
+        # manipulator ------------------------------------------------------
+        arm = state.arm
+        if self.mode in (0, 1):
+            arm = self._step_arm(state.arm, u, h, warn_once)
+        else:
+            robot = inputs.vec("robot_")
+            self._check_workspace(robot + self.p * self.offset_dir,
+                                  "robot_* + p*offset (absolute magnet position)")
+
+        # spin axis --------------------------------------------------------
+        axis, ref, axis_rate = state.axis, state.ref, state.axis_rate
+        if self.mode == 0:
+            axis, ref, axis_rate = self._step_axis(state, inputs, h)
+
+        new = ActuatorState(motor=motor, arm=arm, axis=axis, ref=ref, axis_rate=axis_rate,
+                            n_steps=state.n_steps + 1, warned=frozenset(warned))
+        return new, warnings
+
+    def _check_workspace(self, pos: NDArray[np.float64], what: str) -> None:
+        for i, c in enumerate(_XYZ):
+            if not self.ws_lo[i] <= pos[i] <= self.ws_hi[i]:
+                raise WorkspaceError(f"{what}: {c} = {float(pos[i])!r} m is outside the workspace "
+                                     f"[ws_{c}min, ws_{c}max] = [{float(self.ws_lo[i])!r}, "
+                                     f"{float(self.ws_hi[i])!r}]")
+
+    def _step_arm(self, arm, u: Mapping[str, float], h: float, warn_once):
+        lim = self.arm_lim
+        new = []
+        for i, c in enumerate(_XYZ):
+            st = arm[i]
+            if self.mode == 1:
+                segs = velocity_profile(st.v, self.travel_speed if i == 0 else 0.0, lim)
+                what = f"mode 1 travel reference {c}"
+            elif self.cmd_kind == 0:
+                vc = u[f"vel_cmd_{c}"]
+                if abs(vc) > lim.v_max:
+                    warn_once(f"vel_cmd_{c}", f"vel_cmd_{c} = {vc!r} m/s exceeds arm_v_max = "
+                              f"{lim.v_max!r} m/s; clipped")
+                segs = velocity_profile(st.v, vc, lim)
+                what = f"reference {c} driven by vel_cmd_{c} = {vc!r} m/s"
+            else:
+                xc = u[f"pos_cmd_{c}"]
+                if not self.ws_lo[i] <= xc <= self.ws_hi[i]:
+                    raise WorkspaceError(f"pos_cmd_{c} = {xc!r} m is outside the workspace "
+                                         f"[ws_{c}min, ws_{c}max] = [{float(self.ws_lo[i])!r}, "
+                                         f"{float(self.ws_hi[i])!r}]")
+                segs = position_profile(st.r, st.v, xc, lim)
+                what = f"reference {c} towards pos_cmd_{c} = {xc!r} m (braking overshoot)"
+            st_new, rmin, rmax = advance(st, segs, h, lim.wn)
+            for val in (rmin, rmax, st_new.y):
+                if not self.ws_lo[i] <= val <= self.ws_hi[i]:
+                    raise WorkspaceError(f"magnet {what} would reach {c} = {float(val)!r} m, "
+                                         f"outside the workspace [ws_{c}min, ws_{c}max] = "
+                                         f"[{float(self.ws_lo[i])!r}, {float(self.ws_hi[i])!r}]")
+            new.append(st_new)
+        return tuple(new)
+
+    def _step_axis(self, state: ActuatorState, inputs: ActuatorInputs, h: float):
+        a, ref = state.axis, state.ref
+        try:
+            if self.axis_from_field:
+                pos = np.array([s.y for s in state.arm])
+                target = spin_axis_for_field_axis(inputs.vec("robot_") - pos,
+                                                  inputs.vec("field_axis_"))
+            else:
+                target = unit(inputs.vec("axis_cmd_"), "axis_cmd_x/y/z")
+        except DipoleGeometryError as exc:
+            names = ("robot_x/y/z (coincides with the magnet) or field_axis_x/y/z"
+                     if self.axis_from_field else "axis_cmd_x/y/z")
+            raise ActuatorInputError(f"{names}: {exc}") from None
+        cross = np.cross(a, target)
+        sin_t = float(np.linalg.norm(cross))
+        cos_t = float(a @ target)
+        theta = math.atan2(sin_t, cos_t)
+        if theta == 0.0:
+            return a, ref, np.zeros(3)
+        n = cross / sin_t if sin_t > 1e-12 else ref.copy()  # antipodal: turn about û
+        step = theta * -math.expm1(-h / self.axis_tau)
+        rot = n * step
+        a_new = unit(rodrigues(a, rot))
+        ref_new = rodrigues(ref, rot)
+        ref_new = unit(ref_new - a_new * float(a_new @ ref_new))
+        rate = n * ((theta - step) / self.axis_tau)
+        return a_new, ref_new, rate
+
+    # ------------------------------------------------------------------ outputs
+    def outputs(self, state: ActuatorState) -> dict[str, float]:
+        """Every output (see :data:`rpmactuator.interface.OUTPUTS`) of ``state``.
+
+        Returns
+        -------
+        dict
+            Name -> value; the ``d<output>_d<q>`` entries are the exact
+            derivatives with respect to the parameters (effective values when a
+            preset is active).
+        """
+        out: dict[str, float] = {}
+        zeros = np.zeros((3, NQ))
+        if state.arm is not None:
+            pos = np.array([s.y for s in state.arm])
+            vel = np.array([s.yd for s in state.arm])
+            acc = np.array([s.ydd(self.arm_lim.wn) for s in state.arm])
+            s_pos = np.array([s.s_y for s in state.arm])
+            s_vel = np.array([s.s_yd for s in state.arm])
+        else:
+            pos = self.p * self.offset_dir
+            vel = np.zeros(3)
+            acc = np.zeros(3)
+            s_pos = zeros.copy()
+            s_pos[:, IQ["p"]] = self.offset_dir
+            s_vel = zeros.copy()
+        m = state.motor
+        phi, rate = m.y, m.yd
+        a, u0 = state.axis, state.ref
+        v0 = np.cross(a, u0)
+        c, s = math.cos(phi), math.sin(phi)
+        mom = self.moment * (c * u0 + s * v0)
+        dmom_dphi = self.moment * (-s * u0 + c * v0)
+        w = rate * a + state.axis_rate
+        s_mom = np.outer(dmom_dphi, m.s_y)
+        s_mom[:, IQ["moment"]] += mom / self.moment
+        s_w = np.outer(a, m.s_yd)
+
+        groups = (("", pos, s_pos), ("v", vel, s_vel), ("m", mom, s_mom), ("w", w, s_w))
+        for tag, val, sens in groups:
+            for i, cc in enumerate(_XYZ):
+                name = f"magnet_{tag}{cc}"
+                out[name] = float(val[i])
+                for q, j in IQ.items():
+                    out[sensitivity_name(name, q)] = float(sens[i, j])
+        for i, cc in enumerate(_XYZ):
+            out[f"magnet_a{cc}"] = float(acc[i])
+            out[f"spin_axis_{cc}"] = float(a[i])
+        out["magnet_phase"] = float(phi)
+        out["magnet_rate"] = float(rate)
+        out["motor_rate"] = float(self.gear * rate)
+        out["motor_acc"] = float(self.gear * m.ydd(self.motor_lim.wn))
+        out["b_ref"] = MU0 * self.moment / (4.0 * math.pi * self.p**3)
+        return out
+
+    # -------------------------------------------------------------- convenience
+    def simulate(self, t_end: float, h: float,
+                 inputs: Callable[[float], Mapping[str, float]] | None = None
+                 ) -> dict[str, NDArray[np.float64]]:
+        """Run from 0 to ``t_end`` with fixed steps (for design and tests).
+
+        Parameters
+        ----------
+        t_end : float
+            End time [s]; ``round(t_end / h)`` steps are taken.
+        h : float
+            Step [s].
+        inputs : callable, optional
+            ``inputs(t) -> mapping`` of input values held over ``[t, t + h)``.
+
+        Returns
+        -------
+        dict
+            ``"time"`` and every output, arrays of shape (n_steps + 1,).
+        """
+        n = int(round(t_end / h))
+        state = self.initial_state()
+        rows = [self.outputs(state)]
+        for k in range(n):
+            t = k * h
+            u = ActuatorInputs.from_mapping(inputs(t) if inputs is not None else None)
+            state, _ = self.step(state, u, h)
+            rows.append(self.outputs(state))
+        res = {name: np.array([r[name] for r in rows]) for name in rows[0]}
+        res["time"] = np.arange(n + 1) * h
+        return res
