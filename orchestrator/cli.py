@@ -22,6 +22,59 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+class Progress:
+    """A one-line progress display on stderr (refreshed at most every 0.2 s)."""
+
+    def __init__(self, label: str, quiet: bool = False):
+        self.label, self.quiet, self._last = label, quiet, 0.0
+
+    def __call__(self, k: int, n: int) -> None:
+        import time
+        now = time.monotonic()
+        if self.quiet or (now - self._last < 0.2 and k < n):
+            return
+        self._last = now
+        width = 30
+        done = int(width * k / n)
+        sys.stderr.write(f"\r{self.label} [{'#' * done}{'.' * (width - done)}] {100 * k / n:5.1f} %")
+        if k >= n:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .master import run_scenario
+    from .scenario import ScenarioError, load_scenario
+    from .study import run_sweep, write_sweep
+    try:
+        sc = load_scenario(args.scenario)
+        out = Path(args.out) if args.out else Path("results") / sc.name
+        kw = dict(inprocess=args.inprocess, step=args.step,
+                  fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
+        if sc.sweep:
+            results = run_sweep(sc, jobs=args.jobs, progress=Progress(f"{sc.name} runs", args.quiet), **kw)
+            write_sweep(results, out)
+            failed = [r for r in results if not r.complete]
+            for r in failed:
+                print(f"helixcosim run: {sc.name} {r.point}: {r.error}", file=sys.stderr)
+            if not args.quiet:
+                print(f"{len(results) - len(failed)}/{len(results)} runs complete; results in {out}")
+            return 1 if failed else 0
+        res = run_scenario(sc, progress=Progress(sc.name, args.quiet), **kw)
+        paths = res.write(out)
+    except ScenarioError as exc:
+        print(f"helixcosim run: scenario error: {exc}", file=sys.stderr)
+        return 2
+    if not res.complete:
+        print(f"helixcosim run: run incomplete: {res.error}\n(results up to then kept in {out})",
+              file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(f"{sc.name}: {res.columns['time'][-1]:g} s simulated in {res.wall_time:.2f} s; "
+              f"results in {paths['csv'].parent}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="helixcosim",
@@ -37,6 +90,22 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", default=None, metavar="NAMES",
                    help=f"comma-separated subset of {','.join(FMUS)}")
     p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("run", help="run a scenario (built-in name or TOML file)",
+                       description="Run a co-simulation scenario and write results.csv, "
+                                   "results.npz and summary.json.")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="built-in scenario name or path to a .toml file (default fig2)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME)")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--inprocess", action="store_true",
+                   help="run the same physics in this process, without the FMI layer")
+    p.add_argument("--step", type=float, default=None, metavar="H",
+                   help="override the communication step [s]")
+    p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes for sweeps (default 2)")
+    p.add_argument("--fmu-dir", default=None, metavar="DIR",
+                   help="where built-in FMUs are found or built (default build/fmus)")
+    p.set_defaults(func=_cmd_run)
     return parser
 
 

@@ -1,0 +1,286 @@
+"""Co-simulation units: an FMU loaded with fmpy's low-level API, or the same slave class run
+in-process (no FMI layer), behind one interface the master steps.
+
+Variables are always found by name from the model description (or the slave's own table),
+never by hard-coded value references.
+"""
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "load_slave_class"]
+
+
+class CosimError(RuntimeError):
+    """A failed call on a unit; the message names the unit, the call, the time and the reason."""
+
+    def __init__(self, unit: str, call: str, time: float | None, reason: str):
+        self.unit, self.call, self.time, self.reason = unit, call, time, reason
+        at = "" if time is None else f" at t = {time:.9g} s"
+        super().__init__(f"{unit}: {call} failed{at}: {reason}")
+
+
+@dataclass(frozen=True)
+class VarInfo:
+    name: str
+    vr: int
+    type: str          # "Real" | "Integer" | "Boolean" | "String"
+    causality: str     # "parameter" | "input" | "output" | "local" | ...
+    variability: str
+    description: str
+    start: Any = None
+
+
+class Unit:
+    """What the master needs from a component (see :class:`FmuUnit`, :class:`InProcessUnit`)."""
+
+    name: str
+    variables: dict[str, VarInfo]
+    model: str
+
+    def outputs(self) -> list[str]:
+        return [v.name for v in self.variables.values() if v.causality == "output"]
+
+    def info(self, name: str) -> VarInfo:
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise KeyError(f"{self.name} ({self.model}) has no variable {name!r}") from None
+
+    def last_errors(self) -> str:
+        msgs = [m for s, m in self.messages if s >= 2] or [m for _, m in self.messages[-3:]]
+        return " | ".join(msgs[-3:]) if msgs else "no reason logged"
+
+
+# --------------------------------------------------------------------------- FMU
+class FmuUnit(Unit):
+    """An FMI 2.0 co-simulation FMU instance driven through fmpy's FMU2Slave.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file; extracted once to a private temporary folder (removed by :meth:`free`).
+    name : str
+        Instance name (used in every message).
+    """
+
+    def __init__(self, path: str | Path, name: str):
+        from fmpy import extract, read_model_description
+
+        self.name = name
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise CosimError(name, "load", None, f"FMU file {str(self.path)!r} does not exist")
+        self.md = read_model_description(str(self.path))
+        self.model = self.md.modelName
+        if self.md.coSimulation is None:
+            raise CosimError(name, "load", None, f"{self.path.name} has no co-simulation interface")
+        self.variables = {v.name: VarInfo(v.name, v.valueReference, v.type, v.causality,
+                                          v.variability, v.description or "", v.start)
+                          for v in self.md.modelVariables}
+        self._tmp = tempfile.mkdtemp(prefix=f"helixcosim_{name}_")
+        self.messages: list[tuple[int, str]] = []
+        self._fatal = False
+        self._freed = False
+        self._callbacks = self._make_callbacks()
+        from fmpy.fmi2 import FMU2Slave
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(self.path), self._tmp),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+
+    def _make_callbacks(self):
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+        def log(_env, _inst, status, _cat, msg):
+            self.messages.append((int(status), msg.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        self._log_fn = fmi2CallbackLoggerTYPE(log)  # keep every ctypes object alive
+        self._alloc = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._free = fmi2CallbackFreeMemoryTYPE(free)
+        cb.logger, cb.allocateMemory, cb.freeMemory = self._log_fn, self._alloc, self._free
+        return cb
+
+    def _call(self, call: str, time: float | None, fn, *args):
+        from fmpy.fmi1 import FMICallException
+        try:
+            return fn(*args)
+        except FMICallException as exc:
+            if getattr(exc, "status", None) == 4:
+                self._fatal = True
+            raise CosimError(self.name, call, time, self.last_errors()) from None
+
+    def initialize(self, start_values: dict[str, Any], t0: float, stop: float | None = None) -> None:
+        self._call("fmi2SetupExperiment", t0, self.fmu.setupExperiment, None, t0, stop)
+        self._call("fmi2EnterInitializationMode", t0, self.fmu.enterInitializationMode)
+        for name, value in start_values.items():
+            self.set([name], [value], t0)
+        n_before = len(self.messages)
+        self._call("fmi2ExitInitializationMode", t0, self.fmu.exitInitializationMode)
+        errors = [m for s, m in self.messages[n_before:] if s >= 3]
+        if errors:  # pythonfmu refuses parameters by logging an error (see the glue)
+            raise CosimError(self.name, "fmi2ExitInitializationMode", t0, " | ".join(errors))
+
+    def set(self, names: Sequence[str], values: Sequence[Any], time: float | None = None) -> None:
+        groups: dict[str, tuple[list[int], list[Any]]] = {}
+        for n, v in zip(names, values):
+            info = self.info(n)
+            g = groups.setdefault(info.type, ([], []))
+            g[0].append(info.vr)
+            g[1].append(v)
+        for typ, (vrs, vals) in groups.items():
+            fn = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                  "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[typ]
+            conv = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[typ]
+            self._call(f"fmi2Set{typ}", time, fn, vrs, [conv(v) for v in vals])
+
+    def setter(self, names: Sequence[str]):
+        """A fast setter for a fixed list of Real variables: ``f(values)``."""
+        vrs = [self.info(n).vr for n in names]
+        if any(self.info(n).type != "Real" for n in names):
+            return lambda values, time=None: self.set(names, values, time)
+        fn = self.fmu.setReal
+        return lambda values, time=None: self._call("fmi2SetReal", time, fn, vrs, list(values))
+
+    def getter(self, names: Sequence[str]):
+        """A fast getter for a fixed list of variables: ``f() -> list``."""
+        by_type: dict[str, list[int]] = {}
+        order = []
+        for n in names:
+            info = self.info(n)
+            by_type.setdefault(info.type, []).append(info.vr)
+            order.append((info.type, len(by_type[info.type]) - 1))
+        if set(by_type) == {"Real"}:
+            vrs, fn = by_type["Real"], self.fmu.getReal
+            return lambda time=None: self._call("fmi2GetReal", time, fn, vrs)
+        fns = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
+               "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}
+
+        def get(time=None):
+            vals = {t: self._call(f"fmi2Get{t}", time, fns[t], v) for t, v in by_type.items()}
+            return [vals[t][i] for t, i in order]
+        return get
+
+    def get(self, names: Sequence[str], time: float | None = None) -> list[Any]:
+        return self.getter(names)(time)
+
+    def do_step(self, t: float, h: float) -> None:
+        self._call("fmi2DoStep", t, self.fmu.doStep, t, h)
+
+    def get_state(self):
+        return self._call("fmi2GetFMUstate", None, self.fmu.getFMUstate)
+
+    def set_state(self, state) -> None:
+        self._call("fmi2SetFMUstate", None, self.fmu.setFMUstate, state)
+
+    def free(self) -> None:
+        """Terminate and free the instance (not after fmi2Fatal: no call is allowed then) and
+        remove the extracted files.  Safe to call twice."""
+        if self._freed:
+            return
+        self._freed = True
+        try:
+            if not self._fatal:
+                try:
+                    self.fmu.terminate()
+                except Exception:  # noqa: BLE001 - terminate after an error may be refused
+                    pass
+                self.fmu.freeInstance()
+        finally:
+            try:
+                self.fmu.freeLibrary()
+            except Exception:  # noqa: BLE001
+                pass
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+# ------------------------------------------------------------------- in-process
+_SLAVES: dict[str, type] = {}
+
+
+def load_slave_class(model: str) -> type:
+    """The pythonfmu slave class of a built-in FMU, imported from its script (cached)."""
+    if model not in _SLAVES:
+        from .build import FMUS
+        if model not in FMUS:
+            raise KeyError(f"{model!r} is not a built-in FMU ({', '.join(FMUS)})")
+        script = FMUS[model].script
+        mod_name = f"_helixcosim_slave_{model}"
+        spec = importlib.util.spec_from_file_location(mod_name, script)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[mod_name] = module
+        spec.loader.exec_module(module)
+        _SLAVES[model] = getattr(module, model)
+    return _SLAVES[model]
+
+
+class InProcessUnit(Unit):
+    """The same slave class as the FMU, called directly in this process (no FMI layer)."""
+
+    def __init__(self, model: str, name: str):
+        self.name, self.model = name, model
+        self.slave = load_slave_class(model)(instance_name=name, resources=None)
+        self.variables = {}
+        for vr, var in self.slave.vars.items():
+            spec = {v.name: v for v in self.slave.VARIABLES}[var.name]
+            self.variables[var.name] = VarInfo(var.name, vr, spec.type, spec.causality,
+                                               spec.fmi_variability, var.description or "",
+                                               spec.start)
+        self.messages: list[tuple[int, str]] = []
+
+    def _drain(self) -> None:
+        for msg in self.slave.log_queue:
+            self.messages.append((int(msg.status), msg.msg))
+        self.slave.log_queue.clear()
+
+    def initialize(self, start_values: dict[str, Any], t0: float, stop: float | None = None) -> None:
+        self.slave.setup_experiment(t0, stop, None)
+        self.slave.enter_initialization_mode()
+        self.set(list(start_values), list(start_values.values()))
+        ok = self.slave.exit_initialization_mode()
+        self._drain()
+        if ok is False or self.slave.failed:
+            raise CosimError(self.name, "exit_initialization_mode", t0, self.last_errors())
+
+    def set(self, names, values, time=None) -> None:
+        for n, v in zip(names, values):
+            info = self.info(n)
+            self.slave.vars[info.vr].setter(v)
+
+    def setter(self, names):
+        setters = [self.slave.vars[self.info(n).vr].setter for n in names]
+
+        def f(values, time=None):
+            for s, v in zip(setters, values):
+                s(v)
+        return f
+
+    def getter(self, names):
+        getters = [self.slave.vars[self.info(n).vr].getter for n in names]
+        return lambda time=None: [g() for g in getters]
+
+    def get(self, names, time=None):
+        return self.getter(names)(time)
+
+    def do_step(self, t: float, h: float) -> None:
+        ok = self.slave.do_step(t, h)
+        if not ok:
+            self._drain()
+            raise CosimError(self.name, "do_step", t, self.last_errors())
+
+    def get_state(self):
+        return self.slave._get_fmu_state()
+
+    def set_state(self, state) -> None:
+        self.slave._set_fmu_state(state)
+
+    def free(self) -> None:
+        self.slave.terminate()
