@@ -337,9 +337,11 @@ def test_two_media_with_equal_viscosity_give_single_medium_result():
 def test_result_independent_of_communication_step():
     model = PlantModel(PlantParams(position_mode=0))
     mag = radial_magnet(3.0, 0.075, M_ACT, sense=-1.0, offset_mode=False, speed=2e-3)
-    a = simulate(model, np.zeros(6), mag, t_end=0.4, h=0.002)
+    # both communication steps are whole multiples of max_step, so the internal grids coincide
+    assert model.params.max_step == 0.005
+    a = simulate(model, np.zeros(6), mag, t_end=0.4, h=0.005)
     b = simulate(model, np.zeros(6), mag, t_end=0.4, h=0.02)
-    assert np.allclose(a["x"][::10], b["x"], rtol=0, atol=1e-12)
+    assert np.allclose(a["x"][::4], b["x"], rtol=0, atol=1e-12)
 
 
 def test_rotation_matrix_is_zyx_product():

@@ -60,7 +60,7 @@ REALS = (("eta1", "Pa.s", "viscosity of medium 1", 5.0),
          ("interface_width", "m", "width of the smooth medium indicator (0 = sharp)", 1e-4),
          ("m_head", "A.m2", "magnitude of the head's dipole moment", 6.23e-4),
          ("g", "m/s2", "gravitational acceleration (along -z)", 9.81),
-         ("max_step", "s", "largest internal RK4 step", 2e-3))
+         ("max_step", "s", "largest internal RK4 step", 5e-3))
 INITIAL = tuple((f"{n}0", STATE_UNITS[n], f"initial {n}", 0.0) for n in STATE_NAMES)
 INTS = (("handedness", "helix handedness: +1 right, -1 left", 1),
         ("n_segments", "number of arc-length segments of the tail", 96),

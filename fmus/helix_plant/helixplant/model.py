@@ -116,7 +116,7 @@ class PlantParams:
     g: float = 9.81
     buoyancy_torque_printed: bool = False
     position_mode: int = 1
-    max_step: float = 2e-3
+    max_step: float = 5e-3
 
     def problems(self) -> list[str]:
         """The invalid parameters, each named with its value (empty when valid)."""
@@ -158,7 +158,8 @@ _KX = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _KZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 
 
-def rotation_zyx(a: float, b: float, c: float) -> tuple[np.ndarray, np.ndarray]:
+def rotation_zyx(a: float, b: float, c: float, derivatives: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
     """R = Rz(c) Ry(b) Rx(a) and its partials dR/d(a, b, c), shape (3, 3), (3, 3, 3).
 
     dR/da = R [e_x]x, dR/db = R [Rx(a)ᵀ e_y]x, dR/dc = [e_z]x R.
@@ -169,6 +170,8 @@ def rotation_zyx(a: float, b: float, c: float) -> tuple[np.ndarray, np.ndarray]:
         [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
         [-sb, cb * sa, cb * ca],
     ])
+    if not derivatives:
+        return R, None
     # [Rx(a)^T e_y]x with Rx(a)^T e_y = (0, ca, -sa)
     Ky = np.array([[0.0, sa, ca], [-sa, 0.0, 0.0], [-ca, 0.0, 0.0]])
     dR = np.stack([R @ _KX, R @ Ky, _KZ @ R])
@@ -225,8 +228,39 @@ class PlantModel:
         self.gvec = np.array([0.0, 0.0, -params.g]) if params.gravity else np.zeros(3)
         self.volume, self.mass = disc.volume, disc.mass
         self.theta = params.theta()
+        self._min_d2 = (2 * geom.head_radius) ** 2
+        n_pts = len(self.points)
+        self._ones, self._zeros = np.ones(n_pts), np.zeros(n_pts)
+        reach = max(float(np.sqrt((self.points**2).sum(axis=1)).max()), float(np.linalg.norm(self.head)))
+        # tanh(d/w) is exactly +-1 in float64 for |d| > 19.1 w; margin to 25 w
+        self._saturation_distance = reach + 25.0 * self.width if self.width > 0 else reach
+        self._cache: dict = {}
 
     # ----------------------------------------------------------- media
+    def _saturated(self, side: float) -> tuple[np.ndarray, np.ndarray]:
+        return (self._ones if side else self._zeros), self._zeros
+
+    def _resistance(self, sig: np.ndarray, sh: float, ab: tuple, saturated: bool):
+        """(Xa1, Xa2, Xb1, Xb2, M⁻¹): the resistance matrix is a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2.
+
+        Cached when the robot is wholly in one medium (every weight saturated at 0 or 1)."""
+        key = (sh, ab) if saturated else None
+        if key is not None and key in self._cache:
+            return self._cache[key]
+        W = (sig @ self.G_flat).reshape(6, 6)
+        PW = _upper_left(W)
+        Xa1 = self.T_tail - PW + (1.0 - sh) * self.A_head
+        Xa2 = PW + sh * self.A_head
+        Xb1 = self.Q_tail - (W - PW) + (1.0 - sh) * self.B_head
+        Xb2 = (W - PW) + sh * self.B_head
+        a1, b1, a2, b2 = ab
+        out = (Xa1, Xa2, Xb1, Xb2, np.linalg.inv(a1 * Xa1 + a2 * Xa2 + b1 * Xb1 + b2 * Xb2))
+        if key is not None:
+            if len(self._cache) > 64:
+                self._cache.clear()
+            self._cache[key] = out
+        return out
+
     def _step(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Smooth medium indicator σ(d) and dσ/dd."""
         if self.width <= 0.0:
@@ -333,7 +367,7 @@ class PlantModel:
             raise EulerSingularityError(
                 f"beta = {beta!r} rad reached the Euler-angle singularity (|cos beta| < 1e-6); "
                 "the orientation cannot be represented by (alpha, beta, gamma) there")
-        R, dR = rotation_zyx(alpha, beta, gamma)
+        R, dR = rotation_zyx(alpha, beta, gamma, jac)
         r = x[:3]
         m_mag = self.theta[5]
         hl = R @ self.head
@@ -341,7 +375,8 @@ class PlantModel:
         m = m_mag * em_l
         pabs = pm + r if p.position_mode == 1 else pm
         d = r + hl - pabs
-        if not np.all(np.isfinite(d)) or float(d @ d) < (2 * self.params.geometry.head_radius) ** 2:
+        dd = float(d @ d)
+        if not math.isfinite(dd) or dd < self._min_d2:
             raise ValueError(f"actuator magnet at {pabs.tolist()} m is at the robot's head "
                              f"({(r + hl).tolist()} m): distance {float(np.sqrt(d @ d))!r} m")
 
@@ -357,11 +392,19 @@ class PlantModel:
             F_m = np.zeros(3)
         tau = cross(m, B) + cross(hl, F_m)
 
-        # media: segment positions in the lab frame
-        qs = self.points @ R.T + r
-        sig, dsig = self._step(qs @ self.n_if - self.c_if)
-        sh, dsh = self._step(float((r + hl) @ self.n_if) - self.c_if)
-        sh = float(sh)
+        # media: segment positions in the lab frame (skipped when the whole robot is far
+        # enough from the plane for every smooth step to be saturated)
+        dc = float(r @ self.n_if) - self.c_if
+        if abs(dc) > self._saturation_distance:
+            qs = None
+            side = 1.0 if dc > 0 else 0.0
+            sig, dsig = self._saturated(side)
+            sh, dsh = side, 0.0
+        else:
+            qs = self.points @ R.T + r
+            sig, dsig = self._step(qs @ self.n_if - self.c_if)
+            sh, dsh = self._step(float((r + hl) @ self.n_if) - self.c_if)
+            sh = float(sh)
         (a1, b1, a2, b2), Dab = self._medium_coefficients(Om, jac)
 
         # gravity and buoyancy: weight at the CoM, buoyancy at the CoV
@@ -374,15 +417,9 @@ class PlantModel:
         F = F_m + F_g
 
         # resistance matrix, body frame
-        W = (sig @ self.G_flat).reshape(6, 6)
-        PW = _upper_left(W)
-        Xa1 = self.T_tail - PW + (1.0 - sh) * self.A_head
-        Xa2 = PW + sh * self.A_head
-        Xb1 = self.Q_tail - (W - PW) + (1.0 - sh) * self.B_head
-        Xb2 = (W - PW) + sh * self.B_head
-        Mres = a1 * Xa1 + a2 * Xa2 + b1 * Xb1 + b2 * Xb2
+        Xa1, Xa2, Xb1, Xb2, Minv = self._resistance(sig, sh, (a1, b1, a2, b2), qs is None)
+        Mres = None
         f6 = np.concatenate([R.T @ F, R.T @ tau])
-        Minv = np.linalg.inv(Mres)
         v = Minv @ f6
         Ub, wb = v[:3], v[3:]
         U = R @ Ub
