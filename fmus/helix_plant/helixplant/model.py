@@ -23,9 +23,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .drag import head_matrices, local_coefficients, segment_matrices, skew
+from . import kernels as K
+from .drag import head_matrices, local_coefficients, segment_matrices
 from .geometry import HelixGeometry, discretise
-from .magnet import field as dipole_field, field_and_jacobians, force as dipole_force, force_and_jacobians
 
 __all__ = [
     "PLANT_PARAMS", "ACTUATOR_PARAMS", "SENS_PARAMS", "STATE_NAMES", "PlantParams",
@@ -154,28 +154,14 @@ class PlantParams:
         return replace(self, **values)
 
 
-_KX = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-_KZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-
-
 def rotation_zyx(a: float, b: float, c: float, derivatives: bool = True
                  ) -> tuple[np.ndarray, np.ndarray | None]:
     """R = Rz(c) Ry(b) Rx(a) and its partials dR/d(a, b, c), shape (3, 3), (3, 3, 3).
 
     dR/da = R [e_x]x, dR/db = R [Rx(a)ᵀ e_y]x, dR/dc = [e_z]x R.
     """
-    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    R = np.array([
-        [cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa],
-        [sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa],
-        [-sb, cb * sa, cb * ca],
-    ])
-    if not derivatives:
-        return R, None
-    # [Rx(a)^T e_y]x with Rx(a)^T e_y = (0, ca, -sa)
-    Ky = np.array([[0.0, sa, ca], [-sa, 0.0, 0.0], [-ca, 0.0, 0.0]])
-    dR = np.stack([R @ _KX, R @ Ky, _KZ @ R])
-    return R, dR
+    R, dR = K.rotation(float(a), float(b), float(c), derivatives)
+    return R, (dR if derivatives else None)
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -228,81 +214,32 @@ class PlantModel:
         self.gvec = np.array([0.0, 0.0, -params.g]) if params.gravity else np.zeros(3)
         self.volume, self.mass = disc.volume, disc.mass
         self.theta = params.theta()
-        self._min_d2 = (2 * geom.head_radius) ** 2
-        n_pts = len(self.points)
-        self._ones, self._zeros = np.ones(n_pts), np.zeros(n_pts)
         reach = max(float(np.sqrt((self.points**2).sum(axis=1)).max()), float(np.linalg.norm(self.head)))
-        # tanh(d/w) is exactly +-1 in float64 for |d| > 19.1 w; margin to 25 w
-        self._saturation_distance = reach + 25.0 * self.width if self.width > 0 else reach
-        self._cache: dict = {}
-
-    # ----------------------------------------------------------- media
-    def _saturated(self, side: float) -> tuple[np.ndarray, np.ndarray]:
-        return (self._ones if side else self._zeros), self._zeros
-
-    def _resistance(self, sig: np.ndarray, sh: float, ab: tuple, saturated: bool):
-        """(Xa1, Xa2, Xb1, Xb2, M⁻¹): the resistance matrix is a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2.
-
-        Cached when the robot is wholly in one medium (every weight saturated at 0 or 1)."""
-        key = (sh, ab) if saturated else None
-        if key is not None and key in self._cache:
-            return self._cache[key]
-        W = (sig @ self.G_flat).reshape(6, 6)
-        PW = _upper_left(W)
-        Xa1 = self.T_tail - PW + (1.0 - sh) * self.A_head
-        Xa2 = PW + sh * self.A_head
-        Xb1 = self.Q_tail - (W - PW) + (1.0 - sh) * self.B_head
-        Xb2 = (W - PW) + sh * self.B_head
-        a1, b1, a2, b2 = ab
-        out = (Xa1, Xa2, Xb1, Xb2, np.linalg.inv(a1 * Xa1 + a2 * Xa2 + b1 * Xb1 + b2 * Xb2))
-        if key is not None:
-            if len(self._cache) > 64:
-                self._cache.clear()
-            self._cache[key] = out
-        return out
-
-    def _step(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smooth medium indicator σ(d) and dσ/dd."""
-        if self.width <= 0.0:
-            return (d > 0.0).astype(float), np.zeros_like(d)
-        th = np.tanh(d / self.width)
-        return 0.5 * (1.0 + th), 0.5 * (1.0 - th * th) / self.width
-
-    def _medium_coefficients(self, Om: np.ndarray, jac: bool):
-        """(a1, b1, a2, b2): translational and other coefficient scales of each medium [Pa s].
-
-        Returns the values and, if ``jac``, their gradients w.r.t. z, shape (4, NZ).
-        """
-        p = self.params
-        th = self.theta
-        eta1, eta2, eta_gel, E, k = th[0], th[1], th[2], th[3], th[4]
-        D = np.zeros((4, NZ)) if jac else None
-        if p.medium2_model == "newtonian":
-            a2 = b2 = eta2
-            if jac:
-                D[2, ITH + 1] = D[3, ITH + 1] = 1.0
-        else:
-            if p.gel_kelvin_voigt:
-                wn = math.sqrt(float(Om @ Om))
-                w = max(wn, OMEGA_FLOOR)
-                el = E / (3.0 * w)
-                he = math.sqrt(eta_gel**2 + el**2)
-            else:
-                he, el, wn, w = eta_gel, 0.0, 0.0, 1.0
-            b2, a2 = he, k * he
-            if jac:
-                dhe = np.zeros(NZ)
-                dhe[ITH + 2] = eta_gel / he
-                if p.gel_kelvin_voigt:
-                    dhe[ITH + 3] = el / (3.0 * w) / he
-                    if wn > OMEGA_FLOOR:
-                        dhe[IOM] = -el * el / he * Om / (wn * wn)
-                D[3] = dhe
-                D[2] = k * dhe
-                D[2, ITH + 4] += he
-        if jac:
-            D[0, ITH] = D[1, ITH] = 1.0
-        return (eta1, eta1, a2, b2), D
+        # tanh(d/w) is exactly +-1 in float64 for |d| > 19.1 w: beyond reach + 25 w every
+        # weight is saturated and the media sums are skipped
+        saturation = reach + 25.0 * self.width if self.width > 0 else reach
+        pr = np.zeros(K.N_PR)
+        pr[[K.PR_WIDTH, K.PR_C, K.PR_MASS, K.PR_VOL, K.PR_RHO1, K.PR_RHO2, K.PR_SAT, K.PR_MIND2,
+            K.PR_OMFLOOR]] = [self.width, self.c_if, self.mass, self.volume, params.rho1,
+                              params.rho2, saturation, (2 * geom.head_radius) ** 2, OMEGA_FLOOR]
+        flags = np.zeros(6, dtype=np.int64)
+        flags[K.FL_POSMODE] = params.position_mode
+        flags[K.FL_FORCE] = int(params.magnetic_force)
+        flags[K.FL_PRINTED] = int(params.buoyancy_torque_printed)
+        flags[K.FL_GEL] = int(params.medium2_model == "gel")
+        flags[K.FL_KV] = int(params.medium2_model == "gel" and params.gel_kelvin_voigt)
+        # the one-medium resistance inverses do not change unless the gel's |eta*| follows the field
+        flags[K.FL_SATCACHE] = int(not flags[K.FL_KV])
+        c = np.ascontiguousarray
+        self.arrays = (c(self.theta), flags, pr, c(self.points), c(self.G_flat), c(self.T_tail),
+                       c(self.Q_tail), c(self.A_head), c(self.B_head), c(self.head, dtype=float),
+                       c(self.cov, dtype=float), c(self.e_m, dtype=float), c(self.n_if), c(self.gvec),
+                       np.zeros((2, 6, 6)))
+        if flags[K.FL_SATCACHE]:
+            for side in (0, 1):
+                x = np.zeros(6)
+                x[:3] = self.n_if * (self.c_if + (1 if side else -1) * 2 * saturation)
+                self.arrays[-1][side] = np.linalg.inv(K.resistance_body(x, np.zeros(3), self.arrays))
 
     def resistance_matrix(self, x: np.ndarray, Om: np.ndarray | None = None,
                           frame: str = "lab") -> np.ndarray:
@@ -320,15 +257,10 @@ class PlantModel:
         -------
         ndarray, shape (6, 6) [N s/m, N s, N m s]
         """
-        R, _ = rotation_zyx(x[3], x[4], x[5])
-        r = np.asarray(x[:3], float)
-        sig, _ = self._step((self.points @ R.T + r) @ self.n_if - self.c_if)
-        sh = float(self._step(float((r + R @ self.head) @ self.n_if) - self.c_if)[0])
-        (a1, b1, a2, b2), _ = self._medium_coefficients(np.zeros(3) if Om is None else Om, False)
-        W = (sig @ self.G_flat).reshape(6, 6)
-        PW = _upper_left(W)
-        M = (a1 * (self.T_tail - PW + (1 - sh) * self.A_head) + a2 * (PW + sh * self.A_head)
-             + b1 * (self.Q_tail - (W - PW) + (1 - sh) * self.B_head) + b2 * ((W - PW) + sh * self.B_head))
+        x = np.ascontiguousarray(x, dtype=float)
+        Om = np.zeros(3) if Om is None else np.ascontiguousarray(Om, dtype=float)
+        M = K.resistance_body(x, Om, self.arrays)
+        R, _ = rotation_zyx(x[3], x[4], x[5], False)
         if frame == "body":
             return M
         if frame != "lab":
@@ -340,7 +272,7 @@ class PlantModel:
     # ------------------------------------------------------------- rhs
     def rhs(self, x: np.ndarray, pm: np.ndarray, M: np.ndarray, Om: np.ndarray,
             jac: bool = False, aux: bool = False):
-        """Evaluate ẋ = g(x, u, λ).
+        """Evaluate ẋ = g(x, u, λ) (compiled kernel :func:`helixplant.kernels.rhs`).
 
         Parameters
         ----------
@@ -350,7 +282,7 @@ class PlantModel:
             Magnet position [m] (absolute or offset, see ``position_mode``),
             dipole moment [A m^2], spin angular velocity [rad/s].
         jac : bool
-            Also return J = ∂g/∂z, shape (6, NZ).
+            Also return J = ∂g/∂z, shape (6, NZ), z = (x, p_m, M, Ω, θ).
         aux : bool
             Also return a dict of diagnostic outputs.
 
@@ -360,155 +292,39 @@ class PlantModel:
         J : ndarray, shape (6, NZ) or None
         info : dict or None
         """
-        p = self.params
-        alpha, beta, gamma = x[3], x[4], x[5]
-        cb = math.cos(beta)
-        if abs(cb) < 1e-6:
-            raise EulerSingularityError(
-                f"beta = {beta!r} rad reached the Euler-angle singularity (|cos beta| < 1e-6); "
-                "the orientation cannot be represented by (alpha, beta, gamma) there")
-        R, dR = rotation_zyx(alpha, beta, gamma, jac)
-        r = x[:3]
-        m_mag = self.theta[5]
-        hl = R @ self.head
-        em_l = R @ self.e_m
-        m = m_mag * em_l
-        pabs = pm + r if p.position_mode == 1 else pm
-        d = r + hl - pabs
-        dd = float(d @ d)
-        if not math.isfinite(dd) or dd < self._min_d2:
-            raise ValueError(f"actuator magnet at {pabs.tolist()} m is at the robot's head "
-                             f"({(r + hl).tolist()} m): distance {float(np.sqrt(d @ d))!r} m")
-
-        if jac or aux:
-            B, dB_dd, dB_dM = field_and_jacobians(d, M)
-        else:
-            B, dB_dd, dB_dM = dipole_field(d, M), None, None
-        if p.magnetic_force and jac:
-            F_m, dF_dd, dF_dM, dF_dm = force_and_jacobians(d, M, m)
-        elif p.magnetic_force:
-            F_m = dipole_force(d, M, m)
-        else:
-            F_m = np.zeros(3)
-        tau = cross(m, B) + cross(hl, F_m)
-
-        # media: segment positions in the lab frame (skipped when the whole robot is far
-        # enough from the plane for every smooth step to be saturated)
-        dc = float(r @ self.n_if) - self.c_if
-        if abs(dc) > self._saturation_distance:
-            qs = None
-            side = 1.0 if dc > 0 else 0.0
-            sig, dsig = self._saturated(side)
-            sh, dsh = side, 0.0
-        else:
-            qs = self.points @ R.T + r
-            sig, dsig = self._step(qs @ self.n_if - self.c_if)
-            sh, dsh = self._step(float((r + hl) @ self.n_if) - self.c_if)
-            sh = float(sh)
-        (a1, b1, a2, b2), Dab = self._medium_coefficients(Om, jac)
-
-        # gravity and buoyancy: weight at the CoM, buoyancy at the CoV
-        rho_f = p.rho1 + (p.rho2 - p.rho1) * sh
-        cvl = R @ self.cov
-        V = self.volume
-        F_g = (self.mass - rho_f * V) * self.gvec
-        fb = ((self.mass - rho_f * V) if p.buoyancy_torque_printed else -rho_f * V) * self.gvec
-        tau = tau + cross(cvl, fb)
-        F = F_m + F_g
-
-        # resistance matrix, body frame
-        Xa1, Xa2, Xb1, Xb2, Minv = self._resistance(sig, sh, (a1, b1, a2, b2), qs is None)
-        Mres = None
-        f6 = np.concatenate([R.T @ F, R.T @ tau])
-        v = Minv @ f6
-        Ub, wb = v[:3], v[3:]
-        U = R @ Ub
-
-        sa, ca = math.sin(alpha), math.cos(alpha)
-        tb = math.tan(beta)
-        tt = wb[1] * sa + wb[2] * ca
-        g = np.array([U[0], U[1], U[2], wb[0] + tt * tb, wb[1] * ca - wb[2] * sa, tt / cb])
-
-        J = None
-        if jac:
-            J = self._jacobian(R, dR, r, hl, em_l, m, m_mag, d, B, dB_dd, dB_dM, F_m,
-                               (dF_dd, dF_dM, dF_dm) if p.magnetic_force else None,
-                               qs, dsig, sh, dsh, rho_f, cvl, fb, F, tau, Dab, Mres, Minv, v,
-                               Xa1, Xa2, Xb1, Xb2, (a1, b1, a2, b2), sa, ca, tb, cb, tt, wb, Ub)
+        x = np.ascontiguousarray(x, dtype=float)
+        pm = np.ascontiguousarray(pm, dtype=float)
+        M = np.ascontiguousarray(M, dtype=float)
+        Om = np.ascontiguousarray(Om, dtype=float)
+        g = np.empty(6)
+        J = np.zeros((6, NZ))
+        a = np.zeros(K.N_AUX)
+        status = K.rhs(x, pm, M, Om, self.arrays, jac, aux, g, J, a)
+        if status != K.OK:
+            self.raise_status(status, x, pm)
         info = None
         if aux:
-            info = {"U": U, "omega": R @ wb, "B": B, "axis": R[:, 0], "tail_fraction": float(sig.mean()),
-                    "head_sigma": sh, "F_m": F_m, "tau_m": cross(m, B), "R": R,
-                    "dB_dd": dB_dd, "dB_dM": dB_dM, "head_velocity": U + cross(R @ wb, hl)}
-        return g, J, info
+            info = {"U": a[K.AUX_U:K.AUX_U + 3], "omega": a[K.AUX_W:K.AUX_W + 3],
+                    "B": a[K.AUX_B:K.AUX_B + 3], "F_m": a[K.AUX_FM:K.AUX_FM + 3],
+                    "tau_m": a[K.AUX_TM:K.AUX_TM + 3], "axis": a[K.AUX_AXIS:K.AUX_AXIS + 3],
+                    "tail_fraction": float(a[K.AUX_TAIL]), "head_sigma": float(a[K.AUX_HEADSIG]),
+                    "dB_dd": a[K.AUX_DBDD:K.AUX_DBDD + 9].reshape(3, 3),
+                    "dB_dM": a[K.AUX_DBDM:K.AUX_DBDM + 9].reshape(3, 3),
+                    "head_velocity": a[K.AUX_HEADV:K.AUX_HEADV + 3],
+                    "R": rotation_zyx(x[3], x[4], x[5], False)[0]}
+        return g, (J if jac else None), info
 
-    def _jacobian(self, R, dR, r, hl, em_l, m, m_mag, d, B, dB_dd, dB_dM, F_m, dF, qs, dsig, sh,
-                  dsh, rho_f, cvl, fb, F, tau, Dab, Mres, Minv, v, Xa1, Xa2, Xb1, Xb2, ab,
-                  sa, ca, tb, cb, tt, wb, Ub):
-        p = self.params
-        I3 = np.eye(3)
-        # d(head lab offset)/dz, d(moment)/dz, d(d)/dz, dM/dz
-        Jhl = np.zeros((3, NZ))
-        Jhl[:, 3:6] = (dR @ self.head).T
-        Jm = np.zeros((3, NZ))
-        Jm[:, 3:6] = m_mag * (dR @ self.e_m).T
-        Jm[:, ITH + 5] = em_l
-        Jd = Jhl.copy()
-        if p.position_mode == 0:
-            Jd[:, 0:3] += I3
-        Jd[:, IPM] -= I3
-        JB = dB_dd @ Jd
-        JB[:, IM] += dB_dM
-        if dF is not None:
-            dF_dd, dF_dM, dF_dm = dF
-            JFm = dF_dd @ Jd + dF_dm @ Jm
-            JFm[:, IM] += dF_dM
-        else:
-            JFm = np.zeros((3, NZ))
-        Jtau = -skew(B) @ Jm + skew(m) @ JB - skew(F_m) @ Jhl + skew(hl) @ JFm
-        # head medium indicator and the fluid density
-        Jsh = np.zeros(NZ)
-        Jsh[0:3] = dsh * self.n_if
-        Jsh[3:6] = dsh * (self.n_if @ (dR @ self.head).T)
-        Jrho = (p.rho2 - p.rho1) * Jsh
-        JFg = -self.volume * np.outer(self.gvec, Jrho)
-        Jcvl = np.zeros((3, NZ))
-        Jcvl[:, 3:6] = (dR @ self.cov).T
-        Jtau = Jtau - skew(fb) @ Jcvl + skew(cvl) @ JFg
-        JF = JFm + JFg
-        # to the body frame
-        Jf6 = np.zeros((6, NZ))
-        Jf6[:3] = R.T @ JF
-        Jf6[3:] = R.T @ Jtau
-        dRT = np.transpose(dR, (0, 2, 1))
-        Jf6[:3, 3:6] += (dRT @ F).T
-        Jf6[3:, 3:6] += (dRT @ tau).T
-        # resistance matrix derivative, applied to v: (dM/dz) v, shape (6, NZ), without forming dM/dz
-        a1, b1, a2, b2 = ab
-        DMv = (np.outer(Xa1 @ v, Dab[0]) + np.outer(Xb1 @ v, Dab[1])
-               + np.outer(Xa2 @ v, Dab[2]) + np.outer(Xb2 @ v, Dab[3]))
-        if np.any(dsig) or dsh != 0.0:
-            Dsig = np.empty((len(dsig), 6))
-            Dsig[:, 0:3] = dsig[:, None] * self.n_if
-            nR = self.n_if @ dR  # (3 angles, 3)
-            Dsig[:, 3:6] = dsig[:, None] * (self.points @ nR.T)
-            Gv = self.G @ v                                   # (N, 6): G_i v
-            PGv = np.zeros_like(Gv)
-            PGv[:, :3] = self.G[:, :3, :3] @ v[:3]            # translational block only
-            DMv[:, 0:6] += (a2 - a1) * (PGv.T @ Dsig) + (b2 - b1) * ((Gv - PGv).T @ Dsig)
-            DMv[:, 0:6] += np.outer(((a2 - a1) * self.A_head + (b2 - b1) * self.B_head) @ v, Jsh[0:6])
-        Jv = Minv @ (Jf6 - DMv)
-        JU = R @ Jv[:3]
-        JU[:, 3:6] += (dR @ Ub).T
-        Jw = Jv[3:]
-        J = np.empty((6, NZ))
-        J[0:3] = JU
-        Ew = np.array([[1.0, sa * tb, ca * tb], [0.0, ca, -sa], [0.0, sa / cb, ca / cb]])
-        J[3:6] = Ew @ Jw
-        dtt_da = wb[1] * ca - wb[2] * sa
-        J[3, 3] += dtt_da * tb
-        J[3, 4] += tt / (cb * cb)
-        J[4, 3] += -wb[1] * sa - wb[2] * ca
-        J[5, 3] += dtt_da / cb
-        J[5, 4] += tt * tb / cb
-        return J
+    def raise_status(self, status: int, x: np.ndarray, pm: np.ndarray) -> None:
+        """Turn a kernel status into the error it stands for, naming the values."""
+        if status == K.ERR_EULER:
+            raise EulerSingularityError(
+                f"beta = {x[4]!r} rad reached the Euler-angle singularity (|cos beta| < 1e-6); "
+                "the orientation cannot be represented by (alpha, beta, gamma) there")
+        if status == K.ERR_MAGNET:
+            R, _ = rotation_zyx(x[3], x[4], x[5], False)
+            head = x[:3] + R @ self.head
+            pabs = pm + x[:3] if self.params.position_mode == 1 else pm
+            dist = float(np.linalg.norm(head - pabs))
+            raise ValueError(f"actuator magnet at {pabs.tolist()} m is at the robot's head "
+                             f"({head.tolist()} m): distance {dist!r} m")
+        raise FloatingPointError(f"the state became non-finite: x = {x.tolist()}")

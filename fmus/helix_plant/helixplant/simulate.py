@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .magnet import left_jacobian_so3, rotation_matrix_axis_angle
+from . import kernels as K
 from .model import cross, ACTUATOR_PARAMS, IM, IOM, IPM, ITH, NZ, PLANT_PARAMS, SENS_PARAMS, PlantModel
 
 __all__ = ["MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate"]
@@ -66,20 +67,6 @@ class MagnetState:
             dM = dM - tau * (_skew(M) @ left_jacobian_so3(phi) @ self.d_spin)
         return MagnetState(self.pos + self.vel * tau, self.vel.copy(), M, self.spin.copy(),
                            self.d_pos + tau * self.d_vel, self.d_vel.copy(), dM, self.d_spin.copy())
-
-    def at(self, tau: float, derivatives: bool) -> tuple:
-        """(p_m, M, Ω, d(p_m, M, Ω)/d(f, p, moment) or None) after ``tau`` seconds (lean form
-        of :meth:`advanced` for the integrator's stages)."""
-        phi = self.spin * tau
-        Rot = rotation_matrix_axis_angle(phi)
-        M = Rot @ self.moment
-        pos = self.pos + self.vel * tau
-        if not derivatives:
-            return pos, M, self.spin, None
-        dM = Rot @ self.d_moment
-        if tau != 0.0:
-            dM = dM - tau * (_skew(M) @ left_jacobian_so3(phi) @ self.d_spin)
-        return pos, M, self.spin, np.vstack([self.d_pos + tau * self.d_vel, dM, self.d_spin])
 
     def input_derivative(self) -> np.ndarray:
         """d(p_m, M, Ω)/d(f, p, moment), shape (9, 3): rows in the layout of z[6:15]."""
@@ -149,45 +136,26 @@ class PlantIntegrator:
                           if a in ACTUATOR_PARAMS]
         self._plant_cols = [(i, ITH + PLANT_PARAMS.index(a)) for i, a in enumerate(self.active)
                             if a in PLANT_PARAMS]
+        ints = lambda v: np.array(v, dtype=np.int64)  # noqa: E731
+        self._sens = (ints([q for _, q in self._act_cols]), ints([i for i, _ in self._act_cols]),
+                      ints([c for _, c in self._plant_cols]), ints([i for i, _ in self._plant_cols]))
         self.n_rhs = 0
 
-    # -------------------------------------------------------------------
-    def _aug_rhs(self, x, S, mag: tuple):
-        self.n_rhs += 1
-        pos, M, Om, dU = mag
-        if not self.active:
-            return self.model.rhs(x, pos, M, Om)[0], S
-        g, J, _ = self.model.rhs(x, pos, M, Om, jac=True)
-        Bm = np.empty((6, len(self.active)))
-        if self._act_cols:
-            Ju = J[:, 6:15] @ dU
-            for i, q in self._act_cols:
-                Bm[:, i] = Ju[:, q]
-        for i, c in self._plant_cols:
-            Bm[:, i] = J[:, c]
-        return g, J[:, :6] @ S + Bm
-
     def advance(self, h: float, mag: MagnetState) -> None:
-        """Advance by ``h`` seconds with the magnet at ``mag`` at the step start."""
+        """Advance by ``h`` seconds with the magnet at ``mag`` at the step start.
+
+        ``n = ceil(h / max_step)`` RK4 substeps run in the compiled kernel
+        :func:`helixplant.kernels.advance`; on failure the state stays as it was."""
         n = max(1, math.ceil(h / self.model.params.max_step - 1e-9))
-        dt = h / n
-        deriv = bool(self._act_cols)
-        x, S = self.x, self.S
-        m1 = mag.at(0.0, deriv)
-        for k in range(n):
-            t0 = k * dt
-            m0 = m1
-            mh = mag.at(t0 + 0.5 * dt, deriv)
-            m1 = mag.at(t0 + dt, deriv)
-            k1x, k1s = self._aug_rhs(x, S, m0)
-            k2x, k2s = self._aug_rhs(x + 0.5 * dt * k1x, S + 0.5 * dt * k1s, mh)
-            k3x, k3s = self._aug_rhs(x + 0.5 * dt * k2x, S + 0.5 * dt * k2s, mh)
-            k4x, k4s = self._aug_rhs(x + dt * k3x, S + dt * k3s, m1)
-            x = x + dt / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x)
-            if self.active:
-                S = S + dt / 6.0 * (k1s + 2 * k2s + 2 * k3s + k4s)
-            if not np.all(np.isfinite(x)):
-                raise FloatingPointError(f"state became non-finite ({x.tolist()}) at substep {k}")
+        x, S = self.x.copy(), np.ascontiguousarray(self.S.copy())
+        c = np.ascontiguousarray
+        status, done = K.advance(x, S, n, h / n, c(mag.pos, float), c(mag.vel, float),
+                                 c(mag.moment, float), c(mag.spin, float), c(mag.d_pos, float),
+                                 c(mag.d_vel, float), c(mag.d_moment, float), c(mag.d_spin, float),
+                                 self._sens, self.model.arrays)
+        self.n_rhs += 4 * (done + (status != K.OK))
+        if status != K.OK:
+            self.model.raise_status(status, x, mag.pos)
         self.x, self.S = x, S
 
     def outputs(self, mag: MagnetState) -> dict:
