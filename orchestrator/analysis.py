@@ -190,12 +190,18 @@ def medium_masks(cols: Cols, prefix: str = "plant", frac_tol: float = FRAC_TOL,
 
 
 def _phase(t: np.ndarray, mask: np.ndarray, start: float) -> tuple[int, int] | None:
-    """The first contiguous run of ``mask`` at t >= start, as [i, j), or None (< 2 samples)."""
+    """The longest contiguous run of ``mask`` at t >= start (the first of equals), as [i, j),
+    or None when it has fewer than 2 samples.
+
+    The longest run, not the first: a head sitting on the interface flickers between the
+    media for a few samples before it settles in medium 2.
+    """
     eligible = mask & (t >= start - 1e-12 * max(1.0, abs(start)))
+    best = None
     for i, j in _runs(eligible):
-        if j - i >= 2:
-            return i, j
-    return None
+        if j - i >= 2 and (best is None or j - i > best[1] - best[0]):
+            best = (i, j)
+    return best
 
 
 def smoothed_velocity(t: np.ndarray, pos: np.ndarray, window: float = SMOOTH) -> np.ndarray:
@@ -250,10 +256,11 @@ def mean_speed_per_medium(cols: Cols, prefix: str = "plant", t_skip: float = T_S
                           medium_prefix: str | None = None) -> dict[str, Any]:
     """Mean swimming speed in each medium, and when the robot meets and crosses the interface.
 
-    Each medium's phase is the first contiguous run of samples wholly in that
-    medium (see :func:`medium_masks`), medium 1 starting at ``t[0] + t_skip``
-    and medium 2 at the full crossing + ``t_settle``; the transition
-    (0 < tail_fraction < 1) is left out.  Mean speeds are displacement over time
+    Each medium's phase is the longest contiguous run of samples wholly in that
+    medium (see :func:`medium_masks`) at t >= ``t[0] + t_skip`` (medium 2: also
+    at t >= full crossing + ``t_settle``); the transition (0 < tail_fraction < 1)
+    is left out.  The longest run, not the first: a head that sits on the
+    interface can flicker between the media for a while before it settles.  Mean speeds are displacement over time
     between the phase's first and last samples, so the wobble (periodic) drops
     out of ``speed_x`` and ``speed_3d``.
 
@@ -478,7 +485,7 @@ def spectral_peaks(cols: Cols, prefix: str = "plant",
                    window: tuple[float, float] | None = None, *, t_skip: float = T_SKIP,
                    method: str = "periodogram", nperseg: int | None = None,
                    detrend: str | bool = "constant", n_peaks: int = 5,
-                   min_rel_height: float = 0.01) -> dict[str, Any]:
+                   min_rel_height: float = 0.01, fmin: float | None = None) -> dict[str, Any]:
     """Power spectra of the robot's and the field's angular velocity, their peaks and difference.
 
     The spectra are one-sided power spectral densities with a Hann window,
@@ -516,6 +523,11 @@ def spectral_peaks(cols: Cols, prefix: str = "plant",
         Passed to scipy.
     n_peaks, min_rel_height
         Passed to :func:`find_spectral_peaks`.
+    fmin : float, optional
+        Peaks at or below ``fmin`` [Hz] are ignored; default two frequency bins
+        (with the mean removed, the lowest bins only hold the Hann window's leakage
+        of slow trends such as the slow-down at the interface), or none with
+        ``detrend=False``.
 
     Returns
     -------
@@ -550,7 +562,9 @@ def spectral_peaks(cols: Cols, prefix: str = "plant",
         seg = min(int(seg), tt.size)
         fr, pr = sps.welch(xr, fs=fs, window="hann", nperseg=seg, detrend=detrend, scaling="density")
         _, ph = sps.welch(xh, fs=fs, window="hann", nperseg=seg, detrend=detrend, scaling="density")
-    fmin = 0.0 if detrend else -1.0
+    df = float(fr[1] - fr[0])
+    if fmin is None:
+        fmin = 2.0 * df if detrend else -1.0
     pk_r = find_spectral_peaks(fr, pr, n_peaks, min_rel_height, fmin=fmin)
     pk_h = find_spectral_peaks(fr, ph, n_peaks, min_rel_height, fmin=fmin)
     norm_h = float(np.sum(np.abs(ph)))
@@ -566,7 +580,7 @@ def spectral_peaks(cols: Cols, prefix: str = "plant",
             "peaks_robot": pk_r, "peaks_field": pk_h,
             "rel_diff_l1": rel, "peak_reduction": red,
             "mean_robot": float(np.mean(xr)), "mean_field": float(np.mean(xh)),
-            "df": float(fr[1] - fr[0]), "fs": float(fs),
+            "df": df, "fs": float(fs),
             "t0": float(tt[0]), "t1": float(tt[-1]), "n": int(tt.size), "method": method}
 
 
@@ -611,8 +625,8 @@ def wobble_amplitude(cols: Cols, prefix: str = "plant", window: tuple[float, flo
     t_skip : float
         Initial transient left out when no ``window`` is given [s].
     per_medium : bool
-        Also report each medium's phase (the samples of the window wholly in that
-        medium, first contiguous run; needs ``tail_fraction``).
+        Also report each medium's phase (the longest contiguous run of samples of
+        the window wholly in that medium; needs ``tail_fraction``).
     frac_tol : float
         Tolerance on the tail fraction (see :func:`medium_masks`).
     pos_names : sequence of 3 str
