@@ -150,6 +150,18 @@ def _link_position_mode(scenario: Scenario) -> dict[str, dict[str, Any]]:
     return starts
 
 
+def _used_connections(scenario: Scenario, starts: dict[str, dict[str, Any]]) -> tuple:
+    """The scenario's connections less those that feed nothing: the plant's inputs
+    ``dmagnet_*_d<q>`` are only read when its ``sens_<q>`` is on (36 of the 57 default links)."""
+    plant = scenario.components.get("plant")
+    if plant is None or plant.fmu != "HelixPlant":
+        return scenario.connections
+    off = {q for q in ("f", "p", "moment") if not starts["plant"].get(f"sens_{q}", False)}
+    return tuple(c for c in scenario.connections
+                 if not (c.dst_unit == "plant" and c.dst_var.startswith("dmagnet_")
+                         and c.dst_var.rsplit("_d", 1)[-1] in off))
+
+
 def _check_names(scenario: Scenario, units: dict[str, Unit]) -> None:
     for n, c in scenario.components.items():
         for k in c.parameters:
@@ -223,9 +235,10 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
 
         # connections into each unit, grouped by source: (getter, setter)
         links: dict[str, list] = {n: [] for n in units}
+        connections = _used_connections(scenario, starts)
         for dst in units:
             by_src: dict[str, tuple[list[str], list[str]]] = {}
-            for c in scenario.connections:
+            for c in connections:
                 if c.dst_unit == dst:
                     g = by_src.setdefault(c.src_unit, ([], []))
                     g[0].append(c.src_var)

@@ -142,25 +142,51 @@ class FmuUnit(Unit):
             conv = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[typ]
             self._call(f"fmi2Set{typ}", time, fn, vrs, [conv(v) for v in vals])
 
+    def _raw(self, fname: str):
+        """The bare ctypes function (fmpy's per-call wrapper costs more than the call itself
+        for small FMUs); None when this fmpy does not expose it."""
+        return getattr(self.fmu, "_functions", {}).get(fname)
+
+    def _raw_status(self, fname: str, status: int, time: float | None) -> None:
+        if status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
+            if status == 4:
+                self._fatal = True
+            raise CosimError(self.name, fname, time, self.last_errors())
+
     def setter(self, names: Sequence[str]):
-        """A fast setter for a fixed list of Real variables: ``f(values)``."""
-        vrs = [self.info(n).vr for n in names]
-        if any(self.info(n).type != "Real" for n in names):
+        """A fast setter for a fixed list of variables: ``f(values, time=None)``."""
+        if any(self.info(n).type != "Real" for n in names) or self._raw("fmi2SetReal") is None:
             return lambda values, time=None: self.set(names, values, time)
-        fn = self.fmu.setReal
-        return lambda values, time=None: self._call("fmi2SetReal", time, fn, vrs, list(values))
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+        n = len(names)
+        vrs = (fmi2ValueReference * n)(*[self.info(x).vr for x in names])
+        buf = (fmi2Real * n)()
+        fn, comp = self._raw("fmi2SetReal"), self.fmu.component
+
+        def set_(values, time=None):
+            buf[:] = [float(v) for v in values]
+            self._raw_status("fmi2SetReal", fn(comp, vrs, n, buf), time)
+        return set_
 
     def getter(self, names: Sequence[str]):
-        """A fast getter for a fixed list of variables: ``f() -> list``."""
+        """A fast getter for a fixed list of variables: ``f(time=None) -> list``."""
         by_type: dict[str, list[int]] = {}
         order = []
         for n in names:
             info = self.info(n)
             by_type.setdefault(info.type, []).append(info.vr)
             order.append((info.type, len(by_type[info.type]) - 1))
-        if set(by_type) == {"Real"}:
-            vrs, fn = by_type["Real"], self.fmu.getReal
-            return lambda time=None: self._call("fmi2GetReal", time, fn, vrs)
+        if set(by_type) == {"Real"} and self._raw("fmi2GetReal") is not None:
+            from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+            n = len(names)
+            vrs = (fmi2ValueReference * n)(*by_type["Real"])
+            buf = (fmi2Real * n)()
+            fn, comp = self._raw("fmi2GetReal"), self.fmu.component
+
+            def get_real(time=None):
+                self._raw_status("fmi2GetReal", fn(comp, vrs, n, buf), time)
+                return buf[:]
+            return get_real
         fns = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
                "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}
 
@@ -173,7 +199,11 @@ class FmuUnit(Unit):
         return self.getter(names)(time)
 
     def do_step(self, t: float, h: float) -> None:
-        self._call("fmi2DoStep", t, self.fmu.doStep, t, h)
+        fn = self._raw("fmi2DoStep")
+        if fn is None:
+            self._call("fmi2DoStep", t, self.fmu.doStep, t, h)
+        else:
+            self._raw_status("fmi2DoStep", fn(self.fmu.component, t, h, 1), t)
 
     def get_state(self):
         return self._call("fmi2GetFMUstate", None, self.fmu.getFMUstate)

@@ -184,7 +184,8 @@ class HelixPlant(glue.TableSlave):
         integ = self._integ
         integ.x, integ.S, integ.n_rhs = self._x, self._S, self._n_rhs
         integ.advance(h, mag)
-        end = mag.advanced(h)
+        # the internal magnet carries its derivatives on; for the outputs the state suffices
+        end = mag.advanced(h, derivatives=self._mag is not None)
         if self._mag is not None:
             self._mag = end
         self._x, self._S, self._n_rhs = integ.x, integ.S, integ.n_rhs
@@ -193,20 +194,19 @@ class HelixPlant(glue.TableSlave):
     def _publish(self, mag: MagnetState) -> None:
         out = self._integ.outputs(mag)
         v = self.v
-        for i, s in enumerate(STATE_NAMES):
-            v[s] = float(self._x[i])
-        for name, vec in (("v", out["U"]), ("w", out["omega"])):
-            for i, c in enumerate("xyz"):
-                v[f"{name}{c}"] = float(vec[i])
-        for prefix, vec in (("axis_", out["axis"]), ("B", out["B"]), ("field_rate_", out["field_rate"]),
-                            ("Fm_", out["F_m"])):
-            for i, c in enumerate("xyz"):
-                v[f"{prefix}{c}"] = float(vec[i])
+        vec = np.concatenate([self._x, out["U"], out["omega"], out["axis"], out["B"],
+                              out["field_rate"], out["F_m"]])
+        v.update(zip(_VECTOR_OUTPUTS, vec.tolist()))
         v["spin_rate"] = out["spin_rate"]
         v["tail_fraction"] = out["tail_fraction"]
         v["head_medium"] = 2 if out["head_sigma"] > 0.5 else 1
         v["n_rhs"] = int(self._n_rhs)
-        S = self._S
         for j, q in enumerate(self._integ.active):
-            for i, s in enumerate(STATE_NAMES):
-                v[f"S_{s}_{q}"] = float(S[i, j])
+            v.update(zip(_S_NAMES[q], self._S[:, j].tolist()))
+
+
+#: output names in the order _publish packs them
+_VECTOR_OUTPUTS = (STATE_NAMES + ("vx", "vy", "vz", "wx", "wy", "wz", "axis_x", "axis_y", "axis_z",
+                                  "Bx", "By", "Bz", "field_rate_x", "field_rate_y", "field_rate_z",
+                                  "Fm_x", "Fm_y", "Fm_z"))
+_S_NAMES = {q: tuple(f"S_{s}_{q}" for s in STATE_NAMES) for q in SENS_PARAMS}

@@ -57,11 +57,14 @@ class MagnetState:
     d_moment: np.ndarray = field(default_factory=lambda: np.zeros((3, NQ)))
     d_spin: np.ndarray = field(default_factory=lambda: np.zeros((3, NQ)))
 
-    def advanced(self, tau: float) -> "MagnetState":
-        """The magnet after moving and spinning uniformly for ``tau`` seconds."""
+    def advanced(self, tau: float, derivatives: bool = True) -> "MagnetState":
+        """The magnet after moving and spinning uniformly for ``tau`` seconds (with
+        ``derivatives=False`` the derivative fields are left at zero)."""
         phi = self.spin * tau
         Rot = rotation_matrix_axis_angle(phi)
         M = Rot @ self.moment
+        if not derivatives:
+            return MagnetState(self.pos + self.vel * tau, self.vel, M, self.spin)
         dM = Rot @ self.d_moment
         if tau != 0.0:
             dM = dM - tau * (_skew(M) @ left_jacobian_so3(phi) @ self.d_spin)

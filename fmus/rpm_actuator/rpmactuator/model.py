@@ -76,6 +76,18 @@ PRESETS: dict[int, dict[str, float]] = {
 }
 
 
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """a x b for 3-vectors (np.cross is slow for single vectors)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+#: the 12 magnet-state output names, in the order pos, vel, moment, spin, and their derivatives
+_STATE_NAMES = tuple(f"magnet_{tag}{c}" for tag in ("", "v", "m", "w") for c in ("x", "y", "z"))
+_SENS_NAMES = {q: tuple(sensitivity_name(n, q) for n in _STATE_NAMES) for q in IQ}
+
+
 class ActuatorParameterError(ValueError):
     """Parameters the actuator refuses; the message names every problem."""
 
@@ -476,7 +488,7 @@ class RpmActuatorModel:
             names = ("robot_x/y/z (coincides with the magnet) or field_axis_x/y/z"
                      if self.axis_from_field else "axis_cmd_x/y/z")
             raise ActuatorInputError(f"{names}: {exc}") from None
-        cross = np.cross(a, target)
+        cross = _cross(a, target)
         sin_t = float(np.linalg.norm(cross))
         cos_t = float(a @ target)
         theta = math.atan2(sin_t, cos_t)
@@ -520,7 +532,7 @@ class RpmActuatorModel:
         m = state.motor
         phi, rate = m.y, m.yd
         a, u0 = state.axis, state.ref
-        v0 = np.cross(a, u0)
+        v0 = _cross(a, u0)
         c, s = math.cos(phi), math.sin(phi)
         mom = self.moment * (c * u0 + s * v0)
         dmom_dphi = self.moment * (-s * u0 + c * v0)
@@ -529,13 +541,11 @@ class RpmActuatorModel:
         s_mom[:, IQ["moment"]] += mom / self.moment
         s_w = np.outer(a, m.s_yd)
 
-        groups = (("", pos, s_pos), ("v", vel, s_vel), ("m", mom, s_mom), ("w", w, s_w))
-        for tag, val, sens in groups:
-            for i, cc in enumerate(_XYZ):
-                name = f"magnet_{tag}{cc}"
-                out[name] = float(val[i])
-                for q, j in IQ.items():
-                    out[sensitivity_name(name, q)] = float(sens[i, j])
+        vals = np.concatenate([pos, vel, mom, w])
+        sens = np.vstack([s_pos, s_vel, s_mom, s_w])  # (12, NQ)
+        out.update(zip(_STATE_NAMES, vals.tolist()))
+        for q, j in IQ.items():
+            out.update(zip(_SENS_NAMES[q], sens[:, j].tolist()))
         for i, cc in enumerate(_XYZ):
             out[f"magnet_a{cc}"] = float(acc[i])
             out[f"spin_axis_{cc}"] = float(a[i])
