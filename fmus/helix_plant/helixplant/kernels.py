@@ -31,6 +31,47 @@ OK, ERR_EULER, ERR_MAGNET = 0, 1, 2
 
 
 @njit(cache=True)
+def mm(A, B):
+    """A @ B for small matrices (explicit loops: BLAS call overhead dominates at this size)."""
+    n, k = A.shape
+    m = B.shape[1]
+    C = np.zeros((n, m))
+    for i in range(n):
+        for j in range(k):
+            a = A[i, j]
+            if a != 0.0:
+                for c in range(m):
+                    C[i, c] += a * B[j, c]
+    return C
+
+
+@njit(cache=True)
+def mv(A, x):
+    """A @ x for a small matrix and a vector."""
+    n, k = A.shape
+    y = np.zeros(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(k):
+            s += A[i, j] * x[j]
+        y[i] = s
+    return y
+
+
+@njit(cache=True)
+def vm(x, A):
+    """x @ A for a vector and a matrix."""
+    n, k = A.shape
+    y = np.zeros(k)
+    for i in range(n):
+        xi = x[i]
+        if xi != 0.0:
+            for j in range(k):
+                y[j] += xi * A[i, j]
+    return y
+
+
+@njit(cache=True)
 def skew(v):
     S = np.zeros((3, 3))
     S[0, 1] = -v[2]
@@ -78,9 +119,9 @@ def rotation(a, b, c, want_d):
         Kz = np.zeros((3, 3))
         Kz[0, 1] = -1.0
         Kz[1, 0] = 1.0
-        dR[0] = R @ Kx
-        dR[1] = R @ Ky
-        dR[2] = Kz @ R
+        dR[0] = mm(R, Kx)
+        dR[1] = mm(R, Ky)
+        dR[2] = mm(Kz, R)
     return R, dR
 
 
@@ -206,7 +247,7 @@ def media(r, R, hl, points, n_if, pr):
         side = 1.0 if dc > 0.0 else 0.0
         sig[:] = side
         return sig, dsig, side, 0.0, True
-    nR = n_if @ R  # n·(R s) = (Rᵀ n)·s
+    nR = vm(n_if, R)  # n·(R s) = (Rᵀ n)·s
     for i in range(n_pts):
         di = dc + nR[0] * points[i, 0] + nR[1] * points[i, 1] + nR[2] * points[i, 2]
         sig[i], dsig[i] = smooth_step(di, width)
@@ -215,10 +256,14 @@ def media(r, R, hl, points, n_if, pr):
 
 
 @njit(cache=True)
-def assemble(sig, sh, Gflat, Ttail, Qtail, Ahead, Bhead):
+def assemble(sig, sh, Gflat, Ttail, Qtail, Ahead, Bhead, saturated):
     """(Xa1, Xa2, Xb1, Xb2) with M_body = a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2 (Eq. 8): the tail
-    segments weighted by their medium, the translational (U-U) block scaled by a, the rest by b."""
-    W = (sig @ Gflat).reshape(6, 6)
+    segments weighted by their medium, the translational (U-U) block scaled by a, the rest by b.
+    When every weight is saturated (all equal to sh) the sum is sh times the whole tail."""
+    if saturated:
+        W = sh * (Ttail + Qtail)
+    else:
+        W = vm(sig, Gflat).reshape(6, 6)
     PW = np.zeros((6, 6))
     PW[:3, :3] = W[:3, :3]
     Xa1 = Ttail - PW + (1.0 - sh) * Ahead
@@ -234,9 +279,9 @@ def resistance_body(x, Om, ma):
     theta, flags, pr, points, Gflat, Ttail, Qtail, Ahead, Bhead, head, cov, e_m, n_if, gvec, Minv_sat = ma
     R, _ = rotation(x[3], x[4], x[5], False)
     r = x[:3].copy()
-    sig, _, sh, _, _ = media(r, R, R @ head, points, n_if, pr)
+    sig, _, sh, _, _ = media(r, R, mv(R, head), points, n_if, pr)
     ab, _ = medium_coefficients(theta, Om, flags, pr[PR_OMFLOOR], False)
-    Xa1, Xa2, Xb1, Xb2 = assemble(sig, sh, Gflat, Ttail, Qtail, Ahead, Bhead)
+    Xa1, Xa2, Xb1, Xb2 = assemble(sig, sh, Gflat, Ttail, Qtail, Ahead, Bhead, False)
     return ab[0] * Xa1 + ab[2] * Xa2 + ab[1] * Xb1 + ab[3] * Xb2
 
 
@@ -253,8 +298,8 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
     R, dR = rotation(alpha, beta, gamma, want_jac)
     r = x[:3].copy()
     m_mag = theta[5]
-    hl = R @ head
-    em_l = R @ e_m
+    hl = mv(R, head)
+    em_l = mv(R, e_m)
     m = m_mag * em_l
     if flags[FL_POSMODE] == 1:
         pabs = pm + r
@@ -283,7 +328,7 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
 
     # gravity at the CoM, buoyancy at the CoV (or Eq. 5 as printed)
     rho_f = pr[PR_RHO1] + (pr[PR_RHO2] - pr[PR_RHO1]) * sh
-    cvl = R @ cov
+    cvl = mv(R, cov)
     V = pr[PR_VOL]
     net = pr[PR_MASS] - rho_f * V
     F_g = net * gvec
@@ -295,18 +340,22 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
     F = F_m + F_g
 
     # resistance matrix M = a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2 (body frame)
-    Xa1, Xa2, Xb1, Xb2 = assemble(sig, sh, Gflat, Ttail, Qtail, Ahead, Bhead)
-    if saturated and flags[FL_SATCACHE] != 0:
+    cached = saturated and flags[FL_SATCACHE] != 0
+    if want_jac or not cached:
+        Xa1, Xa2, Xb1, Xb2 = assemble(sig, sh, Gflat, Ttail, Qtail, Ahead, Bhead, saturated)
+    else:  # not needed: the one-medium inverse is cached
+        Xa1 = Xa2 = Xb1 = Xb2 = Ttail
+    if cached:
         Minv = Minv_sat[int(sh)].copy()
     else:
         Minv = np.ascontiguousarray(np.linalg.inv(a1 * Xa1 + a2 * Xa2 + b1 * Xb1 + b2 * Xb2))
     f6 = np.empty(6)
-    f6[:3] = R.T @ F
-    f6[3:] = R.T @ tau
-    v = Minv @ f6
+    f6[:3] = mv(R.T, F)
+    f6[3:] = mv(R.T, tau)
+    v = mv(Minv, f6)
     Ub = v[:3].copy()
     wb = v[3:].copy()
-    U = R @ Ub
+    U = mv(R, Ub)
     sa, ca = math.sin(alpha), math.cos(alpha)
     tb = math.tan(beta)
     tt = wb[1] * sa + wb[2] * ca
@@ -318,7 +367,7 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
     g[5] = tt / cb
 
     if want_aux:
-        w_lab = R @ wb
+        w_lab = mv(R, wb)
         aux[AUX_U:AUX_U + 3] = U
         aux[AUX_W:AUX_W + 3] = w_lab
         aux[AUX_B:AUX_B + 3] = B
@@ -339,20 +388,20 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
     Jm = np.zeros((3, NZ))
     Jcvl = np.zeros((3, NZ))
     for k in range(3):
-        Jhl[:, 3 + k] = dR[k] @ head
-        Jm[:, 3 + k] = m_mag * (dR[k] @ e_m)
-        Jcvl[:, 3 + k] = dR[k] @ cov
+        Jhl[:, 3 + k] = mv(dR[k], head)
+        Jm[:, 3 + k] = m_mag * mv(dR[k], e_m)
+        Jcvl[:, 3 + k] = mv(dR[k], cov)
     Jm[:, ITH + 5] = em_l
     Jd = Jhl.copy()
     for i in range(3):
         if flags[FL_POSMODE] == 0:
             Jd[i, i] += 1.0
         Jd[i, 6 + i] -= 1.0
-    JB = dB_dd @ Jd
+    JB = mm(dB_dd, Jd)
     JB[:, 9:12] += dB_dM
-    JFm = dF_dd @ Jd + dF_dm @ Jm
+    JFm = mm(dF_dd, Jd) + mm(dF_dm, Jm)
     JFm[:, 9:12] += dF_dM
-    Jtau = -skew(B) @ Jm + skew(m) @ JB - skew(F_m) @ Jhl + skew(hl) @ JFm
+    Jtau = -mm(skew(B), Jm) + mm(skew(m), JB) - mm(skew(F_m), Jhl) + mm(skew(hl), JFm)
     Jsh = np.zeros(NZ)
     if dsh != 0.0:
         for i in range(3):
@@ -363,16 +412,16 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
     for i in range(3):
         for c in range(NZ):
             JFg[i, c] = -V * gvec[i] * drho * Jsh[c]
-    Jtau = Jtau - skew(fb) @ Jcvl + skew(cvl) @ JFg
+    Jtau = Jtau - mm(skew(fb), Jcvl) + mm(skew(cvl), JFg)
     JF = JFm + JFg
     Jf6 = np.zeros((6, NZ))
-    Jf6[:3] = R.T @ JF
-    Jf6[3:] = R.T @ Jtau
+    Jf6[:3] = mm(R.T, JF)
+    Jf6[3:] = mm(R.T, Jtau)
     for k in range(3):
-        Jf6[:3, 3 + k] += dR[k].T @ F
-        Jf6[3:, 3 + k] += dR[k].T @ tau
+        Jf6[:3, 3 + k] += mv(dR[k].T, F)
+        Jf6[3:, 3 + k] += mv(dR[k].T, tau)
     # (dM/dz) v without forming dM/dz
-    xa1, xb1, xa2, xb2 = Xa1 @ v, Xb1 @ v, Xa2 @ v, Xb2 @ v
+    xa1, xb1, xa2, xb2 = mv(Xa1, v), mv(Xb1, v), mv(Xa2, v), mv(Xb2, v)
     DMv = np.zeros((6, NZ))
     for i in range(6):
         for c in range(NZ):
@@ -381,8 +430,8 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
         # positional part: Σ_i dσ_i/dz [(a2-a1) P(G_i) + (b2-b1) Q(G_i)] v + head term
         nR_d = np.empty((3, 3))  # n·(dR_k s) = (dR_kᵀ n)·s
         for k in range(3):
-            nR_d[k] = n_if @ dR[k]
-        Gv = (Gflat.reshape(n_pts * 6, 6) @ v).reshape(n_pts, 6)
+            nR_d[k] = vm(n_if, dR[k])
+        Gv = mv(Gflat.reshape(n_pts * 6, 6), v).reshape(n_pts, 6)
         for i in range(n_pts):
             if dsig[i] == 0.0:
                 continue
@@ -402,14 +451,14 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
                 val = (a2 - a1) * pv[a] + (b2 - b1) * (Gv[i, a] - pv[a])
                 for c in range(6):
                     DMv[a, c] += val * Ds[c]
-        hv = ((a2 - a1) * Ahead + (b2 - b1) * Bhead) @ v
+        hv = mv((a2 - a1) * Ahead + (b2 - b1) * Bhead, v)
         for a in range(6):
             for c in range(6):
                 DMv[a, c] += hv[a] * Jsh[c]
-    Jv = Minv @ (Jf6 - DMv)
-    JU = R @ Jv[:3]
+    Jv = mm(Minv, Jf6 - DMv)
+    JU = mm(R, Jv[:3])
     for k in range(3):
-        JU[:, 3 + k] += dR[k] @ Ub
+        JU[:, 3 + k] += mv(dR[k], Ub)
     Jw = Jv[3:]
     J[0:3] = JU
     Ew = np.empty((3, 3))
@@ -422,7 +471,7 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux):
     Ew[2, 0] = 0.0
     Ew[2, 1] = sa / cb
     Ew[2, 2] = ca / cb
-    J[3:6] = Ew @ Jw
+    J[3:6] = mm(Ew, Jw)
     dtt_da = wb[1] * ca - wb[2] * sa
     J[3, 3] += dtt_da * tb
     J[3, 4] += tt / (cb * cb)
@@ -437,8 +486,8 @@ def rodrigues(phi):
     th = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     K = skew(phi)
     if th < 1e-8:
-        return np.eye(3) + K + 0.5 * (K @ K)
-    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / (th * th) * (K @ K)
+        return np.eye(3) + K + 0.5 * mm(K, K)
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / (th * th) * mm(K, K)
 
 
 @njit(cache=True)
@@ -446,8 +495,8 @@ def left_jacobian(phi):
     th = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     K = skew(phi)
     if th < 1e-5:
-        return np.eye(3) + 0.5 * K + (K @ K) / 6.0
-    return np.eye(3) + (1.0 - math.cos(th)) / (th * th) * K + (th - math.sin(th)) / (th * th * th) * (K @ K)
+        return np.eye(3) + 0.5 * K + mm(K, K) / 6.0
+    return np.eye(3) + (1.0 - math.cos(th)) / (th * th) * K + (th - math.sin(th)) / (th * th * th) * mm(K, K)
 
 
 @njit(cache=True)
@@ -457,13 +506,13 @@ def magnet_at(tau, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pm, M, dU):
     dM = Rot dM0 − τ [M]x J_l(τΩ) dΩ."""
     phi = Om * tau
     Rot = rodrigues(phi)
-    M[:] = Rot @ M0
+    M[:] = mv(Rot, M0)
     pm[:] = pos + vel * tau
     if want_d:
         dU[0:3] = dpos + tau * dvel
-        dMt = Rot @ dM0
+        dMt = mm(Rot, dM0)
         if tau != 0.0:
-            dMt = dMt - tau * (skew(M) @ left_jacobian(phi) @ dOm)
+            dMt = dMt - tau * mm(mm(skew(M), left_jacobian(phi)), dOm)
         dU[3:6] = dMt
         dU[6:9] = dOm
 
@@ -475,10 +524,10 @@ def _aug(x, S, pm, M, Om, dU, sens, ma, gx, gS, J, aux):
     st = rhs(x, pm, M, Om, ma, want, False, gx, J, aux)
     if st != OK or not want:
         return st
-    A = np.ascontiguousarray(J[:, :6])
-    gS[:, :] = A @ S
+    A = J[:, :6]
+    gS[:, :] = mm(A, S)
     if act_q.shape[0] > 0:
-        Ju = np.ascontiguousarray(J[:, 6:15]) @ dU
+        Ju = mm(J[:, 6:15], dU)
         for i in range(act_q.shape[0]):
             gS[:, act_col[i]] += Ju[:, act_q[i]]
     for i in range(pl_zcol.shape[0]):
