@@ -27,7 +27,7 @@ import numpy as np
 
 from .build import DEFAULT_OUT, FMUS, build_fmu
 from .scenario import Scenario, ScenarioError
-from .units import CosimError, FmuUnit, InProcessUnit, Unit
+from .units import CosimError, FmuUnit, InProcessUnit, Unit, UnitPool
 
 __all__ = ["RunResult", "run_scenario", "fmu_file", "write_atomic"]
 
@@ -193,7 +193,7 @@ def _check_names(scenario: Scenario, units: dict[str, Unit]) -> None:
 
 def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path | None = None,
                  step: float | None = None, progress: Callable[[int, int], None] | None = None,
-                 point: dict[str, Any] | None = None) -> RunResult:
+                 point: dict[str, Any] | None = None, pool: UnitPool | None = None) -> RunResult:
     """Run one scenario (no sweep) and return its recorded results.
 
     Parameters
@@ -205,6 +205,8 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
         Override the communication step [s] (must divide the experiment).
     progress : callable(k, n), optional
         Called after each macro step.
+    pool : UnitPool, optional
+        Take the units from this pool (reset, not freed, between runs: a study's worker).
     """
     if scenario.sweep:
         raise ScenarioError("sweep: run_scenario runs one point; use orchestrator.study.run_sweep")
@@ -221,9 +223,11 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     error = None
     try:
         for n, c in scenario.components.items():
-            if inprocess:
-                if c.fmu not in FMUS:
-                    raise ScenarioError(f"components.{n}.fmu: {c.fmu!r} has no in-process model")
+            if inprocess and c.fmu not in FMUS:
+                raise ScenarioError(f"components.{n}.fmu: {c.fmu!r} has no in-process model")
+            if pool is not None:
+                units[n] = pool.get(n, c.fmu)
+            elif inprocess:
                 units[n] = InProcessUnit(c.fmu, n)
             else:
                 units[n] = FmuUnit(fmu_file(c.fmu, fmu_dir), n)
@@ -295,7 +299,10 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     finally:
         for u in units.values():
             try:
-                u.free()
+                if pool is not None:
+                    pool.release(u, healthy=error is None)
+                else:
+                    u.free()
             except Exception:  # noqa: BLE001 - freeing must not hide the run's own error
                 pass
     cols = {}

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "load_slave_class"]
+__all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class"]
 
 
 class CosimError(RuntimeError):
@@ -205,6 +205,11 @@ class FmuUnit(Unit):
         else:
             self._raw_status("fmi2DoStep", fn(self.fmu.component, t, h, 1), t)
 
+    def reset(self) -> None:
+        """fmi2Reset: back to the instantiated state, ready for :meth:`initialize` again."""
+        self.messages.clear()
+        self._call("fmi2Reset", None, self.fmu.reset)
+
     def get_state(self):
         return self._call("fmi2GetFMUstate", None, self.fmu.getFMUstate)
 
@@ -306,6 +311,10 @@ class InProcessUnit(Unit):
             self._drain()
             raise CosimError(self.name, "do_step", t, self.last_errors())
 
+    def reset(self) -> None:
+        self.messages.clear()
+        self.slave = load_slave_class(self.model)(instance_name=self.name, resources=None)
+
     def get_state(self):
         return self.slave._get_fmu_state()
 
@@ -314,3 +323,51 @@ class InProcessUnit(Unit):
 
     def free(self) -> None:
         self.slave.terminate()
+
+
+class UnitPool:
+    """Units kept alive across runs in one process (a study's worker): each FMU is extracted
+    and instantiated once, and reset between runs instead of freed.  A unit whose run ended
+    in error is freed and replaced the next time.
+
+    Parameters
+    ----------
+    fmu_file : callable(model_or_path) -> Path
+        Resolves a component's ``fmu`` entry to a file (the master's :func:`fmu_file`).
+    inprocess : bool
+        Pool in-process slave instances instead of FMUs.
+    """
+
+    def __init__(self, fmu_file, inprocess: bool = False):
+        self._fmu_file, self.inprocess = fmu_file, inprocess
+        self._units: dict[tuple[str, str], Unit] = {}
+        self._fresh: set[tuple[str, str]] = set()
+
+    def get(self, name: str, fmu: str) -> Unit:
+        key = (name, fmu)
+        unit = self._units.get(key)
+        if unit is None:
+            unit = InProcessUnit(fmu, name) if self.inprocess else FmuUnit(self._fmu_file(fmu), name)
+            self._units[key] = unit
+        elif key not in self._fresh:
+            unit.reset()
+        self._fresh.discard(key)
+        return unit
+
+    def release(self, unit: Unit, healthy: bool) -> None:
+        """Return a unit after a run; an unhealthy one is freed and forgotten."""
+        key = next((k for k, u in self._units.items() if u is unit), None)
+        if key is None:
+            unit.free()
+            return
+        if not healthy:
+            del self._units[key]
+            unit.free()
+
+    def close(self) -> None:
+        for u in self._units.values():
+            try:
+                u.free()
+            except Exception:  # noqa: BLE001
+                pass
+        self._units.clear()

@@ -210,3 +210,24 @@ def test_extends_overrides_key_by_key(tmp_path):
     assert sc.name == "mine"
     assert sc.components["plant"].parameters["eta2"] == 7.0
     assert sc.components["plant"].parameters["eta1"] == 5.0  # kept from fig2
+
+
+def test_unit_pool_reuses_instances_and_reproduces_runs(fmus):
+    from orchestrator.master import fmu_file
+    from orchestrator.units import UnitPool
+    pool = UnitPool(lambda m: fmu_file(m, fmus))
+    try:
+        sc = scenario()
+        first = run_scenario(sc, pool=pool)
+        units = dict(pool._units)
+        second = run_scenario(sc, pool=pool)
+        assert pool._units == units  # the same instances, reset between runs
+        other = run_scenario(replace(sc, components={**sc.components, "actuator": replace(
+            sc.components["actuator"], parameters={"mode": 2, "f": 4.0})}), pool=pool)
+    finally:
+        pool.close()
+    fresh = run_scenario(sc, fmu_dir=fmus)
+    for n in fresh.columns:
+        assert np.array_equal(first.columns[n], fresh.columns[n]), n
+        assert np.array_equal(second.columns[n], fresh.columns[n]), n
+    assert not np.array_equal(other.columns["plant.x"], fresh.columns["plant.x"])
