@@ -13,7 +13,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "DEFAULT_OUT"]
+__all__ = ["FmuSpec", "FMUS", "BuildError", "build_fmu", "build_all", "DEFAULT_OUT"]
 
 DEFAULT_OUT = Path("build/fmus")
 
@@ -62,12 +62,33 @@ def _available(spec: FmuSpec) -> bool:
         return False
 
 
+class BuildError(RuntimeError):
+    """An FMU could not be built; the message carries the builder's output."""
+
+
 def build_fmu(spec: FmuSpec, out: Path) -> Path:
     """Build one FMU into ``out`` and return its path.
 
-    The FMU is written to a temporary name and renamed on success, so a failed
+    The build runs in a child process: pythonfmu's builder imports and instantiates the slave
+    script in the building process, and a process that later also loads the FMUs it built can
+    then crash at exit (seen with pythonfmu 0.7 as glibc heap corruption after interpreter
+    shutdown).  The FMU is written to a temporary name and renamed on success, so a failed
     build never leaves a half-written ``.fmu`` behind.
     """
+    import subprocess
+    import sys
+
+    out = Path(out)
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.build", spec.model, str(out)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(f"building {spec.model}.fmu failed (exit {proc.returncode}):\n"
+                         f"{proc.stderr.strip() or proc.stdout.strip()}")
+    return out / f"{spec.model}.fmu"
+
+
+def _build_here(spec: FmuSpec, out: Path) -> Path:
+    """Build one FMU in this process (see :func:`build_fmu`)."""
     from pythonfmu.builder import FmuBuilder
 
     import helixcosim_fmuglue
@@ -111,3 +132,10 @@ def build_all(out: Path = DEFAULT_OUT, names: list[str] | None = None) -> list[P
     """Build every FMU the project has (or those in ``names``) into ``out``."""
     specs = [FMUS[n] for n in names] if names else [s for s in FMUS.values() if _available(s)]
     return [build_fmu(s, Path(out)) for s in specs]
+
+
+if __name__ == "__main__":  # python -m orchestrator.build MODEL OUT (used by build_fmu)
+    import sys
+
+    _model, _out = sys.argv[1], Path(sys.argv[2])
+    print(_build_here(FMUS[_model], _out))

@@ -10,7 +10,7 @@ from typing import Any, Callable
 from .master import RunResult, run_scenario
 from .scenario import Scenario
 
-__all__ = ["run_sweep", "point_label"]
+__all__ = ["run_sweep", "run_many", "point_label", "write_sweep"]
 
 
 def point_label(point: dict[str, Any]) -> str:
@@ -30,7 +30,14 @@ def run_sweep(scenario: Scenario, jobs: int = 1, progress: Callable[[int, int], 
     """Run every point of ``scenario.runs()``; with ``jobs`` > 1 in that many processes (spawned,
     so no FMU is ever shared across a fork).  Results come back in grid order; a failed point is
     a result with ``complete = False`` and its error, never an exception."""
-    runs = [(point, sc, kwargs) for point, sc in scenario.runs()]
+    return run_many(scenario.runs(), jobs, progress, **kwargs)
+
+
+def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int = 1,
+             progress: Callable[[int, int], None] | None = None, **kwargs) -> list[RunResult]:
+    """Run a list of (point, scenario) pairs, in ``jobs`` spawned processes if > 1 (see
+    :func:`run_sweep`); keyword arguments go to :func:`~orchestrator.master.run_scenario`."""
+    runs = [(point, sc, kwargs) for point, sc in points]
     out: list[RunResult] = []
     if jobs <= 1 or len(runs) == 1:
         for i, r in enumerate(runs):

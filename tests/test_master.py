@@ -2,7 +2,6 @@
 convergence to the in-process run, failures mid-run, scenario validation."""
 from __future__ import annotations
 
-import glob
 import json
 import tempfile
 from dataclasses import replace
@@ -120,10 +119,12 @@ def test_cosim_converges_to_inprocess_as_step_shrinks():
     assert errs[2] < 0.25 * errs[0]
 
 
-def test_failing_fmu_mid_run_keeps_results_and_names_the_call(fmus, tmp_path):
+def test_failing_fmu_mid_run_keeps_results_and_names_the_call(fmus, tmp_path, monkeypatch):
     sc = scenario()
     sc = replace(sc, events=(Event(0.15, "plant.magnet_x", float("nan")),))
-    before = set(glob.glob(f"{tempfile.gettempdir()}/helixcosim_*"))
+    private = tmp_path / "tmp"
+    private.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(private))  # the units extract FMUs here
     res = run_scenario(sc, fmu_dir=fmus)
     assert not res.complete
     assert "plant: fmi2DoStep failed at t = 0.15 s" in res.error
@@ -133,7 +134,7 @@ def test_failing_fmu_mid_run_keeps_results_and_names_the_call(fmus, tmp_path):
     doc = json.loads(paths["summary"].read_text())
     assert doc["complete"] is False and "magnet_x" in doc["error"]
     assert not list((tmp_path / "out").glob(".*partial"))
-    assert set(glob.glob(f"{tempfile.gettempdir()}/helixcosim_*")) == before  # instances freed
+    assert list(private.iterdir()) == []  # instances freed, extracted files removed
 
 
 def test_refused_parameter_is_reported_by_the_master(fmus):

@@ -1,0 +1,297 @@
+"""Local sensitivities: the plant's analytic S = ∂x/∂λ (Eqs. 13–18, integrated with the state)
+checked against central differences of whole co-simulations, with the normalised sensitivities
+of Eq. 19 and a ranking of the parameters per state (issue 5, the paper's Fig. 5).
+
+The analytic run switches on the plant's ``sens_<q>`` for the requested parameters; the
+actuator's parameters (f, p, moment) reach it through the chain rule on the magnet-state inputs.
+Each perturbed run sets the parameter on the FMU that owns it, with a step that is never zero,
+``δ = (λ + ε max(|λ|, floor)) − λ`` (exactly representable), at two relative steps ε as a noise
+check.  The perturbed runs go in parallel processes.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .master import RunResult, run_scenario, write_atomic
+from .scenario import Component, Scenario, ScenarioError
+from .study import run_many
+
+__all__ = ["PARAMETERS", "STATES", "SensitivityStudy", "local_sensitivity", "write_study"]
+
+#: sensitivity parameter -> (unit owning it, its variable, floor of the difference step)
+PARAMETERS: dict[str, tuple[str, str, float]] = {
+    "f": ("actuator", "f", 1.0), "p": ("actuator", "p", 0.01), "moment": ("actuator", "moment", 1.0),
+    "eta1": ("plant", "eta1", 1.0), "eta2": ("plant", "eta2", 1.0), "eta_gel": ("plant", "eta_gel", 1.0),
+    "E_gel": ("plant", "E_gel", 100.0), "k_gel": ("plant", "k_gel", 1.0),
+    "m_head": ("plant", "m_head", 1e-4),
+}
+STATES = ("x", "y", "z", "alpha", "beta", "gamma")
+UNITS = {"f": "Hz", "p": "m", "moment": "A m^2", "eta1": "Pa s", "eta2": "Pa s", "eta_gel": "Pa s",
+         "E_gel": "Pa", "k_gel": "1", "m_head": "A m^2"}
+
+
+@dataclass
+class SensitivityStudy:
+    """Everything a local study produced (arrays over time; see :func:`local_sensitivity`)."""
+
+    scenario: Scenario
+    params: tuple[str, ...]
+    nominal: dict[str, float]
+    steps: dict[float, dict[str, float]]      # eps -> parameter -> δ
+    time: np.ndarray                          # (n,)
+    states: np.ndarray                        # (n, 6)
+    analytic: np.ndarray                      # (n, 6, k)
+    fd: dict[float, np.ndarray]               # eps -> (n, 6, k)
+    comparison: list[dict[str, Any]]
+    ranking: dict[str, list[dict[str, Any]]]
+    step_out: dict[str, Any]
+    tolerance: float
+    failures: list[str]
+
+    @property
+    def normalised(self) -> np.ndarray:
+        from .analysis import normalised_sensitivity
+        return normalised_sensitivity(self.analytic)
+
+
+def _defaults(model: str) -> dict[str, Any]:
+    from .units import load_slave_class
+    return {v.name: v.start for v in load_slave_class(model).VARIABLES}
+
+
+def _with_param(sc: Scenario, unit: str, var: str, value: float) -> Scenario:
+    c = sc.components[unit]
+    comps = dict(sc.components)
+    comps[unit] = Component(c.name, c.fmu, c.every, {**c.parameters, var: value})
+    return replace(sc, components=comps)
+
+
+def _difference_step(value: float, eps: float, floor: float) -> float:
+    """δ = (v + ε max(|v|, floor)) − v: never zero, and v ± δ exactly representable."""
+    return (value + eps * max(abs(value), floor)) - value
+
+
+def _states(res: RunResult) -> np.ndarray:
+    return np.column_stack([res.columns[f"plant.{s}"] for s in STATES])
+
+
+def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int = 2,
+                      eps: tuple[float, float] = (1e-4, 1e-5), tol: float = 1e-5,
+                      inprocess: bool = False, fmu_dir: Path | None = None,
+                      progress: Callable[[int, int], None] | None = None) -> SensitivityStudy:
+    """Analytic sensitivities of the plant's states to ``params`` and their central-difference
+    check (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        With a ``plant`` (HelixPlant) and, for f, p, moment, an ``actuator`` (RpmActuator).
+    params : sequence of str
+        Names from :data:`PARAMETERS`.
+    eps : (float, float)
+        The two relative difference steps.
+    tol : float
+        Largest allowed max_t |S_an − S_fd| / max_t |S_fd| per state and parameter.
+
+    Returns
+    -------
+    SensitivityStudy
+    """
+    params = tuple(params)
+    if not params:
+        raise ScenarioError("params: at least one parameter is needed")
+    for q in params:
+        if q not in PARAMETERS:
+            raise ScenarioError(f"params: {q!r} is not one of {', '.join(PARAMETERS)}")
+        unit = PARAMETERS[q][0]
+        if unit not in scenario.components:
+            raise ScenarioError(f"params: {q!r} belongs to the unit {unit!r}, which the scenario "
+                                f"{scenario.name!r} does not have")
+    if "plant" not in scenario.components or scenario.components["plant"].fmu != "HelixPlant":
+        raise ScenarioError("components.plant: a local study needs the HelixPlant as 'plant'")
+    act = scenario.components.get("actuator")
+    if act is not None and act.parameters.get("preset", 0) and any(PARAMETERS[q][0] == "actuator" for q in params):
+        raise ScenarioError(f"components.actuator.parameters.preset: {act.parameters['preset']!r} "
+                            "overrides f and p; perturbing them would change nothing")
+    for e in eps:
+        if not (0 < e < 0.1):
+            raise ScenarioError(f"eps: {e!r} must be in (0, 0.1)")
+
+    nominal: dict[str, float] = {}
+    for q in params:
+        unit, var, _ = PARAMETERS[q]
+        comp = scenario.components[unit]
+        nominal[q] = float(comp.parameters.get(var, _defaults(comp.fmu)[var]))
+    sens_sc = scenario
+    for q in params:
+        sens_sc = _with_param(sens_sc, "plant", f"sens_{q}", True)
+
+    runs: list[tuple[dict[str, Any], Scenario]] = [({"run": "analytic"}, sens_sc)]
+    steps: dict[float, dict[str, float]] = {}
+    for e in eps:
+        steps[e] = {}
+        for q in params:
+            unit, var, floor = PARAMETERS[q]
+            d = _difference_step(nominal[q], e, floor)
+            steps[e][q] = d
+            for sign in (+1, -1):
+                runs.append(({"run": "fd", "eps": e, "param": q, "sign": sign},
+                             _with_param(scenario, unit, var, nominal[q] + sign * d)))
+    results = run_many(runs, jobs=jobs, progress=progress, inprocess=inprocess, fmu_dir=fmu_dir)
+    failures = [f"{r.point}: {r.error}" for r in results if not r.complete]
+    base = results[0]
+    if not base.complete:
+        raise RuntimeError(f"the analytic run failed: {base.error}")
+    t = base.columns["time"]
+    k = len(params)
+    analytic = np.stack([np.column_stack([base.columns[f"plant.S_{s}_{q}"] for s in STATES])
+                         for q in params], axis=-1)
+    fd: dict[float, np.ndarray] = {e: np.full((len(t), 6, k), np.nan) for e in eps}
+    by_key = {(r.point.get("eps"), r.point.get("param"), r.point.get("sign")): r
+              for r in results[1:] if r.complete}
+    for e in eps:
+        for j, q in enumerate(params):
+            plus, minus = by_key.get((e, q, 1)), by_key.get((e, q, -1))
+            if plus is None or minus is None:
+                continue
+            fd[e][:, :, j] = (_states(plus) - _states(minus)) / (2.0 * steps[e][q])
+
+    from .analysis import step_out as _step_out
+    try:
+        so = _step_out(base.columns)
+    except ValueError as exc:
+        so = {"step_out": None, "reason": str(exc)}
+    out_of_sync = bool(so.get("step_out"))
+    comparison = []
+    fine = min(eps)
+    for j, q in enumerate(params):
+        for i, s in enumerate(STATES):
+            an, num = analytic[:, i, j], fd[fine][:, i, j]
+            coarse = fd[max(eps)][:, i, j]
+            row: dict[str, Any] = {"state": s, "param": q, "tolerance": tol}
+            if not np.all(np.isfinite(num)):
+                row.update(verdict="failed", reason="a perturbed run failed")
+                comparison.append(row)
+                continue
+            scale = float(np.max(np.abs(num)))
+            diff = np.abs(an - num)
+            imax = int(np.argmax(diff))
+            row.update(max_abs_diff=float(diff[imax]), at_time=float(t[imax]), scale=scale,
+                       fd_step_agreement=float(np.max(np.abs(coarse - num)) / scale) if scale > 0 else 0.0)
+            if scale < 1e-14:
+                row.update(max_rel_diff=0.0 if diff[imax] < 1e-14 else None,
+                           verdict="pass" if diff[imax] < 1e-14 else "fail",
+                           reason="sensitivity is zero")
+            else:
+                rel = float(diff[imax] / scale)
+                row["max_rel_diff"] = rel
+                if out_of_sync:
+                    row.update(verdict="not applicable",
+                               reason="past step-out the sensitivities grow without bound; "
+                                      "the comparison is reported, not judged")
+                else:
+                    row["verdict"] = "pass" if rel <= tol else "fail"
+            comparison.append(row)
+
+    # ranking per state: the scaled sensitivity max_t |S λ| (state change per relative change)
+    ranking = {}
+    for i, s in enumerate(STATES):
+        rows = [{"param": q, "scaled": float(np.max(np.abs(analytic[:, i, j])) * abs(nominal[q]))}
+                for j, q in enumerate(params)]
+        ranking[s] = sorted(rows, key=lambda r: -r["scaled"])
+    return SensitivityStudy(scenario, params, nominal, steps, t, _states(base), analytic, fd,
+                            comparison, ranking, so, tol, failures)
+
+
+def fig5_claim(study: SensitivityStudy) -> dict[str, Any]:
+    """The paper's claim for Fig. 5: the six states are more sensitive to f than to p, except
+    yaw (β) and pitch (γ).  Compares the scaled sensitivities max_t |S λ| of f and p per state."""
+    if not {"f", "p"} <= set(study.params):
+        return {"checked": False, "reason": "needs both f and p"}
+    per_state = {}
+    for s in STATES:
+        sc = {r["param"]: r["scaled"] for r in study.ranking[s]}
+        per_state[s] = {"f": sc["f"], "p": sc["p"], "f_dominates": sc["f"] > sc["p"]}
+    expected = {s: s not in ("beta", "gamma") for s in STATES}
+    agree = {s: per_state[s]["f_dominates"] == expected[s] for s in STATES}
+    return {"checked": True, "per_state": per_state, "paper_says_f_dominates": expected,
+            "agrees": agree, "all_agree": all(agree.values())}
+
+
+def write_study(study: SensitivityStudy, out: Path, figure: bool = True) -> dict[str, Path]:
+    """Write sensitivity.json, sensitivities.npz, report.md (and fig5.png) into ``out``."""
+    from .analysis import jsonable
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    claim = fig5_claim(study)
+    doc = {"scenario": study.scenario.name, "params": list(study.params), "nominal": study.nominal,
+           "units": {q: UNITS[q] for q in study.params},
+           "difference_steps": {str(e): v for e, v in study.steps.items()},
+           "tolerance": study.tolerance, "step_out": study.step_out,
+           "comparison": study.comparison, "ranking": study.ranking, "fig5_claim": claim,
+           "failures": study.failures,
+           "verdict": _overall(study)}
+    paths = {}
+    paths["json"] = write_atomic(out / "sensitivity.json",
+                                 lambda p: p.write_text(json.dumps(jsonable(doc), indent=2, allow_nan=False)))
+
+    def npz(p: Path) -> None:
+        with open(p, "wb") as fh:
+            np.savez(fh, time=study.time, states=study.states, analytic=study.analytic,
+                     normalised=study.normalised, params=np.array(study.params),
+                     **{f"fd_eps{e:g}": v for e, v in study.fd.items()})
+    paths["npz"] = write_atomic(out / "sensitivities.npz", npz)
+    if figure:
+        from .figures import fig5_sensitivities
+        paths["figure"] = fig5_sensitivities(study.time, study.states, study.normalised,
+                                             list(study.params), out / "fig5.png",
+                                             title=f"{study.scenario.name}: states and normalised sensitivities")
+    paths["report"] = write_atomic(out / "report.md", lambda p: p.write_text(_report_md(study, doc)))
+    return paths
+
+
+def _overall(study: SensitivityStudy) -> str:
+    verdicts = {r["verdict"] for r in study.comparison}
+    if "failed" in verdicts or "fail" in verdicts:
+        return "fail"
+    if "not applicable" in verdicts:
+        return "not applicable (past step-out)"
+    return "pass"
+
+
+def _report_md(study: SensitivityStudy, doc: dict) -> str:
+    lines = [f"# Local sensitivities: {study.scenario.name}", "",
+             f"Parameters: {', '.join(f'{q} = {study.nominal[q]:g} {UNITS[q]}' for q in study.params)}.",
+             f"Analytic S (the plant's sensitivity ODE) against central differences of whole "
+             f"co-simulations at relative steps {', '.join(f'{e:g}' for e in study.steps)}; "
+             f"tolerance {study.tolerance:g} on max_t |S_an − S_fd| / max_t |S_fd|.", "",
+             f"**Verdict: {doc['verdict']}**", ""]
+    so = study.step_out
+    if so.get("step_out"):
+        lines += ["The robot is past step-out in this run: its sensitivities grow without bound, "
+                  "so the comparison below is reported and not judged.", ""]
+    lines += ["| state | param | max rel diff | at t [s] | FD step agreement | verdict |",
+              "|---|---|---|---|---|---|"]
+    for r in study.comparison:
+        rel = r.get("max_rel_diff")
+        lines.append(f"| {r['state']} | {r['param']} | {'' if rel is None else f'{rel:.2e}'} | "
+                     f"{r.get('at_time', float('nan')):.3f} | {r.get('fd_step_agreement', float('nan')):.1e} | "
+                     f"{r['verdict']} |")
+    lines += ["", "## Ranking per state (scaled sensitivity max_t |S λ|, state units)", ""]
+    for s, rows in study.ranking.items():
+        lines.append(f"- {s}: " + " > ".join(f"{r['param']} ({r['scaled']:.3g})" for r in rows))
+    claim = doc["fig5_claim"]
+    if claim.get("checked"):
+        lines += ["", "## The paper's claim (Fig. 5): more sensitive to f than to p, except yaw β and pitch γ", ""]
+        for s, v in claim["per_state"].items():
+            lines.append(f"- {s}: f {v['f']:.3g} vs p {v['p']:.3g} → f dominates: {v['f_dominates']} "
+                         f"(paper: {claim['paper_says_f_dominates'][s]}; "
+                         f"{'agrees' if claim['agrees'][s] else 'differs'})")
+    if study.failures:
+        lines += ["", "## Failed runs", ""] + [f"- {f}" for f in study.failures]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,86 @@
+"""Local sensitivity studies (issue 5): the plant's analytic sensitivities against central
+differences of whole co-simulations, through the three FMUs."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from orchestrator.scenario import ScenarioError, parse_scenario
+from orchestrator.sensitivity import fig5_claim, local_sensitivity, write_study
+
+
+def short(f=2.0, eta2=10.0, stop=0.5, interface_x=0.004):
+    return parse_scenario({
+        "name": "sens-short",
+        "experiment": {"stop": stop, "step": 0.01},
+        "components": {
+            "plant": {"fmu": "HelixPlant", "parameters": {"eta1": 5.0, "eta2": eta2,
+                                                          "interface_x": interface_x,
+                                                          "interface_width": 1e-3}},
+            "actuator": {"fmu": "RpmActuator", "parameters": {"mode": 2, "f": f, "p": 0.075}},
+        }})
+
+
+@pytest.fixture(scope="module")
+def study(fmu_path):
+    for m in ("HelixPlant", "RpmActuator"):
+        d = fmu_path(m).parent
+    return local_sensitivity(short(), ["f", "p", "eta1", "eta2"], jobs=2, fmu_dir=d)
+
+
+def test_analytic_matches_central_differences_below_step_out(study):
+    assert not study.step_out["step_out"]
+    assert not study.failures
+    judged = [r for r in study.comparison if r["verdict"] != "pass"]
+    assert judged == []
+    for r in study.comparison:
+        if r["scale"] > 1e-12:
+            assert r["max_rel_diff"] <= 1e-5
+    # the robot crosses part of its tail into medium 2, so eta2 matters
+    j = study.params.index("eta2")
+    assert np.abs(study.analytic[:, 0, j]).max() > 1e-6
+
+
+def test_outputs_are_written_and_json_clean(study, tmp_path):
+    paths = write_study(study, tmp_path)
+    doc = json.loads(paths["json"].read_text())
+    assert doc["verdict"] == "pass"
+    assert {(r["state"], r["param"]) for r in doc["comparison"]} == {
+        (s, q) for s in ("x", "y", "z", "alpha", "beta", "gamma") for q in ("f", "p", "eta1", "eta2")}
+    assert set(doc["ranking"]) == {"x", "y", "z", "alpha", "beta", "gamma"}
+    data = np.load(paths["npz"])
+    assert np.abs(data["normalised"]).max() == pytest.approx(1.0)
+    assert paths["figure"].stat().st_size > 10_000
+    assert "Verdict: pass" in paths["report"].read_text()
+    assert not list(tmp_path.glob(".*partial"))
+
+
+def test_fig5_claim_is_evaluated(study):
+    claim = fig5_claim(study)
+    assert claim["checked"] and set(claim["per_state"]) == {"x", "y", "z", "alpha", "beta", "gamma"}
+    for s, v in claim["per_state"].items():
+        assert v["f_dominates"] == (v["f"] > v["p"])
+
+
+def test_past_step_out_is_reported_not_judged(fmu_path):
+    d = fmu_path("HelixPlant").parent
+    st = local_sensitivity(short(f=9.0, stop=1.0, interface_x=10.0), ["f"], jobs=1, fmu_dir=d)
+    assert st.step_out["step_out"]
+    assert {r["verdict"] for r in st.comparison} <= {"not applicable"}
+
+
+@pytest.mark.parametrize("params,message", [
+    (["viscosity"], "'viscosity' is not one of"),
+    ([], "at least one parameter"),
+])
+def test_bad_parameters_refused(params, message):
+    with pytest.raises(ScenarioError, match=message):
+        local_sensitivity(short(), params)
+
+
+def test_parameter_of_a_missing_unit_refused():
+    sc = parse_scenario({"experiment": {"stop": 0.1}, "components": {"plant": {"fmu": "HelixPlant"}}})
+    with pytest.raises(ScenarioError, match="belongs to the unit 'actuator'"):
+        local_sensitivity(sc, ["f"])
