@@ -75,6 +75,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+    from .scenario import ScenarioError
+    out = Path(args.out)
+    try:
+        doc = reproduce(out, jobs=args.jobs, quick=args.quick,
+                        progress=lambda label: Progress(label, args.quiet),
+                        fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
+    except ScenarioError as exc:
+        print(f"helixcosim reproduce: scenario error: {exc}", file=sys.stderr)
+        return 2
+    for e in doc["errors"]:
+        print(f"helixcosim reproduce: {e}", file=sys.stderr)
+    if not args.quiet:
+        n = len(doc["quantities"])
+        have = sum(q["ours"] is not None for q in doc["quantities"])
+        print(f"{have}/{n} paper quantities measured{' (quick run)' if doc['quick'] else ''} in "
+              f"{doc['wall_time_s']:.1f} s; report in {out / 'report.md'}")
+    return 1 if doc["errors"] else 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="helixcosim",
@@ -106,6 +127,22 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", default=None, metavar="DIR",
                    help="where built-in FMUs are found or built (default build/fmus)")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("reproduce", help="rerun the paper's Figs. 2, 3, 4, 7, 8 and compare with its numbers",
+                       description="Run the built-in scenarios fig2, fig3, fig4 (the 60-run grid, in "
+                                   "parallel), fig7 and fig8, and write report.md and report.json (paper "
+                                   "vs ours, the ratio and why they differ), the figures as PNGs and every "
+                                   "run's results under DIR/runs.")
+    p.add_argument("--out", default=str(Path("results") / "reproduce"), metavar="DIR",
+                   help="output folder (default results/reproduce)")
+    p.add_argument("--jobs", type=int, default=2, metavar="N",
+                   help="worker processes for the sweeps (default 2)")
+    p.add_argument("--quick", action="store_true",
+                   help="short runs and a 2 x 2 x 2 grid (tests the machinery; not the reproduction)")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--fmu-dir", default=None, metavar="DIR",
+                   help="where built-in FMUs are found or built (default build/fmus)")
+    p.set_defaults(func=_cmd_reproduce)
     return parser
 
 

@@ -64,6 +64,9 @@ def _save(fig, out: Path) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, format="png", dpi=DPI)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the PNG ordinary permissions
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
