@@ -96,6 +96,32 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 1 if doc["errors"] else 0
 
 
+def _cmd_sensitivity(args: argparse.Namespace) -> int:
+    from .scenario import ScenarioError, load_scenario
+    from .sensitivity import local_sensitivity, write_study
+    try:
+        sc = load_scenario(args.scenario)
+        params = [q.strip() for q in args.params.split(",") if q.strip()]
+        out = Path(args.out) if args.out else Path("results") / f"{sc.name}-sensitivity"
+        study = local_sensitivity(sc, params, jobs=args.jobs, eps=(args.eps, args.eps / 10),
+                                  tol=args.tol, inprocess=args.inprocess,
+                                  fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None,
+                                  progress=Progress(f"{sc.name} sensitivity runs", args.quiet))
+        paths = write_study(study, out)
+    except ScenarioError as exc:
+        print(f"helixcosim sensitivity: scenario error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"helixcosim sensitivity: {exc}", file=sys.stderr)
+        return 1
+    verdicts = [r["verdict"] for r in study.comparison]
+    if not args.quiet:
+        worst = max((r.get("max_rel_diff") or 0.0 for r in study.comparison), default=0.0)
+        print(f"{sc.name}: {verdicts.count('pass')}/{len(verdicts)} state-parameter pairs agree "
+              f"within {args.tol:g} (worst relative difference {worst:.2e}); report in {paths['report']}")
+    return 1 if ("fail" in verdicts or "failed" in verdicts) else 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="helixcosim",
@@ -143,6 +169,28 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", default=None, metavar="DIR",
                    help="where built-in FMUs are found or built (default build/fmus)")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("sensitivity", help="analytic sensitivities checked against central differences",
+                       description="Run the scenario with the plant's analytic sensitivities for PARAMS "
+                                   "and perturbed co-simulations (central differences at two steps, in "
+                                   "parallel); write sensitivity.json, sensitivities.npz, report.md and "
+                                   "fig5.png (states and the normalised sensitivities of Eq. 19).")
+    p.add_argument("scenario", nargs="?", default="fig5",
+                   help="built-in scenario name or .toml file (default fig5: eta = 5 Pa s, f = 3 Hz, p = 7.5 cm)")
+    p.add_argument("--params", default="f,p", metavar="LIST",
+                   help="comma-separated parameters among f, p, moment, eta1, eta2, eta_gel, E_gel, "
+                        "k_gel, m_head (default f,p)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME-sensitivity)")
+    p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes (default 2)")
+    p.add_argument("--eps", type=float, default=1e-4,
+                   help="relative difference step; a second estimate uses eps/10 (default 1e-4)")
+    p.add_argument("--tol", type=float, default=1e-5,
+                   help="largest relative difference analytic vs finite differences (default 1e-5)")
+    p.add_argument("--inprocess", action="store_true", help="run the physics without the FMI layer")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--fmu-dir", default=None, metavar="DIR",
+                   help="where built-in FMUs are found or built (default build/fmus)")
+    p.set_defaults(func=_cmd_sensitivity)
     return parser
 
 

@@ -84,3 +84,17 @@ def test_parameter_of_a_missing_unit_refused():
     sc = parse_scenario({"experiment": {"stop": 0.1}, "components": {"plant": {"fmu": "HelixPlant"}}})
     with pytest.raises(ScenarioError, match="belongs to the unit 'actuator'"):
         local_sensitivity(sc, ["f"])
+
+
+def test_cli_writes_the_study(tmp_path, fmu_path):
+    from orchestrator.cli import main
+    d = fmu_path("HelixPlant").parent
+    fmu_path("RpmActuator")
+    toml = tmp_path / "s.toml"
+    toml.write_text('extends = "fig5"\nname = "s"\n[experiment]\nstop = 0.3\n')
+    rc = main(["sensitivity", str(toml), "--params", "f,eta1", "--out", str(tmp_path / "out"),
+               "--quiet", "--jobs", "1", "--fmu-dir", str(d)])
+    assert rc == 0
+    doc = json.loads((tmp_path / "out" / "sensitivity.json").read_text())
+    assert doc["params"] == ["f", "eta1"] and doc["verdict"] == "pass"
+    assert main(["sensitivity", str(toml), "--params", "nope", "--quiet"]) == 2
