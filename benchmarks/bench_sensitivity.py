@@ -1,0 +1,69 @@
+"""Benchmark (issue 5): the co-simulation with the plant's analytic sensitivities for four
+parameters against the nominal co-simulation and the central-difference estimate (9 runs),
+side by side in one run (best of ``--repeat``, interleaved).  Target: analytic <= 2x nominal.
+
+Usage: python benchmarks/bench_sensitivity.py [--scenario fig5] [--stop 10] [--repeat 3]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+from orchestrator.master import fmu_file, run_scenario
+from orchestrator.scenario import load_scenario
+from orchestrator.sensitivity import PARAMETERS, _difference_step, _with_param
+
+PARAMS = ("f", "p", "eta1", "eta2")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="fig5")
+    ap.add_argument("--stop", type=float, default=10.0, help="simulated time [s] (default 10)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    sc = load_scenario(args.scenario)
+    sc = replace(sc, experiment=replace(sc.experiment, stop=args.stop))
+    for c in sc.components.values():
+        fmu_file(c.fmu)
+    analytic = sc
+    for q in PARAMS:
+        analytic = _with_param(analytic, "plant", f"sens_{q}", True)
+    fd_runs = [sc]
+    for q in PARAMS:
+        unit, var, floor = PARAMETERS[q]
+        v = float(sc.components[unit].parameters.get(var, {"eta2": 10.0}.get(q, 0.0)))
+        d = _difference_step(v, 1e-5, floor)
+        fd_runs += [_with_param(sc, unit, var, v + d), _with_param(sc, unit, var, v - d)]
+    run_scenario(sc)  # warm-up
+    best = {"nominal": float("inf"), "analytic (4 params)": float("inf"),
+            "central differences (9 runs)": float("inf")}
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        run_scenario(sc)
+        best["nominal"] = min(best["nominal"], time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        run_scenario(analytic)
+        best["analytic (4 params)"] = min(best["analytic (4 params)"], time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for r in fd_runs:
+            run_scenario(r)
+        best["central differences (9 runs)"] = min(best["central differences (9 runs)"],
+                                                   time.perf_counter() - t0)
+    out = {"scenario": sc.name, "simulated_s": args.stop, "wall_s": best}
+    print(f"{'case':30s} {'wall [s]':>9s} {'x nominal':>10s}")
+    for k, v in best.items():
+        print(f"{k:30s} {v:9.3f} {v / best['nominal']:10.2f}")
+    out["ratio_analytic_to_nominal"] = best["analytic (4 params)"] / best["nominal"]
+    print(f"analytic / nominal = {out['ratio_analytic_to_nominal']:.2f} (target <= 2)")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()
