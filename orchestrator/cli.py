@@ -191,6 +191,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", default=None, metavar="DIR",
                    help="where built-in FMUs are found or built (default build/fmus)")
     p.set_defaults(func=_cmd_sensitivity)
+
+    from .gsa import add_parser as add_gsa_parser
+    add_gsa_parser(sub)
     return parser
 
 
