@@ -520,12 +520,8 @@ class _Resolver:
 
     def __call__(self, model: str) -> Path:
         _STATS["extractions"] += 1
-        from .build import FMUS
-        if model in FMUS:
-            # Import the installed physics package first, as master.fmu_file does: otherwise
-            # the FMU's script imports the copy bundled in its freshly extracted resources,
-            # and numba (whose cache is keyed by source path) recompiles every kernel, ~1-3 min.
-            importlib.import_module(FMUS[model].package)
+        # (FmuUnit imports the installed physics package before loading a built-in FMU, so
+        # numba's cache is used instead of recompiling for every extraction)
         p = self.paths.get(model)
         if p is not None and Path(p).is_file():
             return Path(p)
