@@ -145,8 +145,44 @@ class TableSlave(Fmi2Slave):
             if var.causality in ("parameter", "input"):
                 kw["setter"] = self._make_setter(var)
             self.register_variable(cls(var.name, **kw), nested=False)
+        self._names = {vr: v.name for vr, v in self.vars.items()}
+        self._real_vrs = frozenset(vr for vr, v in self.vars.items() if isinstance(v, Real))
+        self._setters = {vr: v.setter for vr, v in self.vars.items()}
 
     # ------------------------------------------------------------------ values
+    # Faster get/set than pythonfmu's per-variable getter calls (the host calls these with
+    # lists of value references at every communication step).
+    def _name_of(self, vr: int, typ: str) -> str:
+        var = self.vars[vr]
+        if _FMI_CLASSES[typ] is not type(var):
+            raise TypeError(f"Variable with valueReference={vr} ({var.name}) is not of type {typ}")
+        return var.name
+
+    def get_real(self, vrs):
+        v, names, reals = self.v, self._names, self._real_vrs
+        out = []
+        for vr in vrs:
+            if vr not in reals:
+                self._name_of(vr, "Real")  # raises a TypeError naming the variable
+            out.append(float(v[names[vr]]))
+        return out
+
+    def get_integer(self, vrs):
+        return [int(self.v[self._name_of(vr, "Integer")]) for vr in vrs]
+
+    def get_boolean(self, vrs):
+        return [bool(self.v[self._name_of(vr, "Boolean")]) for vr in vrs]
+
+    def set_real(self, vrs, values):
+        setters = self._setters
+        for vr, value in zip(vrs, values):
+            if vr not in self._real_vrs:
+                self._name_of(vr, "Real")  # raises a TypeError naming the variable
+            setter = setters[vr]
+            if setter is None:
+                raise TypeError(f"{self._names[vr]} is an output and cannot be set")
+            setter(value)
+
     def _make_setter(self, var: Var) -> Callable[[Any], None]:
         conv = _PY_TYPES[var.type]
 
