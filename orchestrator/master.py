@@ -27,7 +27,7 @@ import numpy as np
 
 from .build import DEFAULT_OUT, FMUS, build_fmu
 from .scenario import Scenario, ScenarioError
-from .units import CosimError, FmuUnit, InProcessUnit, Unit, UnitPool
+from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
 __all__ = ["RunResult", "run_scenario", "fmu_file", "write_atomic"]
 
@@ -42,6 +42,8 @@ def _sources_mtime(model: str) -> float:
 def fmu_file(model_or_path: str, fmu_dir: Path | None = None) -> Path:
     """The FMU file for a built-in model name (built into ``fmu_dir`` if missing or older than
     its sources) or the given path."""
+    if model_or_path.startswith(PYTHON_PREFIX):
+        raise ScenarioError(f"fmu: {model_or_path!r} is a Python unit, not an FMU file")
     if model_or_path in FMUS:
         folder = Path(fmu_dir) if fmu_dir else DEFAULT_OUT
         path = folder / f"{model_or_path}.fmu"
@@ -223,10 +225,16 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     error = None
     try:
         for n, c in scenario.components.items():
-            if inprocess and c.fmu not in FMUS:
+            is_python = c.fmu.startswith(PYTHON_PREFIX)
+            if inprocess and c.fmu not in FMUS and not is_python:
                 raise ScenarioError(f"components.{n}.fmu: {c.fmu!r} has no in-process model")
             if pool is not None:
                 units[n] = pool.get(n, c.fmu)
+            elif is_python:
+                try:
+                    units[n] = load_python_unit(c.fmu, n)
+                except ValueError as exc:
+                    raise ScenarioError(f"components.{n}.fmu: {exc}") from None
             elif inprocess:
                 units[n] = InProcessUnit(c.fmu, n)
             else:

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class"]
+__all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class",
+           "PYTHON_PREFIX", "load_python_unit"]
 
 
 class CosimError(RuntimeError):
@@ -254,6 +255,33 @@ class FmuUnit(Unit):
             shutil.rmtree(self._tmp, ignore_errors=True)
 
 
+# ------------------------------------------------------------------- python units
+PYTHON_PREFIX = "python:"
+
+
+def load_python_unit(spec: str, name: str) -> Unit:
+    """A unit implemented in Python, named ``python:package.module:Class`` in a scenario.
+
+    The class is called with the instance name and must provide the :class:`Unit` interface
+    (``variables``, ``messages``, ``initialize``, ``setter``, ``getter``, ``set``, ``get``,
+    ``do_step``, ``reset``, ``free``); controllers in the loop are units of this kind.
+    """
+    target = spec[len(PYTHON_PREFIX):] if spec.startswith(PYTHON_PREFIX) else spec
+    mod_name, _, attr = target.partition(":")
+    if not mod_name or not attr:
+        raise ValueError(f"python unit {spec!r} must be 'python:package.module:Class'")
+    try:
+        cls = getattr(importlib.import_module(mod_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"python unit {spec!r} cannot be loaded: {exc}") from None
+    unit = cls(name)
+    missing = [m for m in ("variables", "initialize", "setter", "getter", "do_step", "free")
+               if not hasattr(unit, m)]
+    if missing:
+        raise ValueError(f"python unit {spec!r} lacks {', '.join(missing)} of the unit interface")
+    return unit
+
+
 # ------------------------------------------------------------------- in-process
 _SLAVES: dict[str, type] = {}
 
@@ -364,7 +392,12 @@ class UnitPool:
         key = (name, fmu)
         unit = self._units.get(key)
         if unit is None:
-            unit = InProcessUnit(fmu, name) if self.inprocess else FmuUnit(self._fmu_file(fmu), name)
+            if fmu.startswith(PYTHON_PREFIX):
+                unit = load_python_unit(fmu, name)
+            elif self.inprocess:
+                unit = InProcessUnit(fmu, name)
+            else:
+                unit = FmuUnit(self._fmu_file(fmu), name)
             self._units[key] = unit
         elif key not in self._fresh:
             unit.reset()

@@ -232,3 +232,61 @@ def test_unit_pool_reuses_instances_and_reproduces_runs(fmus):
         assert np.array_equal(first.columns[n], fresh.columns[n]), n
         assert np.array_equal(second.columns[n], fresh.columns[n]), n
     assert not np.array_equal(other.columns["plant.x"], fresh.columns["plant.x"])
+
+
+class ConstantSpin:
+    """A minimal Python unit (the interface controllers use): outputs f_cmd = its parameter."""
+
+    def __init__(self, name):
+        from orchestrator.units import VarInfo
+        self.name, self.model, self.messages = name, "ConstantSpin", []
+        self.variables = {"f": VarInfo("f", 0, "Real", "parameter", "fixed", "frequency [Hz]", 3.0),
+                          "f_cmd": VarInfo("f_cmd", 1, "Real", "output", "discrete", "command [Hz]")}
+        self.values = {"f": 3.0, "f_cmd": 0.0}
+
+    def outputs(self):
+        return ["f_cmd"]
+
+    def initialize(self, start_values, t0, stop=None):
+        self.values.update(start_values)
+
+    def setter(self, names):
+        return lambda values, time=None: self.values.update(zip(names, values))
+
+    def getter(self, names):
+        return lambda time=None: [self.values[n] for n in names]
+
+    def set(self, names, values, time=None):
+        self.setter(names)(values)
+
+    def get(self, names, time=None):
+        return self.getter(names)()
+
+    def do_step(self, t, h):
+        self.values["f_cmd"] = self.values["f"]
+
+    def reset(self):
+        pass
+
+    def free(self):
+        pass
+
+
+def test_python_unit_in_the_loop(fmus):
+    data = json.loads(json.dumps(BASE))
+    data["components"]["controller"] = {"fmu": "python:test_master:ConstantSpin",
+                                        "parameters": {"f": 4.0}}
+    data["components"]["actuator"]["parameters"]["use_f_cmd"] = True
+    data["connections"] = [{"from": "controller.f_cmd", "to": "actuator.f_cmd"}]
+    data["outputs"] = {"variables": ["actuator.magnet_rate", "controller.f_cmd"]}
+    res = run_scenario(parse_scenario(data), fmu_dir=fmus)
+    assert res.complete, res.error
+    assert res.columns["controller.f_cmd"][-1] == 4.0
+    assert abs(res.columns["actuator.magnet_rate"][-1]) == pytest.approx(2 * np.pi * 4.0, rel=1e-3)
+
+
+def test_bad_python_unit_is_a_scenario_error():
+    data = json.loads(json.dumps(BASE))
+    data["components"]["controller"] = {"fmu": "python:no_such_module:X"}
+    with pytest.raises(ScenarioError, match="components.controller.fmu: python unit"):
+        run_scenario(parse_scenario(data))
