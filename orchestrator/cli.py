@@ -122,6 +122,13 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
     return 1 if ("fail" in verdicts or "failed" in verdicts) else 0
 
 
+def _common_options(p: argparse.ArgumentParser) -> None:
+    """--quiet and --fmu-dir, shared by the commands that run scenarios."""
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--fmu-dir", default=None, metavar="DIR",
+                   help="where built-in FMUs are found or built (default build/fmus)")
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="helixcosim",
@@ -144,14 +151,12 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default=None,
                    help="built-in scenario name or path to a .toml file (default fig2)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME)")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--inprocess", action="store_true",
                    help="run the same physics in this process, without the FMI layer")
     p.add_argument("--step", type=float, default=None, metavar="H",
                    help="override the communication step [s]")
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes for sweeps (default 2)")
-    p.add_argument("--fmu-dir", default=None, metavar="DIR",
-                   help="where built-in FMUs are found or built (default build/fmus)")
+    _common_options(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("reproduce", help="rerun the paper's Figs. 2, 3, 4, 7, 8 and compare with its numbers",
@@ -165,9 +170,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="worker processes for the sweeps (default 2)")
     p.add_argument("--quick", action="store_true",
                    help="short runs and a 2 x 2 x 2 grid (tests the machinery; not the reproduction)")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
-    p.add_argument("--fmu-dir", default=None, metavar="DIR",
-                   help="where built-in FMUs are found or built (default build/fmus)")
+    _common_options(p)
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("sensitivity", help="analytic sensitivities checked against central differences",
@@ -187,9 +190,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--tol", type=float, default=1e-5,
                    help="largest relative difference analytic vs finite differences (default 1e-5)")
     p.add_argument("--inprocess", action="store_true", help="run the physics without the FMI layer")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
-    p.add_argument("--fmu-dir", default=None, metavar="DIR",
-                   help="where built-in FMUs are found or built (default build/fmus)")
+    _common_options(p)
     p.set_defaults(func=_cmd_sensitivity)
 
     from .gsa import add_parser as add_gsa_parser
