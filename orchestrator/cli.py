@@ -195,6 +195,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     from .gsa import add_parser as add_gsa_parser
     add_gsa_parser(sub)
+    from .closedloop import add_parser as add_cl_parser
+    add_cl_parser(sub)
     return parser
 
 

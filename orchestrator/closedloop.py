@@ -1,0 +1,199 @@
+"""The closed-loop study: run a path-following scenario closed loop and open loop side by side.
+
+``helixcosim closed-loop [SCENARIO] [--controller pid|lqr|module:attr] [--out DIR] [--stop T]
+[--inprocess] [--quiet]`` writes into ``DIR`` (default ``results/closed-loop/NAME``):
+``metrics.json`` (closed and open loop, see :func:`orchestrator.control.path_metrics`),
+``closed/`` and ``open/`` (``RunResult.write``), and ``path.png``, ``error.png``,
+``commands.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .control import ENV_CONTROLLER, path_metrics
+from .master import RunResult, run_scenario, write_atomic
+from .scenario import _raw_builtin, parse_scenario
+
+__all__ = ["controller_fmu", "closed_and_open", "add_parser", "main_closed_loop", "plot_study"]
+
+_BUILTIN = {"pid": "python:orchestrator.control:PidUnit", "lqr": "python:orchestrator.control:LqrUnit"}
+
+
+def controller_fmu(controller: str | None) -> str | None:
+    """The component ``fmu`` string for ``pid``, ``lqr`` or ``module:attr`` (None: keep the
+    scenario's).  ``module:attr`` sets :data:`~orchestrator.control.ENV_CONTROLLER`."""
+    if controller is None:
+        return None
+    if controller in _BUILTIN:
+        return _BUILTIN[controller]
+    if ":" not in controller:
+        raise ValueError(f"--controller {controller!r} must be pid, lqr or module:attr")
+    os.environ[ENV_CONTROLLER] = controller
+    return "python:orchestrator.control:UserUnit"
+
+
+def _raw(spec: str) -> dict:
+    p = Path(spec)
+    if p.suffix == ".toml" or p.is_file():
+        import tomllib
+        return tomllib.loads(p.read_text())
+    return _raw_builtin(spec)
+
+
+def _ref_of(data: dict) -> dict[str, Any]:
+    pc = data["components"]["controller"].get("parameters", {})
+    ref = {"kind": int(pc.get("ref_kind", 0)), "y0": float(pc.get("y_ref", 0.0)),
+           "z_ref": float(pc.get("z_ref", 0.0))}
+    for k in ("amplitude", "wavelength", "x_start"):
+        if k in pc:
+            ref[k] = float(pc[k])
+    return ref
+
+
+def closed_and_open(spec: str = "line", controller: str | None = None, stop: float | None = None,
+                    inprocess: bool = True, overrides: dict[str, Any] | None = None
+                    ) -> tuple[RunResult, RunResult, dict[str, Any]]:
+    """Run a scenario closed loop and open loop (``controller.closed_loop = false``).
+
+    Parameters
+    ----------
+    spec : str
+        Built-in scenario name or TOML path; it must have a component ``controller``.
+    controller : str, optional
+        ``pid``, ``lqr`` or ``module:attr``.
+    stop : float, optional
+        Override of the experiment's stop time [s].
+    overrides : dict, optional
+        ``{"unit.parameter": value}`` applied to both runs.
+
+    Returns
+    -------
+    closed, open : RunResult
+    metrics : dict
+        ``{"closed": ..., "open": ..., "rms_ratio": open/closed}``.
+    """
+    data = json.loads(json.dumps(_raw(spec)))
+    if "controller" not in data.get("components", {}):
+        raise ValueError(f"scenario {spec!r} has no component 'controller'")
+    fmu = controller_fmu(controller)
+    if fmu:
+        data["components"]["controller"]["fmu"] = fmu
+    if stop is not None:
+        data["experiment"]["stop"] = float(stop)
+    for k, v in (overrides or {}).items():
+        unit, par = k.split(".", 1)
+        data["components"][unit].setdefault("parameters", {})[par] = v
+    runs = {}
+    for label, closed in (("closed", True), ("open", False)):
+        d = json.loads(json.dumps(data))
+        d["components"]["controller"].setdefault("parameters", {})["closed_loop"] = closed
+        d["name"] = f"{d.get('name', Path(spec).stem)}-{label}"
+        runs[label] = run_scenario(parse_scenario(d, str(spec)), inprocess=inprocess)
+    ref = _ref_of(data)
+    metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
+                               "reference": ref}
+    for label, r in runs.items():
+        metrics[label] = path_metrics(r.columns, ref) if r.columns else {}
+        metrics[label]["complete"] = r.complete
+        metrics[label]["error"] = r.error
+    c, o = metrics["closed"].get("rms_error"), metrics["open"].get("rms_error")
+    metrics["rms_ratio"] = (o / c) if c and o else None
+    metrics["paper_open_loop_wobble_box_m"] = [0.0221, 0.0072]
+    return runs["closed"], runs["open"], metrics
+
+
+def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Path) -> list[Path]:
+    """Write ``path.png`` (y and z against x with the reference), ``error.png`` (cross-track
+    distance over time) and ``commands.png`` (yaw/pitch and magnet velocity commands)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from .control import reference
+    out = Path(out)
+    paths = []
+
+    def save(fig, name):
+        FigureCanvasAgg(fig)
+        paths.append(write_atomic(out / name, lambda p: fig.savefig(p, format="png", dpi=120)))
+
+    fig = Figure(figsize=(8, 6))
+    for i, (c, lab) in enumerate((("y", "y [mm]"), ("z", "z [mm]"))):
+        ax = fig.add_subplot(2, 1, i + 1)
+        for r, name in ((closed, "closed loop"), (open_, "open loop")):
+            ax.plot(r.columns["plant.x"] * 1e3, r.columns[f"plant.{c}"] * 1e3, label=name)
+        x = closed.columns["plant.x"]
+        yr, zr, _ = reference(x, **ref)
+        ax.plot(x * 1e3, (yr if c == "y" else zr) * 1e3, "k--", label="reference")
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=8)
+    ax.set_xlabel("x [mm]")
+    save(fig, "path.png")
+
+    fig = Figure(figsize=(8, 4))
+    ax = fig.add_subplot(1, 1, 1)
+    for r, name in ((closed, "closed loop"), (open_, "open loop")):
+        yr, zr, head = reference(r.columns["plant.x"], **ref)
+        d = np.hypot((r.columns["plant.y"] - yr) * np.cos(head), r.columns["plant.z"] - zr)
+        ax.plot(r.columns["time"], d * 1e3, label=name)
+    ax.axhline(1.0, color="k", ls=":", label="1 mm band")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("cross-track distance [mm]")
+    ax.legend(fontsize=8)
+    save(fig, "error.png")
+
+    fig = Figure(figsize=(8, 6))
+    ax = fig.add_subplot(2, 1, 1)
+    for r, name in ((closed, "closed"), (open_, "open")):
+        ax.plot(r.columns["time"], r.columns["controller.u_yaw"], label=f"yaw ({name})")
+        ax.plot(r.columns["time"], r.columns["controller.u_pitch"], label=f"pitch ({name})")
+    ax.set_ylabel("field-axis angle [rad]")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(2, 1, 2)
+    for c in "xyz":
+        ax.plot(closed.columns["time"], closed.columns[f"controller.vel_cmd_{c}"] * 1e3, label=f"v_{c} (closed)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("magnet velocity command [mm/s]")
+    ax.legend(fontsize=8)
+    save(fig, "commands.png")
+    return paths
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``closed-loop`` on ``subparsers`` (``ArgumentParser.add_subparsers()``)."""
+    p = subparsers.add_parser("closed-loop", help="path following: closed loop vs open loop",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve) or .toml (default line)")
+    p.add_argument("--controller", default=None, metavar="pid|lqr|module:attr",
+                   help="controller (default: the scenario's, PidUnit in line/curve)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
+    p.add_argument("--stop", type=float, default=None, help="override the stop time [s]")
+    p.add_argument("--cosim", action="store_true", help="run through the FMUs (default: in-process)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=main_closed_loop)
+    return p
+
+
+def main_closed_loop(args: argparse.Namespace) -> int:
+    """Run the study for parsed ``args``; 0 on success, 1 if a run failed."""
+    closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
+                                             inprocess=not getattr(args, "cosim", False))
+    out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
+    out.mkdir(parents=True, exist_ok=True)
+    closed.write(out / "closed")
+    open_.write(out / "open")
+    write_atomic(out / "metrics.json",
+                 lambda p: p.write_text(json.dumps(metrics, indent=2, default=float)))
+    if closed.columns and open_.columns:
+        plot_study(closed, open_, metrics["reference"], out)
+    if not args.quiet:
+        for k in ("closed", "open"):
+            m = metrics[k]
+            print(f"{k:6s}: RMS {m.get('rms_error', float('nan')) * 1e3:.2f} mm, max "
+                  f"{m.get('max_error', float('nan')) * 1e3:.2f} mm, settling {m.get('settling_time')}")
+        print(f"open/closed RMS ratio: {metrics['rms_ratio']}; wrote {out}")
+    return 0 if closed.complete and open_.complete else 1
