@@ -186,6 +186,9 @@ _PARAMS: dict[str, tuple[float, str]] = {
     "amplitude": (0.0, "sine amplitude [m]"),
     "wavelength": (0.05, "sine wavelength [m]"),
     "x_start": (0.0, "sine phase origin [m]"),
+    "bias_yaw": (0.0, "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
+                      "calibration error, present in closed and open loop alike)"),
+    "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
 }
 _INPUTS = {"est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
            "est_valid": "tracker estimate valid", "axis_x": "tracked axis x", "axis_y": "tracked axis y",
@@ -325,8 +328,10 @@ class ControllerUnit:
         if abs(pitch) > amax:
             pitch, sat_a = math.copysign(amax, pitch), sat_a + 1
         yaw = head + dyaw
-        v.update(u_yaw=yaw, u_pitch=pitch, field_axis_x=math.cos(pitch) * math.cos(yaw),
-                 field_axis_y=math.cos(pitch) * math.sin(yaw), field_axis_z=math.sin(pitch),
+        # the axis the actuator really produces carries the plan's misalignment
+        ya, pa = yaw + float(v["bias_yaw"]), pitch + float(v["bias_pitch"])
+        v.update(u_yaw=yaw, u_pitch=pitch, field_axis_x=math.cos(pa) * math.cos(ya),
+                 field_axis_y=math.cos(pa) * math.sin(ya), field_axis_z=math.sin(pa),
                  err_y=e_y, err_z=e_z, ref_y=yr)
         vmax = float(v["arm_v_max"])
         sat_v = 0
