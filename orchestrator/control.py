@@ -385,24 +385,51 @@ class ControllerUnit:
 
 
 # ------------------------------------------------------------------ built-ins
-def pid_controller(kp: float = 300.0, ki: float = 20.0, kd: float = 800.0, tf: float = 1.0):
-    """PID from (e_y, e_z) [m] to (yaw, pitch) [rad] (continuous, diagonal).
+def pid_controller(kp: float = 60.0, ki: float = 2.0, kd: float = 0.0, tf: float = 1.0,
+                   kh: float = 2.0, decoupler: np.ndarray | None = None):
+    """Cascaded PID: cross-track and depth (outer) over heading (inner), to the field-axis angles.
 
-    Each channel is u = -(kp + ki/s + kd s/(tf s + 1)) e [rad/m]: a robot off the path to +y
-    (+z) is turned towards -y (down).  The derivative is filtered (``tf`` [s]) against the
-    tracker's 0.2 mm noise.
+    Outer loop, per channel: the wanted headings γ* = −C(s) e_y (a robot off the path to +y
+    turns towards −y) and β* = +C(s) e_z (a robot above the path pitches nose down), with
+    C(s) = kp + ki/s + kd s/(tf s + 1) [rad/m] (derivative filtered by ``tf`` [s] against the
+    tracker's 0.2 mm noise).  Inner loop: the heading command h = h* + kh (h* − h_meas) [rad]
+    with h_meas = (β, γ_err) from the tracked axis.  The headings become field-axis commands
+    through ``decoupler`` (2 x 2; default yaw = γ, pitch = −β), the inverse of the static map
+    from (yaw, pitch) to the steady heading of the linearised model (:func:`heading_decoupler`).
 
     Returns
     -------
     control.StateSpace
-        2 inputs (e_y, e_z), 2 outputs (yaw, pitch), 4 states.
+        4 inputs (e_y, e_z, beta, gamma_err), 2 outputs (yaw, pitch).
     """
     import control as ct
     s = ct.tf("s")
-    c = -(kp + ki / s + kd * s / (tf * s + 1))
-    cs = ct.ss(c)
-    sys = ct.append(cs, cs)
-    return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=["e_y", "e_z"], outputs=["yaw", "pitch"], name="pid")
+    c = kp + ki / s + (kd * s / (tf * s + 1) if kd else 0)
+    pi = ct.append(ct.ss(c), ct.ss(c))  # (C e_y, C e_z)
+    to_heading = np.array([[0.0, 1.0], [-1.0, 0.0]])  # (beta*, gamma*) = (C e_z, -C e_y)
+    D = np.array([[0.0, 1.0], [-1.0, 0.0]]) if decoupler is None else np.asarray(decoupler, float)
+    Tout = (1.0 + kh) * D @ to_heading
+    A, B = np.asarray(pi.A), np.hstack([np.asarray(pi.B), np.zeros((pi.nstates, 2))])
+    C = Tout @ np.asarray(pi.C)
+    Dm = np.hstack([Tout @ np.asarray(pi.D), -kh * D])
+    return ct.ss(A, B, C, Dm, inputs=["e_y", "e_z", "beta", "gamma_err"], outputs=["yaw", "pitch"],
+                 name="pid")
+
+
+def heading_decoupler(plant=None, **lin) -> np.ndarray:
+    """M with (yaw, pitch) = M (β*, γ*): the inverse of the static gain from the field-axis angles
+    to the steady heading (β, γ) of the linearised model (its heading rows and actuator-lag
+    columns, :func:`linearise`)."""
+    G = plant if plant is not None else linearise(**lin)
+    A = np.asarray(G.A)
+    Ahh, Ahu = A[2:4, 2:4], A[2:4, 4:6]
+    gain = -np.linalg.solve(Ahh, Ahu)  # steady (beta, gamma) per (psi_a, theta_a)
+    return np.linalg.inv(gain)
+
+
+@lru_cache(maxsize=8)
+def _cached_decoupler(eta1: float, f: float, p: float) -> np.ndarray:
+    return heading_decoupler(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
 
 
 class PidUnit(ControllerUnit):
@@ -410,14 +437,23 @@ class PidUnit(ControllerUnit):
     ``ki`` [rad/(m s)], ``kd`` [rad s/m], ``tf`` [s] are parameters."""
 
     model = "PidUnit"
+    inputs = ("e_y", "e_z", "beta", "gamma_err")
 
     def _extra_params(self):
-        return {"kp": (300.0, "proportional gain [rad/m]"), "ki": (20.0, "integral gain [rad/(m s)]"),
-                "kd": (800.0, "derivative gain [rad s/m]"), "tf": (1.0, "derivative filter [s]")}
+        return {"kp": (150.0, "outer proportional gain [rad/m]"), "ki": (5.0, "outer integral gain [rad/(m s)]"),
+                "kd": (0.0, "outer derivative gain [rad s/m]"), "tf": (1.0, "derivative filter [s]"),
+                "kh": (2.0, "inner heading gain [1]"),
+                "decouple": (True, "map the wanted headings through the linearised model's static "
+                                   "inverse (heading_decoupler)"),
+                "design_eta1": (5.0, "viscosity the decoupler is designed for [Pa s]"),
+                "design_f": (2.0, "field frequency the decoupler is designed for [Hz]")}
 
     @staticmethod
     def system(dt, values):
-        return pid_controller(values["kp"], values["ki"], values["kd"], values["tf"])
+        D = (_cached_decoupler(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
+             if bool(values["decouple"]) else None)
+        return pid_controller(values["kp"], values["ki"], values["kd"], values["tf"], values["kh"],
+                              decoupler=D)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,9 @@ from orchestrator.scenario import _raw_builtin, parse_scenario
 from orchestrator.master import run_scenario
 
 
+PID_INPUTS = ("e_y", "e_z", "beta", "gamma_err")  # the cascaded PID also reads the heading
+
+
 def _unit(sys, inputs=("e_y", "e_z"), outputs=("yaw", "pitch"), **start):
     u = ControllerUnit("controller", sys, inputs, outputs)
     u.initialize(start, 0.0, 1.0)
@@ -47,7 +50,7 @@ def test_nonlinear_discrete_system_steps():
 
 
 def test_saturation_clips_and_counts():
-    u = _unit(pid_controller(), max_angle=0.3, arm_v_max=0.01)
+    u = _unit(pid_controller(), inputs=PID_INPUTS, max_angle=0.3, arm_v_max=0.01)
     u.set(["est_valid", "est_y", "est_z", "est_x", "magnet_x"], [True, 0.05, -0.05, 1.0, 0.0])
     for k in range(30):
         u.do_step(k / 60, 1 / 60)
@@ -59,7 +62,7 @@ def test_saturation_clips_and_counts():
 
 
 def test_step_must_match_dt():
-    u = _unit(pid_controller())
+    u = _unit(pid_controller(), inputs=PID_INPUTS)
     with pytest.raises(ControllerError, match="every"):
         u.do_step(0.0, 0.01)
 
@@ -124,13 +127,14 @@ def test_linearisation_matches_finite_differences():
         assert np.allclose(dx[big], pred[big], rtol=0.35, atol=0.15 * np.abs(pred[big]).max()), (dx, pred)
 
 
-def test_closed_loop_cuts_rms_fivefold():
-    """Issue 6: the built-in LQR in the loop (tracker noise and latency, actuator limits) cuts the
-    RMS cross-track error of the open-loop run at least fivefold on the built-in line: released
-    5 deg off the line, with the actuation plan's field axis 3 deg / 2 deg off (measured 5.4x over
-    60 s for tracker seeds 1-3 and 7)."""
+@pytest.mark.parametrize("controller", ["pid", "lqr"])
+def test_closed_loop_cuts_rms_fivefold(controller):
+    """Issue 6: each built-in controller in the loop (tracker noise and latency, actuator limits)
+    cuts the RMS cross-track error of the open-loop run at least fivefold on the built-in line:
+    released 5 deg off the line, with the actuation plan's field axis 3 deg / 2 deg off (measured
+    over 60 s: cascaded PID 6.4x, LQR 5.4x, the same for tracker seeds 1, 2 and 7)."""
     from orchestrator.closedloop import closed_and_open
-    _, _, m = closed_and_open("line", "lqr", stop=60.0)
+    _, _, m = closed_and_open("line", controller, stop=60.0)
     assert m["closed"]["complete"] and m["open"]["complete"]
     assert m["rms_ratio"] >= 5.0, json.dumps(m, default=float)
     assert m["closed"]["rms_error"] < 1e-3  # below a millimetre, noise and wobble included
