@@ -138,3 +138,80 @@ def test_closed_loop_cuts_rms_fivefold(controller):
     assert m["closed"]["complete"] and m["open"]["complete"]
     assert m["rms_ratio"] >= 5.0, json.dumps(m, default=float)
     assert m["closed"]["rms_error"] < 1e-3  # below a millimetre, noise and wobble included
+
+
+def test_linearisation_matches_cosimulation_differences(fmu_path):
+    """The period-averaged linear model against forward differences of whole
+    co-simulations through the FMUs: the open-loop twin with the field axis turned by a small
+    yaw or pitch (bias_yaw / bias_pitch = 0.02 rad) minus the unperturbed run, averaged over the
+    field period ending at t, against the linear model's step response averaged the same way."""
+    from scipy.linalg import expm
+
+    from orchestrator.closedloop import _raw
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import parse_scenario
+    fmu_dir = fmu_path("HelixPlant").parent
+    fmu_path("RpmActuator")
+    fmu_path("Tracker")
+    G = linearise()
+    A, B = np.asarray(G.A), np.asarray(G.B)
+    d = _raw("curve")  # in oil only
+    d["experiment"]["stop"] = 2.0
+    d["components"]["controller"]["parameters"].update(closed_loop=False, amplitude=0.0)
+    d["outputs"] = {"variables": ["plant.y", "plant.z", "plant.beta", "plant.gamma"], "decimate": 1}
+    delta = 0.02
+    runs = {}
+    for name, by, bp in (("base", 0.0, 0.0), ("yaw", delta, 0.0), ("pitch", 0.0, delta)):
+        dd = json.loads(json.dumps(d))
+        dd["components"]["controller"]["parameters"].update(bias_yaw=by, bias_pitch=bp)
+        runs[name] = run_scenario(parse_scenario(dd), fmu_dir=fmu_dir)
+        assert runs[name].complete, runs[name].error
+    t = runs["base"].columns["time"]
+    window = (t >= 1.5) & (t < 2.0)  # one period of the 2 Hz field
+    for j, name in enumerate(("yaw", "pitch")):
+        diff = np.column_stack([runs[name].columns[f"plant.{s}"] - runs["base"].columns[f"plant.{s}"]
+                                for s in ("y", "z", "beta", "gamma")])
+        measured = diff[window].mean(axis=0)
+        u = np.zeros(2)
+        u[j] = delta
+        aug = np.block([[A, (B @ u)[:, None]], [np.zeros((1, A.shape[0] + 1))]])
+        predicted = np.mean([expm(aug * tt)[:4, -1] for tt in t[window]], axis=0)
+        # headings: the yaw input within 5 %, the pitch input within 12 % (beta) and 35 % (gamma,
+        # the coupling term the period average captures least well)
+        tol = (0.05, 0.05) if name == "yaw" else (0.12, 0.35)
+        for k, rtol in zip((2, 3), tol):
+            assert measured[k] == pytest.approx(predicted[k], rel=rtol), (name, k, measured, predicted)
+
+
+def test_cosimulation_path_equals_inprocess(fmu_path):
+    """`closed-loop --cosim` runs plant, actuator and tracker as FMUs: the same numbers."""
+    from orchestrator.closedloop import closed_and_open
+    for m in ("HelixPlant", "RpmActuator", "Tracker"):
+        fmu_path(m)
+    import orchestrator.master as master
+    old = master.DEFAULT_OUT
+    master.DEFAULT_OUT = fmu_path("Tracker").parent
+    try:
+        _, _, cos = closed_and_open("line", "pid", stop=2.0, inprocess=False)
+    finally:
+        master.DEFAULT_OUT = old
+    _, _, inp = closed_and_open("line", "pid", stop=2.0, inprocess=True)
+    assert cos["closed"]["complete"] and cos["open"]["complete"]
+    assert cos["closed"]["rms_error"] == inp["closed"]["rms_error"]
+    assert cos["open"]["rms_error"] == inp["open"]["rms_error"]
+
+
+def user_pid(dt):
+    """A user's controller factory (what `--controller module:attr` names)."""
+    return pid_controller(kp=150.0, ki=5.0, kh=2.0)
+
+
+def test_user_controller_by_import_path(monkeypatch):
+    from orchestrator.closedloop import closed_and_open
+    from orchestrator.control import ENV_CONTROLLER
+    monkeypatch.delenv(ENV_CONTROLLER, raising=False)
+    _, _, m = closed_and_open("line", "test_control:user_pid", stop=20.0)
+    monkeypatch.delenv(ENV_CONTROLLER, raising=False)
+    assert m["closed"]["complete"], m["closed"]["error"]
+    assert m["controller"] == "test_control:user_pid"
+    assert m["rms_ratio"] > 2.0  # the (undecoupled) user PID steers the robot back over 20 s
