@@ -158,9 +158,23 @@ class HelixPlant(glue.TableSlave):
         active = [q for q in SENS_PARAMS if self.v[f"sens_{q}"]]
         self._integ = PlantIntegrator(model, [self.v[f"{s}0"] for s in STATE_NAMES], active)
         self._x, self._S = self._integ.x, self._integ.S
-        mag = self._read_magnet()
-        self._mag = mag if self.v["internal_magnet"] else None
-        self._publish(mag)
+        if self.v["internal_magnet"]:
+            self._mag = self._read_magnet()  # the plant moves this magnet itself: it must be valid
+            self._publish(self._mag)
+            return
+        self._mag = None
+        try:
+            mag = self._read_magnet()
+        except glue.FmuInputError:
+            # Importers that pass values between units during initialisation (libcosim) may give
+            # the magnet inputs before the actuator has computed them: they are checked when the
+            # first step reads them, and until then only the state outputs are published.
+            self._publish_state()
+            return
+        try:
+            self._publish(mag)
+        except ValueError:  # e.g. the magnet still at the robot: the first step decides
+            self._publish_state()
 
     # ---------------------------------------------------------------- step
     def _read_magnet(self) -> MagnetState:
@@ -190,6 +204,9 @@ class HelixPlant(glue.TableSlave):
             self._mag = end
         self._x, self._S, self._n_rhs = integ.x, integ.S, integ.n_rhs
         self._publish(end)
+
+    def _publish_state(self) -> None:
+        self.v.update(zip(STATE_NAMES, self._x.tolist()))
 
     def _publish(self, mag: MagnetState) -> None:
         out = self._integ.outputs(mag)

@@ -1,0 +1,201 @@
+"""Check a Linux machine for what a non-Python FMI host needs to run the project's FMUs.
+
+The FMUs are built with pythonfmu: their binary embeds CPython but is not linked against
+libpython.  Inside a Python host (fmpy, libcosimpy) it reuses the host's interpreter; a
+non-Python host (cosim CLI, OMSimulator, a C++ program) must preload the Python library, and
+the embedded interpreter then finds its prefix (standard library, site-packages) from the
+``python3`` first on PATH, or from PYTHONHOME / PYTHONPATH.  That interpreter must be able to
+import pythonfmu and the FMUs' run-time dependencies (numpy, scipy, numba).
+
+Usage::
+
+    python -m orchestrator.hostcheck [--python PATH] [--json]
+
+Exit status: 0 when everything needed is there, 1 when something is missing (each problem is
+printed with what to do), 2 when no ``python3`` interpreter can be found or run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+__all__ = ["REQUIRED", "OPTIONAL", "probe", "find_libpython", "check", "main"]
+
+#: importable by the embedded interpreter, or the FMUs cannot run
+REQUIRED = ("pythonfmu", "numpy", "scipy", "numba")
+#: the project's physics packages: when installed, the FMUs use them (and the plant's numba cache)
+OPTIONAL = ("helixplant", "rpmactuator", "camtracker")
+
+_PROBE = r"""
+import json, os, sys, sysconfig, importlib
+mods = {}
+for name in sys.argv[1:]:
+    try:
+        m = importlib.import_module(name)
+        mods[name] = {"ok": True, "version": str(getattr(m, "__version__", "")),
+                      "file": str(getattr(m, "__file__", "") or "")}
+    except Exception as exc:
+        mods[name] = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+cv = sysconfig.get_config_var
+print(json.dumps({
+    "executable": sys.executable, "version": sys.version.split()[0],
+    "prefix": sys.prefix, "base_prefix": sys.base_prefix, "exec_prefix": sys.exec_prefix,
+    "purelib": sysconfig.get_paths()["purelib"],
+    "LIBDIR": cv("LIBDIR"), "LDLIBRARY": cv("LDLIBRARY"), "INSTSONAME": cv("INSTSONAME"),
+    "MULTIARCH": cv("MULTIARCH"), "LIBPL": cv("LIBPL"), "Py_ENABLE_SHARED": cv("Py_ENABLE_SHARED"),
+    "VERSION": cv("VERSION"), "modules": mods}))
+"""
+
+
+def probe(python: str, modules=REQUIRED + OPTIONAL, timeout: float = 120.0) -> dict:
+    """Ask the interpreter ``python`` for its paths, build configuration and which of
+    ``modules`` it can import (run in a child process, with this process's environment)."""
+    proc = subprocess.run([python, "-c", _PROBE, *modules], capture_output=True, text=True,
+                          timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{python} failed (exit {proc.returncode}): "
+                           f"{(proc.stderr or proc.stdout).strip()[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _is_elf_shared(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(4) == b"\x7fELF"
+    except OSError:
+        return False
+
+
+def find_libpython(info: dict) -> tuple[Path | None, list[str]]:
+    """The shared Python library of the probed interpreter and the paths tried.
+
+    Tries ``LIBDIR/INSTSONAME`` (the soname, e.g. ``libpython3.11.so.1.0``), then
+    ``LIBDIR/LDLIBRARY``, the same under ``LIBDIR/MULTIARCH`` and ``LIBPL``, and the usual
+    system folders."""
+    names = [n for n in (info.get("INSTSONAME"), info.get("LDLIBRARY")) if n and ".so" in n]
+    if info.get("VERSION"):
+        names += [f"libpython{info['VERSION']}.so.1.0", f"libpython{info['VERSION']}.so"]
+    dirs = [info.get("LIBDIR")]
+    if info.get("LIBDIR") and info.get("MULTIARCH"):
+        dirs.append(os.path.join(info["LIBDIR"], info["MULTIARCH"]))
+    dirs += [info.get("LIBPL"), os.path.join(info.get("base_prefix") or "/", "lib"),
+             "/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/usr/local/lib"]
+    tried: list[str] = []
+    for d in dirs:
+        if not d:
+            continue
+        for n in dict.fromkeys(names):
+            p = Path(d) / n
+            if str(p) in tried:
+                continue
+            tried.append(str(p))
+            if p.is_file() and _is_elf_shared(p):
+                return p, tried
+    return None, tried
+
+
+def check(python: str | None = None) -> tuple[int, dict, list[str], list[str]]:
+    """Run every check; returns (exit code, facts, report lines, problems)."""
+    env = os.environ
+    which = python or shutil.which("python3")
+    facts: dict = {"python3_on_path": shutil.which("python3"), "python": which,
+                   "PYTHONHOME": env.get("PYTHONHOME"), "PYTHONPATH": env.get("PYTHONPATH"),
+                   "LD_PRELOAD": env.get("LD_PRELOAD")}
+    lines: list[str] = []
+    problems: list[str] = []
+    if not which:
+        problems.append("no python3 on PATH: the embedded interpreter finds its prefix from the python3 "
+                        "first on PATH; put the interpreter that has the FMUs' dependencies first on "
+                        "PATH (or set PYTHONHOME/PYTHONPATH)")
+        return 2, facts, lines, problems
+    try:
+        info = probe(which)
+    except (OSError, RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
+        problems.append(f"cannot run {which}: {exc}")
+        return 2, facts, lines, problems
+    facts.update({k: info[k] for k in ("executable", "version", "prefix", "base_prefix", "purelib",
+                                       "LIBDIR", "LDLIBRARY", "INSTSONAME", "Py_ENABLE_SHARED")})
+    lines.append(f"python3:        {which}")
+    if os.path.realpath(which) != os.path.realpath(info["executable"]):
+        lines.append(f"                (a wrapper or shim; the interpreter is {info['executable']})")
+    lines.append(f"version:        {info['version']}")
+    lines.append(f"prefix:         {info['prefix']}"
+                 + ("" if info["prefix"] == info["base_prefix"] else f" (venv of {info['base_prefix']})"))
+
+    lib, tried = find_libpython(info)
+    facts["libpython"] = str(lib) if lib else None
+    if lib is None:
+        static = not info.get("Py_ENABLE_SHARED")
+        problems.append(
+            f"no shared libpython{info.get('VERSION', '3')}.so for {info['executable']} "
+            f"(tried {', '.join(tried)})"
+            + ("; this Python is built without --enable-shared (static libpython): a non-Python host "
+               "cannot load it; use a Python built with a shared library (distribution python3, "
+               "pyenv with PYTHON_CONFIGURE_OPTS=--enable-shared, conda)" if static else ""))
+    else:
+        lines.append(f"libpython:      {lib}")
+        lines.append(f"preload with:   export LD_PRELOAD={lib}")
+        pre = env.get("LD_PRELOAD")
+        if pre and str(lib) not in pre.split() and not any(
+                os.path.realpath(p) == os.path.realpath(lib) for p in pre.replace(":", " ").split()):
+            lines.append(f"note:           LD_PRELOAD is set to {pre!r}, which does not include {lib}")
+
+    for name in REQUIRED:
+        m = info["modules"][name]
+        if m["ok"]:
+            lines.append(f"{name + ':':<16}{m['version'] or 'ok'}")
+        else:
+            problems.append(f"{name} is not importable by {info['executable']} ({m['error']}); "
+                            f"install it there: {info['executable']} -m pip install {name}")
+    for name in OPTIONAL:
+        m = info["modules"][name]
+        if m["ok"]:
+            lines.append(f"{name + ':':<16}installed ({m['file']})")
+        else:
+            lines.append(f"{name + ':':<16}not installed (the FMU uses its bundled copy; HelixPlant then "
+                         "compiles its numba kernels, about 20 s, at its first instantiation)")
+
+    home, path = env.get("PYTHONHOME"), env.get("PYTHONPATH")
+    lines.append(f"PYTHONHOME:     {home if home is not None else '(not set)'}")
+    lines.append(f"PYTHONPATH:     {path if path is not None else '(not set)'}")
+    if home is not None and os.path.realpath(home) not in (os.path.realpath(info["prefix"]),
+                                                           os.path.realpath(info["base_prefix"])):
+        lines.append(f"warning:        PYTHONHOME={home} is neither this interpreter's prefix nor its "
+                     "base prefix; the embedded Python will use that one instead")
+    if os.path.realpath(which) != os.path.realpath(info["executable"]) and home is None:
+        lines.append("if the host cannot find the standard library, also set:")
+        lines.append(f"                export PYTHONHOME={info['base_prefix']}")
+        if info["prefix"] != info["base_prefix"]:
+            lines.append(f"                export PYTHONPATH={info['purelib']}")
+    return (1 if problems else 0), facts, lines, problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m orchestrator.hostcheck", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--python", help="interpreter to check (default: the python3 first on PATH, which is "
+                                     "the one the embedded interpreter uses)")
+    ap.add_argument("--json", action="store_true", help="print the facts as JSON")
+    args = ap.parse_args(argv)
+    if not sys.platform.startswith("linux"):
+        print(f"hostcheck: this check is for Linux (this is {sys.platform})", file=sys.stderr)
+    code, facts, lines, problems = check(args.python)
+    if args.json:
+        print(json.dumps({**facts, "ok": code == 0, "problems": problems}, indent=2))
+    else:
+        print("\n".join(lines))
+        if problems:
+            print("\nMISSING:", file=sys.stderr)
+            for p in problems:
+                print(f"  - {p}", file=sys.stderr)
+        else:
+            print("\nOK: a non-Python FMI host can run these FMUs with the LD_PRELOAD line above.")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
