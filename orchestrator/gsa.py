@@ -77,7 +77,6 @@ import argparse
 import atexit
 import dataclasses
 import hashlib
-import importlib
 import itertools
 import json
 import math

@@ -17,7 +17,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .master import RunResult, run_scenario, write_atomic
+from .master import RunResult, write_atomic
 from .scenario import Component, Scenario, ScenarioError
 from .study import run_many
 

@@ -5,7 +5,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from orchestrator.control import (ControllerError, ControllerUnit, PidUnit, linearise, pid_controller,
+from orchestrator.control import (ControllerError, ControllerUnit, linearise, pid_controller,
                                   _spin_axis, steady_state)
 from orchestrator.scenario import _raw_builtin, parse_scenario
 from orchestrator.master import run_scenario

@@ -80,7 +80,6 @@ def test_set_and_ramp_events(fmus):
     sc = scenario(events=[{"time": 0.1, "target": "actuator.f_cmd", "value": 4.0, "ramp": 0.1},
                           {"time": 0.25, "target": "actuator.f_cmd", "value": 2.0}],
                   outputs={"variables": ["actuator.f_cmd", "actuator.magnet_rate"]})
-    data = json.loads(json.dumps(BASE))
     res = run_scenario(sc, fmu_dir=fmus)
     t, f = res.columns["time"], res.columns["actuator.f_cmd"]
     # the recorded input after step k is the value set at step k (t_k = t - h)

@@ -2,8 +2,6 @@
 state save/restore bit-identical, independent instances, clear refusals."""
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 from fmpy import calloc, extract, free, read_model_description

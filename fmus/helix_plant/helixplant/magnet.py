@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["MU0", "K_MU", "field", "field_and_jacobians", "force", "force_and_jacobians",
-           "rotation_matrix_axis_angle", "left_jacobian_so3", "h_matrix"]
+           "rotation_matrix_axis_angle", "left_jacobian_so3"]
 
 from . import kernels as _K
 
@@ -20,12 +20,6 @@ K_MU = MU0 / (4 * np.pi)  # = 1e-7 T m / A
 
 def _c(v):
     return np.ascontiguousarray(v, dtype=float)
-
-
-def h_matrix(p: np.ndarray) -> np.ndarray:
-    """H = 3 p̂p̂ᵀ − I (Eq. 2–3)."""
-    ph = p / np.linalg.norm(p)
-    return 3 * np.outer(ph, ph) - np.eye(3)
 
 
 def field(p: np.ndarray, M: np.ndarray) -> np.ndarray:

@@ -38,9 +38,10 @@ PLANT_PARAMS = ("eta1", "eta2", "eta_gel", "E_gel", "k_gel", "m_head")
 #: actuator parameters, through the chain rule on the magnet-state inputs
 ACTUATOR_PARAMS = ("f", "p", "moment")
 SENS_PARAMS = ACTUATOR_PARAMS + PLANT_PARAMS
-#: layout of z: x (0-5), p_m (6-8), M (9-11), Omega (12-14), theta (15-20)
-IX, IPM, IM, IOM, ITH = slice(0, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
-NZ = 15 + len(PLANT_PARAMS)
+#: layout of z: x (0-5), p_m (6-8), M (9-11), Omega (12-14), theta (15-20); defined by the kernels
+ITH, NZ = K.ITH, K.NZ
+if NZ != 15 + len(PLANT_PARAMS):  # pragma: no cover - the kernels and this table must agree
+    raise ImportError(f"kernels.NZ = {NZ} does not match 15 + {len(PLANT_PARAMS)} plant parameters")
 OMEGA_FLOOR = 2 * np.pi * 0.1  # rad/s, lower bound of the field rate in the Kelvin-Voigt term
 
 
@@ -164,11 +165,8 @@ def rotation_zyx(a: float, b: float, c: float, derivatives: bool = True
     return R, (dR if derivatives else None)
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for two 3-vectors (much faster than np.cross for single vectors)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+#: a x b for 3-vectors (the kernels' implementation)
+cross = K.cross
 
 
 def _upper_left(W: np.ndarray) -> np.ndarray:

@@ -21,15 +21,11 @@ import numpy as np
 
 from .magnet import left_jacobian_so3, rotation_matrix_axis_angle
 from . import kernels as K
-from .model import cross, ACTUATOR_PARAMS, IM, IOM, IPM, ITH, NZ, PLANT_PARAMS, SENS_PARAMS, PlantModel
+from .model import ACTUATOR_PARAMS, ITH, PLANT_PARAMS, SENS_PARAMS, PlantModel, cross
 
 __all__ = ["MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate"]
 
 NQ = len(ACTUATOR_PARAMS)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 @dataclass
@@ -67,13 +63,10 @@ class MagnetState:
             return MagnetState(self.pos + self.vel * tau, self.vel, M, self.spin)
         dM = Rot @ self.d_moment
         if tau != 0.0:
-            dM = dM - tau * (_skew(M) @ left_jacobian_so3(phi) @ self.d_spin)
+            dM = dM - tau * (K.skew(M) @ left_jacobian_so3(phi) @ self.d_spin)
         return MagnetState(self.pos + self.vel * tau, self.vel.copy(), M, self.spin.copy(),
                            self.d_pos + tau * self.d_vel, self.d_vel.copy(), dM, self.d_spin.copy())
 
-    def input_derivative(self) -> np.ndarray:
-        """d(p_m, M, Ω)/d(f, p, moment), shape (9, 3): rows in the layout of z[6:15]."""
-        return np.vstack([self.d_pos, self.d_moment, self.d_spin])
 
 
 def axial_magnet(f: float, p: float, moment: float, robot_x0: float = 0.0, speed: float = 0.0,
