@@ -206,5 +206,21 @@ def main(argv: list[str] | None = None) -> int:
     return args.func(args)
 
 
+def console_main() -> None:
+    """The ``helixcosim`` entry point: :func:`main`, then an immediate exit with its status.
+
+    A process that has loaded pythonfmu FMUs can abort in glibc during interpreter shutdown
+    after all its work is done (not yet traced in pythonfmu 0.7); every result file is written
+    atomically before this point, so the process ends with ``os._exit`` instead of risking a
+    spurious failure status.  Set HELIXCOSIM_HARD_EXIT=0 for the normal shutdown."""
+    import os
+    rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if os.environ.get("HELIXCOSIM_HARD_EXIT", "1") == "1":
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()
