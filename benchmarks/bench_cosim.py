@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from orchestrator.master import fmu_file, run_scenario, write_json
-from orchestrator.scenario import load_scenario
+from helixcosim.master import fmu_file, run_scenario, write_json
+from helixcosim.scenario import load_scenario
 
 
 def main(argv: list[str] | None = None) -> dict:

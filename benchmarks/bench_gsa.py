@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator import gsa
-from orchestrator.master import write_json
-from orchestrator.scenario import load_scenario
+from helixcosim import gsa
+from helixcosim.master import write_json
+from helixcosim.scenario import load_scenario
 
 
 def main(argv: list[str] | None = None) -> dict:

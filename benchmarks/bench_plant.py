@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from helixplant import PlantModel, PlantParams, radial_magnet, simulate
-from orchestrator.master import write_json
+from helixcosim.helixplant import PlantModel, PlantParams, radial_magnet, simulate
+from helixcosim.master import write_json
 
 
 def run(active: tuple[str, ...], t_end: float, h: float) -> tuple[float, int]:

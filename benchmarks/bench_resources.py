@@ -8,7 +8,7 @@ Two measurements, each reported as a short table:
      instantiate -> setupExperiment -> enter/exit initialisation (parameters and inputs set)
      -> ``--steps`` doSteps -> getReal -> terminate -> the bare fmi2FreeInstance (fmpy's
      ``freeInstance()`` also unloads the library);
-   - ``unzip``: the orchestrator's whole unit life, :class:`orchestrator.units.FmuUnit`
+   - ``unzip``: the orchestrator's whole unit life, :class:`helixcosim.units.FmuUnit`
      (read the model description, extract the FMU into a fresh temporary folder, load the
      library, instantiate, initialise, step, free the instance, unload the library, remove
      the folder).
@@ -20,7 +20,7 @@ Two measurements, each reported as a short table:
    the FMU's ``resources`` folder at every fmi2Instantiate; FmuUnit takes it off again), of the
    process's mapped files (a library never unmapped would show there), of the live copies of
    the slave class and of the references to its module's globals (pythonfmu re-executes the
-   slave script at every fmi2Instantiate; see ``helixcosim_fmuglue._OnceSlaveMeta``).
+   slave script at every fmi2Instantiate; see ``helixcosim.fmuglue._OnceSlaveMeta``).
 
 2. **Long run.**  ``--hours`` of simulated time of an open-loop scenario (default ``fig2``, see
    :func:`long_run_scenario`: stop time and step overridden, the robot, est_x and the tracker's
@@ -113,9 +113,6 @@ class InstanceCycler:
     def __init__(self, path: str | Path, model: str, folder: Path):
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
-        from orchestrator.units import _import_physics
-
-        _import_physics(model)  # the installed physics package (and the plant's numba cache)
         md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.type = {v.name: v.type for v in md.modelVariables}
@@ -155,9 +152,9 @@ class InstanceCycler:
 
 
 def unit_cycle(path: str | Path, model: str, n_steps: int, h: float = 0.01) -> list[float]:
-    """One whole :class:`~orchestrator.units.FmuUnit` life: extract, load, instantiate,
+    """One whole :class:`~helixcosim.units.FmuUnit` life: extract, load, instantiate,
     initialise, step, free (instance, library and extracted folder)."""
-    from orchestrator.units import FmuUnit
+    from helixcosim.units import FmuUnit
 
     params, inputs = SINGLE[model]
     unit = FmuUnit(path, model)
@@ -261,7 +258,7 @@ def long_run_scenario(hours: float = 1.0, scenario: str = "fig2", step: float = 
     seconds (so that memory taken by the results does not hide a leak), and the actuator's
     workspace box widened to +-5 m (at h = 0.05 s fig2's robot swims about 0.4 mm/s along x and
     drifts along y: it leaves the default +-0.5 m box after about 22 min)."""
-    from orchestrator.scenario import Component, Outputs, load_scenario
+    from helixcosim.scenario import Component, Outputs, load_scenario
 
     sc = load_scenario(scenario)
     ex = replace(sc.experiment, stop=sc.experiment.start + 3600.0 * hours, step=step)
@@ -300,7 +297,7 @@ def long_run(hours: float = 1.0, scenario: str = "fig2", step: float = 0.05, sam
     """``hours`` of simulated time of an open-loop scenario through the three FMUs
     (:func:`long_run_scenario`), with RSS sampled ``samples`` times through the run; returns
     the report and the recorded columns."""
-    from orchestrator.master import run_scenario
+    from helixcosim.master import run_scenario
 
     sc = long_run_scenario(hours, scenario, step)
     ex = sc.experiment
@@ -338,7 +335,7 @@ def long_run(hours: float = 1.0, scenario: str = "fig2", step: float = 0.05, sam
 
 # ------------------------------------------------------------------------- main
 def _fmu_paths(models, fmu_dir: Path | None) -> dict[str, Path]:
-    from orchestrator.master import fmu_file
+    from helixcosim.master import fmu_file
     return {m: fmu_file(m, fmu_dir) for m in models}
 
 
@@ -395,7 +392,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{r.rss_last_quarter_mib:.1f} MiB: growth {r.growth_mib:+.2f} MiB")
         out["long_run"] = asdict(r)
     if args.json:
-        from orchestrator.master import write_json
+        from helixcosim.master import write_json
         write_json(args.json, out)
     return out
 

@@ -10,9 +10,9 @@ import argparse
 import time
 from dataclasses import replace
 
-from orchestrator.master import fmu_file, run_scenario, write_json
-from orchestrator.scenario import load_scenario
-from orchestrator.sensitivity import PARAMETERS, _difference_step, _with_param
+from helixcosim.master import fmu_file, run_scenario, write_json
+from helixcosim.scenario import load_scenario
+from helixcosim.sensitivity import PARAMETERS, _difference_step, _with_param
 
 PARAMS = ("f", "p", "eta1", "eta2")
 

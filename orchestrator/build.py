@@ -7,7 +7,7 @@ and the shared glue package vendored under a name unique to the FMU.
 
 Each FMU also has an FMI 3.0 co-simulation variant, ``<ModelName>3`` (``build_fmu(spec, out,
 fmi=3)``, pythonfmu3): the script ``<ModelName>3.py`` whose slave drives the FMI 2 slave class
-through :mod:`helixcosim_fmuglue.fmi3`, so the variables and the physics stay single-sourced.
+through :mod:`helixcosim.fmuglue.fmi3`, so the variables and the physics stay single-sourced.
 """
 from __future__ import annotations
 
@@ -18,9 +18,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["FmuSpec", "FMUS", "FMUS3", "FMI_VERSIONS", "BuildError", "build_fmu", "build_all",
-           "DEFAULT_OUT"]
+           "DEFAULT_OUT", "default_fmu_dir", "fmu_stamp", "up_to_date", "STAMP_FILE"]
 
-DEFAULT_OUT = Path("build/fmus")
+#: the file in an FMU's resources that records what it was built from (see :func:`fmu_stamp`)
+STAMP_FILE = "helixcosim_build.json"
+
+
+def default_fmu_dir() -> Path:
+    """Where built-in FMUs are built and found unless told otherwise: ``$HELIXCOSIM_FMU_DIR``,
+    else ``helixcosim/fmus`` in the user's cache folder (``$XDG_CACHE_HOME`` or ``~/.cache``);
+    never inside the installed package."""
+    import os
+    env = os.environ.get("HELIXCOSIM_FMU_DIR")
+    if env:
+        return Path(env)
+    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(cache) / "helixcosim" / "fmus"
+
+
+#: the default FMU folder of the runs (None: :func:`default_fmu_dir`, resolved at each use)
+DEFAULT_OUT: Path | None = None
 #: the FMI versions an FMU can be built for (2: pythonfmu, 3: pythonfmu3)
 FMI_VERSIONS = (2, 3)
 
@@ -40,17 +57,27 @@ class FmuSpec:
     model : str
         Model name and identifier (``HelixPlant`` -> ``HelixPlant.fmu``).
     package : str
-        Its pure physics package (unique module name, never imports pythonfmu).
+        Its pure physics package (never imports pythonfmu): installed as
+        ``helixcosim.<package>``, bundled in the FMU under this unique top-level name.
+    folder_name : str
+        Its source folder under ``fmus/`` (installed as :mod:`helixcosim.fmus` package data).
     """
 
     model: str
     package: str
+    folder_name: str
 
     @property
     def folder(self) -> Path:
-        """The FMU's source folder (the physics package's parent)."""
-        pkg = importlib.import_module(self.package)
-        return Path(pkg.__file__).resolve().parent.parent
+        """The FMU's source folder (slave scripts and README)."""
+        from .fmus import source_folder
+        return source_folder(self.folder_name)
+
+    @property
+    def package_dir(self) -> Path:
+        """The folder of the installed physics package."""
+        pkg = importlib.import_module(f"helixcosim.{self.package}")
+        return Path(pkg.__file__).resolve().parent
 
     @property
     def script(self) -> Path:
@@ -69,22 +96,39 @@ class FmuSpec:
     def glue_name(self) -> str:
         return f"{self.package}_fmuglue"
 
+    def sources(self, fmi: int = 2) -> list[Path]:
+        """Every file the FMI ``fmi`` build bundles from this project (scripts, README, the
+        physics package with its compiled library, the glue), sorted."""
+        from . import fmuglue
+        files = [self.script_for(fmi), self.script, self.folder / "README.md"]
+        for root in (self.package_dir, Path(fmuglue.__file__).resolve().parent):
+            files += [p for p in root.rglob("*") if p.is_file() and not _ignored(p)]
+        return sorted(set(f for f in files if f.is_file()))
+
+    def stamp(self, fmi: int = 2) -> str:
+        """The build stamp of the FMI ``fmi`` FMU: a digest of the helixcosim version, the FMI
+        version and every bundled source file's path and contents (an FMU whose stamp equals
+        this one is up to date)."""
+        import hashlib
+        from . import __version__
+        h = hashlib.sha256(f"helixcosim {__version__} fmi {fmi} {self.model}\n".encode())
+        for f in self.sources(fmi):
+            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+        return h.hexdigest()
+
+
+def _ignored(path: Path) -> bool:
+    return "__pycache__" in path.parts or path.suffix == ".pyc"
+
 
 FMUS: dict[str, FmuSpec] = {
-    "HelixPlant": FmuSpec("HelixPlant", "helixplant"),
-    "RpmActuator": FmuSpec("RpmActuator", "rpmactuator"),
-    "Tracker": FmuSpec("Tracker", "camtracker"),
+    "HelixPlant": FmuSpec("HelixPlant", "helixplant", "helix_plant"),
+    "RpmActuator": FmuSpec("RpmActuator", "rpmactuator", "rpm_actuator"),
+    "Tracker": FmuSpec("Tracker", "camtracker", "tracker"),
 }
 
 #: the FMI 3.0 variants by their model identifier (``"HelixPlant3"`` -> the HelixPlant spec)
 FMUS3: dict[str, FmuSpec] = {spec.model_identifier(3): spec for spec in FMUS.values()}
-
-
-def _available(spec: FmuSpec) -> bool:
-    try:
-        return spec.script.is_file()
-    except ModuleNotFoundError:
-        return False
 
 
 class BuildError(RuntimeError):
@@ -106,7 +150,7 @@ def build_fmu(spec: FmuSpec, out: Path, fmi: int = 2) -> Path:
 
     out = Path(out)
     name = spec.model_identifier(fmi)
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.build", spec.model, str(out), str(fmi)],
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.build", spec.model, str(out), str(fmi)],
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"building {name}.fmu failed (exit {proc.returncode}):\n"
@@ -130,7 +174,7 @@ def _build_here(spec: FmuSpec, out: Path) -> Path:
         built = FmuBuilder.build_FMU(
             tmp / script.name,
             dest=staging,
-            project_files=[tmp / spec.package, tmp / spec.glue_name],
+            project_files=[tmp / spec.package, tmp / spec.glue_name, tmp / STAMP_FILE],
             documentation_folder=doc,
             canGetAndSetFMUstate=True,
             canSerializeFMUstate=True,
@@ -160,7 +204,7 @@ def _build_here3(spec: FmuSpec, out: Path) -> Path:
             raise FileNotFoundError(f"slave script for {name} not found: {s}")
     with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
         tmp = Path(tmp)
-        doc = _stage(spec, tmp, [script3, script2])
+        doc = _stage(spec, tmp, [script3, script2], fmi=3)
         fmu2_dir = tmp / "pythonfmu"  # like pythonfmu's own builder: its top-level .py files
         fmu2_dir.mkdir()
         for f in Path(pythonfmu.__file__).resolve().parent.glob("*.py"):
@@ -169,7 +213,8 @@ def _build_here3(spec: FmuSpec, out: Path) -> Path:
         built = FmuBuilder.build_FMU(
             tmp / script3.name,
             dest=staging,
-            project_files=[tmp / script2.name, tmp / spec.package, tmp / spec.glue_name, fmu2_dir],
+            project_files=[tmp / script2.name, tmp / spec.package, tmp / spec.glue_name, fmu2_dir,
+                           tmp / STAMP_FILE],
             documentation_folder=doc,
             canGetAndSetFMUState=True,
             canSerializeFMUState=True,
@@ -180,18 +225,23 @@ def _build_here3(spec: FmuSpec, out: Path) -> Path:
     return final
 
 
-def _stage(spec: FmuSpec, tmp: Path, scripts: list[Path]) -> Path:
-    """Copy into ``tmp`` what an FMU bundles: its scripts, its physics package, the glue under
-    the FMU's own name, and its README as the documentation folder (returned)."""
-    import helixcosim_fmuglue
+def _stage(spec: FmuSpec, tmp: Path, scripts: list[Path], fmi: int = 2) -> Path:
+    """Copy into ``tmp`` what an FMU bundles: its scripts, its physics package (with the plant's
+    compiled library), the glue under the FMU's own name, the build stamp
+    (``helixcosim_build.json``, see :func:`fmu_stamp`), and its README as the documentation folder
+    (returned)."""
+    import json
+    from . import __version__, fmuglue
 
-    pkg_dir = Path(importlib.import_module(spec.package).__file__).resolve().parent
-    glue_dir = Path(helixcosim_fmuglue.__file__).resolve().parent
+    glue_dir = Path(fmuglue.__file__).resolve().parent
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     for script in scripts:
         shutil.copy2(script, tmp / script.name)
-    shutil.copytree(pkg_dir, tmp / spec.package, ignore=ignore)
+    shutil.copytree(spec.package_dir, tmp / spec.package, ignore=ignore)
     shutil.copytree(glue_dir, tmp / spec.glue_name, ignore=ignore)
+    stamp = tmp / STAMP_FILE
+    stamp.write_text(json.dumps({"helixcosim": __version__, "model": spec.model_identifier(fmi),
+                                 "fmi": fmi, "sources_sha256": spec.stamp(fmi)}, indent=1))
     readme = spec.folder / "README.md"
     doc = tmp / "documentation"
     doc.mkdir()
@@ -200,23 +250,51 @@ def _stage(spec: FmuSpec, tmp: Path, scripts: list[Path]) -> Path:
     return doc
 
 
+def fmu_stamp(path: Path) -> str | None:
+    """The build stamp recorded in a built FMU (``resources/helixcosim_build.json``), or None
+    when the file is not such an FMU."""
+    import json
+    import zipfile
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read(f"resources/{STAMP_FILE}"))["sources_sha256"]
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+
+
+def up_to_date(spec: FmuSpec, path: Path, fmi: int = 2) -> bool:
+    """Whether the FMU at ``path`` was built from exactly the installed sources."""
+    return Path(path).is_file() and fmu_stamp(path) == spec.stamp(fmi)
+
+
 def _install(built: Path, final: Path) -> None:
-    """Copy ``built`` to ``final`` atomically (:func:`orchestrator.master.write_atomic`: a unique
+    """Copy ``built`` to ``final`` atomically (:func:`helixcosim.master.write_atomic`: a unique
     temporary sibling, renamed when complete), so processes building the same FMU into one folder
     at once never see or remove each other's half-written copy."""
     from .master import write_atomic  # master imports this module
     write_atomic(final, lambda tmp: shutil.copy2(built, tmp))
 
 
-def build_all(out: Path = DEFAULT_OUT, names: list[str] | None = None, fmi: int = 2) -> list[Path]:
-    """Build every FMU the project has (or those in ``names``, FMI 2 model names) into ``out``,
-    for FMI ``fmi`` (2 or 3)."""
+def build_all(out: Path | None = None, names: list[str] | None = None, fmi: int = 2,
+              force: bool = False) -> list[tuple[Path, bool]]:
+    """Build every FMU the project has (or those in ``names``, FMI 2 model names) into ``out``
+    (default :func:`default_fmu_dir`) for FMI ``fmi`` (2 or 3), skipping those already built
+    from the same sources unless ``force``.  Returns (path, built) for each FMU: ``built`` is
+    False for one that was up to date."""
     _check_fmi(fmi)
-    specs = [FMUS[n] for n in names] if names else [s for s in FMUS.values() if _available(s)]
-    return [build_fmu(s, Path(out), fmi) for s in specs]
+    out = Path(out) if out is not None else default_fmu_dir()
+    specs = [FMUS[n] for n in names] if names else list(FMUS.values())
+    done = []
+    for s in specs:
+        path = out / f"{s.model_identifier(fmi)}.fmu"
+        if not force and up_to_date(s, path, fmi):
+            done.append((path, False))
+        else:
+            done.append((build_fmu(s, out, fmi), True))
+    return done
 
 
-if __name__ == "__main__":  # python -m orchestrator.build MODEL OUT [FMI] (used by build_fmu)
+if __name__ == "__main__":  # python -m helixcosim.build MODEL OUT [FMI] (used by build_fmu)
     import sys
 
     _model, _out = sys.argv[1], Path(sys.argv[2])

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .build import DEFAULT_OUT, FMUS, build_all
+from .build import FMUS, build_all, default_fmu_dir
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -17,8 +17,21 @@ def _cmd_build(args: argparse.Namespace) -> int:
             print(f"helixcosim build: unknown FMU {unknown[0]!r}; known: {', '.join(FMUS)}",
                   file=sys.stderr)
             return 2
-    for path in build_all(Path(args.out), names, fmi=args.fmi):
-        print(f"built {path}")
+    out = Path(args.out) if args.out else default_fmu_dir()
+    problem = _unusable_folder(out)
+    if problem:
+        print(f"helixcosim build: --out: {str(out)!r} {problem}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"building into {out.resolve()} ...", file=sys.stderr, flush=True)
+    done = build_all(out, names, fmi=args.fmi, force=args.force)
+    if not done:  # pragma: no cover - FMUS is never empty
+        print("helixcosim build: nothing to build", file=sys.stderr)
+        return 1
+    for path, built in done:
+        print(f"{'built' if built else 'up to date'} {path}")
+    if not any(built for _, built in done) and not args.quiet:
+        print("everything was up to date (--force rebuilds)", file=sys.stderr)
     return 0
 
 
@@ -179,7 +192,8 @@ def _common_options(p: argparse.ArgumentParser) -> None:
     """--quiet and --fmu-dir, shared by the commands that run scenarios."""
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--fmu-dir", default=None, metavar="DIR",
-                   help="where built-in FMUs are found or built (default build/fmus)")
+                   help="where built-in FMUs are found or built (default $HELIXCOSIM_FMU_DIR, else "
+                        "helixcosim/fmus in the user's cache folder)")
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -192,8 +206,11 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("build", help="build the FMUs (HelixPlant, RpmActuator, Tracker)",
                        description="Build every FMU the project has into DIR.")
-    p.add_argument("--out", default=str(DEFAULT_OUT), metavar="DIR",
-                   help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default $HELIXCOSIM_FMU_DIR, else helixcosim/fmus in the "
+                        "user's cache folder, where the other commands look for them)")
+    p.add_argument("--force", action="store_true", help="rebuild FMUs that are up to date")
+    p.add_argument("--quiet", action="store_true", help="only the built/up-to-date lines")
     p.add_argument("--only", default=None, metavar="NAMES",
                    help=f"comma-separated subset of {','.join(FMUS)}")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2,

@@ -2,7 +2,7 @@
 
 ``helixcosim closed-loop [SCENARIO] [--controller pid|lqr|module:attr] [--out DIR] [--stop T]
 [--inprocess] [--quiet]`` writes into ``DIR`` (default ``results/closed-loop/NAME``):
-``metrics.json`` (closed and open loop, see :func:`orchestrator.control.path_metrics`),
+``metrics.json`` (closed and open loop, see :func:`helixcosim.control.path_metrics`),
 ``closed/`` and ``open/`` (``RunResult.write``), and ``path.png``, ``error.png``,
 ``commands.png``.
 """
@@ -22,12 +22,12 @@ from .scenario import _raw_builtin, parse_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "add_parser", "main_closed_loop", "plot_study"]
 
-_BUILTIN = {"pid": "python:orchestrator.control:PidUnit", "lqr": "python:orchestrator.control:LqrUnit"}
+_BUILTIN = {"pid": "python:helixcosim.control:PidUnit", "lqr": "python:helixcosim.control:LqrUnit"}
 
 
 def controller_fmu(controller: str | None) -> str | None:
     """The component ``fmu`` string for ``pid``, ``lqr`` or ``module:attr`` (None: keep the
-    scenario's).  ``module:attr`` sets :data:`~orchestrator.control.ENV_CONTROLLER`."""
+    scenario's).  ``module:attr`` sets :data:`~helixcosim.control.ENV_CONTROLLER`."""
     if controller is None:
         return None
     if controller in _BUILTIN:
@@ -35,7 +35,7 @@ def controller_fmu(controller: str | None) -> str | None:
     if ":" not in controller:
         raise ValueError(f"--controller {controller!r} must be pid, lqr or module:attr")
     os.environ[ENV_CONTROLLER] = controller
-    return "python:orchestrator.control:UserUnit"
+    return "python:helixcosim.control:UserUnit"
 
 
 def _raw(spec: str) -> dict:

@@ -26,7 +26,7 @@ The loop (actuator mode 0, ``axis_from_field = true``, ``cmd_kind = 0``)::
   it outputs the feed-forward (angles of the reference path, no magnet motion).
 
 Controllers in a scenario (parameters must be numbers or booleans, so a controller is chosen
-by the unit class): ``python:orchestrator.control:PidUnit``, ``...:LqrUnit``, or
+by the unit class): ``python:helixcosim.control:PidUnit``, ``...:LqrUnit``, or
 ``...:UserUnit``, which imports the system named by the environment variable
 ``HELIXCOSIM_CONTROLLER = "module:attr"`` (an ``InputOutputSystem`` or a callable
 ``attr(dt) -> system``).  ``helixcosim closed-loop --controller module:attr`` sets it.
@@ -467,7 +467,7 @@ class ActuatorSettings:
 
 
 def _plant_model(eta1: float):
-    from helixplant import PlantModel, PlantParams
+    from helixcosim.helixplant import PlantModel, PlantParams
     return PlantModel(PlantParams(eta1=eta1, position_mode=1))
 
 
@@ -483,8 +483,8 @@ def steady_state(eta1: float = 5.0, f: float = 2.0, p: float = 0.082, moment: fl
     phase_time : float
         Time [s] of that state (the magnet's phase is 2π f t).
     """
-    from helixplant import radial_magnet
-    from helixplant import PlantIntegrator
+    from helixcosim.helixplant import radial_magnet
+    from helixcosim.helixplant import PlantIntegrator
     model = _plant_model(eta1)
     mag0 = radial_magnet(f, p, moment, sense=-1.0, offset_mode=True)
     integ = PlantIntegrator(model, np.zeros(6))
@@ -539,7 +539,7 @@ def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings()
     import control as ct
     a0 = actuator
     x_ss, t0 = steady_state(eta1, a0.f, a0.p, a0.moment, t_settle)
-    from helixplant import radial_magnet
+    from helixcosim.helixplant import radial_magnet
     model = _plant_model(eta1)
     mag0 = radial_magnet(a0.f, a0.p, a0.moment, sense=-1.0, offset_mode=True)
     T = 1.0 / abs(a0.f)
@@ -552,7 +552,7 @@ def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings()
     idx = [1, 2, 4, 5]
     A = np.zeros((4, 4))
     B = np.zeros((4, 2))
-    from helixplant import PlantIntegrator
+    from helixcosim.helixplant import PlantIntegrator
     integ = PlantIntegrator(model, x_ss)
     h = T / n_samples
     for k in range(n_samples):

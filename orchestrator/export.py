@@ -12,11 +12,11 @@ parameter values, so another FMI tool runs the same system without this orchestr
 * :func:`export_ssp` writes a System Structure and Parameterization package (SSP 1.0):
   ``SystemStructure.ssd`` with the components, connectors, connections, the parameter values
   as a parameter binding and the scenario's experiment, and the FMUs under ``resources/``.
-  :func:`load_ssp` reads one back as a :class:`~orchestrator.scenario.Scenario`, so
+  :func:`load_ssp` reads one back as a :class:`~helixcosim.scenario.Scenario`, so
   ``helixcosim run X.ssp`` runs it with this master.
 
 Both refuse what their targets cannot express (multi-rate components, events, sweeps,
-Python units) with a :class:`~orchestrator.scenario.ScenarioError` naming the key.
+Python units) with a :class:`~helixcosim.scenario.ScenarioError` naming the key.
 """
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ class _Part:
 
     @functools.cached_property
     def variables(self) -> dict[str, Any]:
-        """Its model variables by name (what :func:`orchestrator.master._check_names` reads)."""
+        """Its model variables by name (what :func:`helixcosim.master._check_names` reads)."""
         return {v.name: v for v in self.md.modelVariables}
 
 

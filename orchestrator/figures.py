@@ -1,7 +1,7 @@
 """Figures of a run in the style of Venezian & Khalil (Figs. 2, 3, 4, 5, 7, 8).
 
 Each function draws one figure from recorded columns (the data contract of
-:mod:`orchestrator.analysis`: ``cols["time"]`` [s] and ``cols["<component>.<variable>"]``),
+:mod:`helixcosim.analysis`: ``cols["time"]`` [s] and ``cols["<component>.<variable>"]``),
 writes it as a PNG at 150 dpi and returns the path.  The file is written to a
 temporary name in the same folder and then renamed (:func:`os.replace`), so a
 reader never sees a half-written figure.  The pixel size is exactly
@@ -204,7 +204,7 @@ def fig3_rates(runs: Mapping[str, Mapping[str, np.ndarray]], out: Path, *, prefi
 
     One row per run: left, the two angular velocities about the lab x axis over
     time with the interface times marked; right, their power spectra
-    (:func:`orchestrator.analysis.spectral_peaks`, mean removed) with the robot's
+    (:func:`helixcosim.analysis.spectral_peaks`, mean removed) with the robot's
     peaks marked and the relative difference ‖S_r − S_h‖₁/‖S_h‖₁ in the title.
 
     Parameters
@@ -216,7 +216,7 @@ def fig3_rates(runs: Mapping[str, Mapping[str, np.ndarray]], out: Path, *, prefi
     prefix : str
         Component name of the plant.
     t_skip, window
-        Spectral window, as in :func:`orchestrator.analysis.spectral_peaks`.
+        Spectral window, as in :func:`helixcosim.analysis.spectral_peaks`.
     fmax : float, optional
         Upper frequency of the spectra [Hz] (default: 3× the highest field peak, at most Nyquist).
     title : str, optional
@@ -351,7 +351,7 @@ def fig5_sensitivities(t: np.ndarray, states: np.ndarray, S_hat: np.ndarray,
     states : ndarray, shape (n, 6)
         (x, y, z) [m] and (α, β, γ) [rad].
     S_hat : ndarray, shape (n, 6, k)
-        Normalised sensitivities [1] (see :func:`orchestrator.analysis.normalised_sensitivity`).
+        Normalised sensitivities [1] (see :func:`helixcosim.analysis.normalised_sensitivity`).
     names_params : sequence of str, length k
         Parameter names, e.g. ``("f", "p")``.
     out : Path

@@ -21,7 +21,7 @@ The pieces, each usable alone:
   writes ``indices.json``, ``indices.png`` and ``samples.npz``.
 
 Outputs (``--output``), all computed after the initial transient ``t_skip`` (default
-:data:`orchestrator.analysis.T_SKIP` = 0.5 s):
+:data:`helixcosim.analysis.T_SKIP` = 0.5 s):
 
 ``mean_speed``
     Mean speed along x in medium 1, Δx/Δt over the medium-1 phase
@@ -30,17 +30,17 @@ Outputs (``--output``), all computed after the initial transient ``t_skip`` (def
     interface would otherwise mix two media.  A run with no medium-1 phase fails.
 ``rmse``
     Eq. 12 rotation-rate RMSE about the lab x axis over all samples
-    (:func:`orchestrator.analysis.rotation_rmse`) [rad/s].
+    (:func:`helixcosim.analysis.rotation_rmse`) [rad/s].
 ``lateral_drift``
     Lateral drift per unit of x travelled: the least-squares slopes dy/dx and dz/dx of
     the centre-of-mass path, combined as sqrt((dy/dx)² + (dz/dx)²) [m/m].  Fitting the
     whole path (rather than taking end points) averages out the y–z wobble.  A run that
     does not travel along x fails.
-any key path into :func:`orchestrator.analysis.summary`
+any key path into :func:`helixcosim.analysis.summary`
     Dot-separated, list positions as integers, e.g. ``speed.medium1.speed_x`` or
     ``spectrum.peaks_robot.0.freq``; a run for which the value is None fails.
 
-Failures.  A run that raises, that :func:`~orchestrator.master.run_scenario` reports
+Failures.  A run that raises, that :func:`~helixcosim.master.run_scenario` reports
 incomplete, or whose output is not a finite number is recorded with its parameters and
 reason and never stops the study.  Sobol' estimators need every run of the Saltelli
 design, so a Sobol' analysis with failed runs is *refused* (``indices.json`` then has
@@ -58,14 +58,11 @@ keys that differ; a torn last line (a process killed while writing) is dropped a
 run evaluated again.  Floats are written with ``repr`` precision, so a resumed study's
 indices equal an uninterrupted one's bit for bit.
 
-Workers.  Each Dask worker process keeps one :class:`~orchestrator.units.UnitPool` per
+Workers.  Each Dask worker process keeps one :class:`~helixcosim.units.UnitPool` per
 (FMU files, mode) for its lifetime (:func:`worker_pool`), so the FMUs are extracted once
 per worker and their instances reset between runs; a :class:`UnitPoolPlugin` frees them
-when the worker closes.  Before a pool extracts a built-in FMU it imports the installed
-physics package, as :func:`~orchestrator.master.fmu_file` does: the FMU's script then reuses
-it and its numba cache, instead of importing the copy bundled in the freshly extracted FMU
-(a new path each time, so numba would recompile every kernel, 1-3 min per worker).  Use
-process workers with one thread each: every pythonfmu FMU
+when the worker closes (a fresh worker loads the FMUs in milliseconds: the plant's kernels
+are compiled C inside the FMU).  Use process workers with one thread each: every pythonfmu FMU
 in a process shares one interpreter, so threads would only serialise.  With an external
 scheduler (``--scheduler``) the workers must see the same file system (the FMU paths are
 resolved on the client; a worker that cannot see them builds its own copies) and have
@@ -519,8 +516,6 @@ class _Resolver:
 
     def __call__(self, model: str) -> Path:
         _STATS["extractions"] += 1
-        # (FmuUnit imports the installed physics package before loading a built-in FMU, so
-        # numba's cache is used instead of recompiling for every extraction)
         p = self.paths.get(model)
         if p is not None and Path(p).is_file():
             return Path(p)
@@ -529,7 +524,7 @@ class _Resolver:
 
 
 def worker_pool(paths: Mapping[str, str], inprocess: bool = False, fmu_dir: str | None = None):
-    """This process's :class:`~orchestrator.units.UnitPool` for these FMU files (created once).
+    """This process's :class:`~helixcosim.units.UnitPool` for these FMU files (created once).
 
     Parameters
     ----------
@@ -597,7 +592,7 @@ class ScenarioEvaluator(Evaluator):
     inprocess : bool
         Run the slave classes in the worker without the FMI layer.
     fmu_dir : str, optional
-        Where built-in FMUs are found or built (default ``build/fmus``).
+        Where built-in FMUs are found or built (default :func:`helixcosim.build.default_fmu_dir`).
     """
 
     scenario: Any
@@ -1350,7 +1345,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--inprocess", action="store_true",
                    help="run the physics in the workers without the FMI layer")
     p.add_argument("--fmu-dir", default=None, metavar="DIR",
-                   help="where built-in FMUs are found or built (default build/fmus)")
+                   help="where built-in FMUs are found or built (default $HELIXCOSIM_FMU_DIR, else helixcosim/fmus in the user's cache folder)")
     p.add_argument("--quiet", action="store_true", help="no progress display or table")
     p.set_defaults(func=main_gsa)
     return p

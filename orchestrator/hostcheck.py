@@ -5,11 +5,12 @@ libpython.  Inside a Python host (fmpy, libcosimpy) it reuses the host's interpr
 non-Python host (cosim CLI, OMSimulator, a C++ program) must preload the Python library, and
 the embedded interpreter then finds its prefix (standard library, site-packages) from the
 ``python3`` first on PATH, or from PYTHONHOME / PYTHONPATH.  That interpreter must be able to
-import pythonfmu and the FMUs' run-time dependencies (numpy, scipy, numba).
+import pythonfmu and the FMUs' run-time dependencies (numpy, scipy); the physics, and the
+plant's compiled kernels, are bundled in each FMU.
 
 Usage::
 
-    python -m orchestrator.hostcheck [--python PATH] [--json]
+    python -m helixcosim.hostcheck [--python PATH] [--json]
 
 Exit status: 0 when everything needed is there, 1 when something is missing (each problem is
 printed with what to do), 2 when no ``python3`` interpreter can be found or run.
@@ -27,9 +28,10 @@ from pathlib import Path
 __all__ = ["REQUIRED", "OPTIONAL", "probe", "find_libpython", "check", "main"]
 
 #: importable by the embedded interpreter, or the FMUs cannot run
-REQUIRED = ("pythonfmu", "numpy", "scipy", "numba")
-#: the project's physics packages: when installed, the FMUs use them (and the plant's numba cache)
-OPTIONAL = ("helixplant", "rpmactuator", "camtracker")
+REQUIRED = ("pythonfmu", "numpy", "scipy")
+#: reported but not needed: the FMUs bundle their physics packages (and the plant's compiled
+#: kernels) and never import the installed ones
+OPTIONAL = ("helixcosim",)
 
 _PROBE = r"""
 import json, os, sys, sysconfig, importlib
@@ -157,8 +159,7 @@ def check(python: str | None = None) -> tuple[int, dict, list[str], list[str]]:
         if m["ok"]:
             lines.append(f"{name + ':':<16}installed ({m['file']})")
         else:
-            lines.append(f"{name + ':':<16}not installed (the FMU uses its bundled copy; HelixPlant then "
-                         "compiles its numba kernels, about 20 s, at its first instantiation)")
+            lines.append(f"{name + ':':<16}not installed (not needed: the FMUs bundle their physics)")
 
     home, path = env.get("PYTHONHOME"), env.get("PYTHONPATH")
     lines.append(f"PYTHONHOME:     {home if home is not None else '(not set)'}")
@@ -176,7 +177,7 @@ def check(python: str | None = None) -> tuple[int, dict, list[str], list[str]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m orchestrator.hostcheck", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m helixcosim.hostcheck", description=__doc__.split("\n\n")[0])
     ap.add_argument("--python", help="interpreter to check (default: the python3 first on PATH, which is "
                                      "the one the embedded interpreter uses)")
     ap.add_argument("--json", action="store_true", help="print the facts as JSON")

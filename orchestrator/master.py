@@ -9,13 +9,13 @@ actuator) gives every link its natural time: the plant takes the magnet state at
 of its step (it extrapolates it within the step), the tracker sees the plant at the start
 of its step, and the actuator sees the robot at the end of the plant's step.
 
-A failing call stops the run with a :class:`~orchestrator.units.CosimError` naming the unit,
+A failing call stops the run with a :class:`~helixcosim.units.CosimError` naming the unit,
 the call, the simulated time and the logged reason; the results recorded until then are
 kept and marked incomplete; every instance is freed in all cases.  A failing call is an error
 status or an exception of any call on a unit, a NaN or infinite value in an output the run uses
 (checked where the run reads it, before it reaches a connected input or a row), or the run's wall-clock
 timeout (a call still running then is interrupted when it runs Python code, see
-:class:`_Alarm`; :func:`orchestrator.study.run_many` also kills a worker whose call never
+:class:`_Alarm`; :func:`helixcosim.study.run_many` also kills a worker whose call never
 returns).  Result files are written as one set, never half (:func:`write_atomic_set`).
 """
 from __future__ import annotations
@@ -33,7 +33,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .build import DEFAULT_OUT, FMUS, build_fmu
+from . import build
+from .build import FMUS, build_fmu, default_fmu_dir, up_to_date
 from .scenario import Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
@@ -44,23 +45,22 @@ __all__ = ["RunResult", "run_scenario", "fmu_file", "write_atomic", "write_atomi
 INCOMPLETE_MARKER = "INCOMPLETE"
 
 
-def _sources_mtime(model: str) -> float:
-    spec = FMUS[model]
-    import helixcosim_fmuglue
-    folders = [spec.folder, Path(helixcosim_fmuglue.__file__).parent]
-    return max((p.stat().st_mtime for f in folders for p in f.rglob("*.py")), default=0.0)
-
-
 def fmu_file(model_or_path: str, fmu_dir: Path | None = None) -> Path:
-    """The FMU file for a built-in model name (built into ``fmu_dir`` if missing or older than
-    its sources) or the given path."""
+    """The FMU file for a built-in model name (built into ``fmu_dir``, default
+    :func:`~helixcosim.build.default_fmu_dir`, if missing or not built from the installed
+    sources; the build is announced on stderr with the folder) or the given path."""
     if model_or_path.startswith(PYTHON_PREFIX):
         raise ScenarioError(f"fmu: {model_or_path!r} is a Python unit, not an FMU file")
     if model_or_path in FMUS:
-        folder = Path(fmu_dir) if fmu_dir else DEFAULT_OUT
+        folder = Path(fmu_dir) if fmu_dir else (build.DEFAULT_OUT or default_fmu_dir())
         path = folder / f"{model_or_path}.fmu"
-        if not path.is_file() or path.stat().st_mtime < _sources_mtime(model_or_path):
-            path = build_fmu(FMUS[model_or_path], folder)
+        spec = FMUS[model_or_path]
+        if not up_to_date(spec, path):
+            import sys
+            why = "not built yet" if not path.is_file() else "built from other sources"
+            print(f"helixcosim: building {path.name} into {folder.resolve()} ({why}; takes a few "
+                  "seconds, once)", file=sys.stderr, flush=True)
+            path = build_fmu(spec, folder)
         return path
     path = Path(model_or_path)
     if not path.is_file():
@@ -116,7 +116,7 @@ def write_atomic(path: Path, write: Callable[[Path], None]) -> Path:
 
 def write_json(path: Path, doc: Any, default: Callable[[Any], Any] | None = None) -> Path:
     """Write ``doc`` as indented JSON to ``path`` atomically (:func:`write_atomic`), numpy types
-    made plain and non-finite numbers null (:func:`orchestrator.analysis.jsonable`)."""
+    made plain and non-finite numbers null (:func:`helixcosim.analysis.jsonable`)."""
     from .analysis import jsonable
     text = json.dumps(jsonable(doc, default), indent=2, allow_nan=False)
     return write_atomic(Path(path), lambda p: p.write_text(text))
@@ -270,8 +270,8 @@ class _Alarm:
     Only armed in the main thread, on a platform with ``setitimer``, and when no other alarm or
     SIGALRM handler is installed (pytest-timeout, a host's own).  Python code running in a call
     (a Python unit, the slave code of a pythonfmu FMU) is interrupted; compiled code that never
-    returns to the interpreter (a numba loop, a C library) cannot be, and is caught when the call
-    returns, or by :func:`orchestrator.study.run_many`, which kills the worker process."""
+    returns to the interpreter (the plant's C kernels, any C library) cannot be, and is caught when the call
+    returns, or by :func:`helixcosim.study.run_many`, which kills the worker process."""
 
     def __init__(self, timeout: float | None):
         self.timeout, self.armed, self.fired = timeout, False, False
@@ -364,7 +364,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     Scenario errors (names, values) are raised as :class:`ScenarioError`.
     """
     if scenario.sweep:
-        raise ScenarioError("sweep: run_scenario runs one point; use orchestrator.study.run_sweep")
+        raise ScenarioError("sweep: run_scenario runs one point; use helixcosim.study.run_sweep")
     ex = scenario.experiment
     h = ex.step if step is None else step
     label = "experiment.step" if step is None else "step"

@@ -1,18 +1,18 @@
 """Reproduce the headline numbers of Venezian & Khalil and compare them with the paper's.
 
 :func:`reproduce` runs the built-in scenarios ``fig2``, ``fig3``, ``fig4`` (the 60-run grid, in
-``jobs`` worker processes through :func:`orchestrator.study.run_sweep`), ``fig7`` and ``fig8``;
+``jobs`` worker processes through :func:`helixcosim.study.run_sweep`), ``fig7`` and ``fig8``;
 computes our value of every quantity in :data:`PAPER` (the paper's numbers, brief §7) with
-:mod:`orchestrator.analysis`; and writes into ``out``:
+:mod:`helixcosim.analysis`; and writes into ``out``:
 
 - ``report.md``  — one table paper vs ours (with ours/paper) and, per quantity, a sentence on
   where and why they differ;
 - ``report.json`` — the same (SI units), plus the per-run detail, run errors, wall times and the
   worker processes of the grid; every number finite or None;
-- ``fig2.png``, ``fig3.png``, ``fig4.png``, ``fig7.png``, ``fig8.png`` (:mod:`orchestrator.figures`);
+- ``fig2.png``, ``fig3.png``, ``fig4.png``, ``fig7.png``, ``fig8.png`` (:mod:`helixcosim.figures`);
 - ``runs/<scenario>/...`` — each run's ``results.csv``, ``results.npz`` and ``summary.json``.
 
-Every file is written atomically (:func:`orchestrator.master.write_atomic`; the figures and the
+Every file is written atomically (:func:`helixcosim.master.write_atomic`; the figures and the
 runs' files have their own atomic writers).  ``quick=True`` shortens every run and shrinks the grid
 (for the tests); the report then says so, and quantities a quick run cannot reach are None with the
 reason.
@@ -812,14 +812,14 @@ def reproduce(out: Path, jobs: int = 2, quick: bool = False,
         Folder for ``report.md``, ``report.json``, the PNG figures and ``runs/``.
     jobs : int
         Worker processes for the sweeps (fig3 and the fig4 grid, via
-        :func:`orchestrator.study.run_sweep`).
+        :func:`helixcosim.study.run_sweep`).
     quick : bool
         Shorten every run and shrink the Fig. 4 grid to 2 x 2 x 2 (for tests); the report says so.
     progress : callable(label) -> callable(k, n), optional
         Makes one progress callback per stage (e.g. ``lambda s: cli.Progress(s)``); a stage that
         is one run reports its steps, a sweep its finished runs.
     fmu_dir : Path, optional
-        Where the built-in FMUs are found or built (default ``build/fmus``).
+        Where the built-in FMUs are found or built (default :func:`helixcosim.build.default_fmu_dir`).
 
     Returns
     -------

@@ -316,7 +316,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
 
 def builtin_scenarios() -> list[str]:
     """Names of the scenarios shipped with the orchestrator."""
-    folder = resources.files("orchestrator") / "scenarios"
+    folder = resources.files("helixcosim") / "scenarios"
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -324,7 +324,7 @@ def _raw_builtin(name: str, path: str = "scenario") -> dict:
     if name not in builtin_scenarios():
         raise _fail(path, name, f"is not a built-in scenario ({', '.join(builtin_scenarios())}) "
                                 "nor an existing .toml file")
-    text = (resources.files("orchestrator") / "scenarios" / f"{name}.toml").read_text()
+    text = (resources.files("helixcosim") / "scenarios" / f"{name}.toml").read_text()
     return tomllib.loads(text)
 
 

@@ -68,7 +68,7 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int = 1,
         the runs always go in worker processes, so that a run that overstays it by
         :data:`KILL_GRACE` can be killed.
     **kwargs
-        Passed to :func:`~orchestrator.master.run_scenario`.
+        Passed to :func:`~helixcosim.master.run_scenario`.
 
     A :class:`ScenarioError` (the scenario itself is wrong) is raised; any other failure of a
     run is that run's result (``complete = False``) and the others go on.

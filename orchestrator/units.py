@@ -61,22 +61,6 @@ class Unit:
 
 
 # --------------------------------------------------------------------------- FMU
-def _import_physics(model: str) -> None:
-    """Import a built-in FMU's physics package from the installed project before the FMU loads.
-
-    All pythonfmu FMUs of a process share its interpreter and ``sys.modules``; with the package
-    already imported, the FMU's slave uses it instead of the copy bundled in its freshly
-    extracted resources, whose new path would make numba recompile the plant's kernels
-    (about 20 s) for every extraction instead of loading them from the cache."""
-    from .build import FMUS
-    spec = FMUS.get(model)
-    if spec is not None:
-        try:
-            importlib.import_module(spec.package)
-        except ImportError:
-            pass
-
-
 def _forget_path(folder: str) -> None:
     """Drop ``folder`` from ``sys.path`` and the import system's cache of it.
 
@@ -114,7 +98,6 @@ class FmuUnit(Unit):
         self.variables = {v.name: VarInfo(v.name, v.valueReference, v.type, v.causality,
                                           v.variability, v.description or "", v.start)
                           for v in self.md.modelVariables}
-        _import_physics(self.model)
         self._tmp = tempfile.mkdtemp(prefix=f"helixcosim_{name}_")
         self.messages: list[tuple[int, str]] = []
         self._fatal = False

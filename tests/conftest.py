@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.build import FMUS, build_fmu
+from helixcosim.build import FMUS, build_fmu
 
 
 @pytest.fixture(scope="session")

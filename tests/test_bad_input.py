@@ -24,8 +24,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from orchestrator.master import INCOMPLETE_MARKER, run_scenario
-from orchestrator.scenario import Event, ScenarioError, load_scenario, parse_scenario
+from helixcosim.master import INCOMPLETE_MARKER, run_scenario
+from helixcosim.scenario import Event, ScenarioError, load_scenario, parse_scenario
 
 NAN, INF = math.nan, math.inf
 
@@ -197,7 +197,7 @@ def test_low_viscosity_is_refined_with_a_warning_and_converges(fmus):
     """At 0.1 Pa s the default max_step (5 ms) is beyond RK4's stability: the plant refines the
     substeps, warns once with the max_step accuracy needs, and with that max_step the run agrees
     with one at a tenth of it."""
-    from orchestrator.units import FmuUnit
+    from helixcosim.units import FmuUnit
 
     def run(max_step):
         unit = FmuUnit(fmus / "HelixPlant.fmu", "plant")
@@ -343,7 +343,7 @@ def test_step_override_refused(step, must):
 
 # -------------------------------------------------------------------- (d) command line
 def cli(args, cwd, timeout=300):
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", *args], cwd=cwd, capture_output=True,
                           text=True, timeout=timeout)
     return proc.returncode, proc.stdout, proc.stderr
 

@@ -1,14 +1,14 @@
-"""Tests of orchestrator.control / orchestrator.closedloop (issue 6)."""
+"""Tests of helixcosim.control / helixcosim.closedloop (issue 6)."""
 import json
 
 import control as ct
 import numpy as np
 import pytest
 
-from orchestrator.control import (ControllerError, ControllerUnit, linearise, pid_controller,
+from helixcosim.control import (ControllerError, ControllerUnit, linearise, pid_controller,
                                   _spin_axis, steady_state)
-from orchestrator.scenario import _raw_builtin, parse_scenario
-from orchestrator.master import run_scenario
+from helixcosim.scenario import _raw_builtin, parse_scenario
+from helixcosim.master import run_scenario
 
 
 PID_INPUTS = ("e_y", "e_z", "beta", "gamma_err")  # the cascaded PID also reads the heading
@@ -89,9 +89,9 @@ def test_latency_is_honoured():
 def test_linearisation_matches_finite_differences():
     """Plant-level: rotate the magnet's spin axis (Eq. 3 for a field-axis yaw/pitch of 0.02 rad)
     and compare the period-averaged change after 1 s with the linear model's prediction."""
-    from helixplant import PlantIntegrator, radial_magnet
-    from helixplant.simulate import rotation_matrix_axis_angle
-    from orchestrator.control import _plant_model
+    from helixcosim.helixplant import PlantIntegrator, radial_magnet
+    from helixcosim.helixplant.simulate import rotation_matrix_axis_angle
+    from helixcosim.control import _plant_model
     G = linearise(include_actuator=False)
     x0, t0 = steady_state()
     model = _plant_model(5.0)
@@ -133,7 +133,7 @@ def test_closed_loop_cuts_rms_fivefold(controller):
     cuts the RMS cross-track error of the open-loop run at least fivefold on the built-in line:
     released 5 deg off the line, with the actuation plan's field axis 3 deg / 2 deg off (measured
     over 60 s: cascaded PID 6.4x, LQR 5.4x, the same for tracker seeds 1, 2 and 7)."""
-    from orchestrator.closedloop import closed_and_open
+    from helixcosim.closedloop import closed_and_open
     _, _, m = closed_and_open("line", controller, stop=60.0)
     assert m["closed"]["complete"] and m["open"]["complete"]
     assert m["rms_ratio"] >= 5.0, json.dumps(m, default=float)
@@ -147,9 +147,9 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
     field period ending at t, against the linear model's step response averaged the same way."""
     from scipy.linalg import expm
 
-    from orchestrator.closedloop import _raw
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import parse_scenario
+    from helixcosim.closedloop import _raw
+    from helixcosim.master import run_scenario
+    from helixcosim.scenario import parse_scenario
     fmu_dir = fmu_path("HelixPlant").parent
     fmu_path("RpmActuator")
     fmu_path("Tracker")
@@ -183,18 +183,13 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
             assert measured[k] == pytest.approx(predicted[k], rel=rtol), (name, k, measured, predicted)
 
 
-def test_cosimulation_path_equals_inprocess(fmu_path):
+def test_cosimulation_path_equals_inprocess(fmu_path, monkeypatch):
     """`closed-loop --cosim` runs plant, actuator and tracker as FMUs: the same numbers."""
-    from orchestrator.closedloop import closed_and_open
+    from helixcosim.closedloop import closed_and_open
     for m in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_path(m)
-    import orchestrator.master as master
-    old = master.DEFAULT_OUT
-    master.DEFAULT_OUT = fmu_path("Tracker").parent
-    try:
-        _, _, cos = closed_and_open("line", "pid", stop=2.0, inprocess=False)
-    finally:
-        master.DEFAULT_OUT = old
+    monkeypatch.setenv("HELIXCOSIM_FMU_DIR", str(fmu_path("Tracker").parent))
+    _, _, cos = closed_and_open("line", "pid", stop=2.0, inprocess=False)
     _, _, inp = closed_and_open("line", "pid", stop=2.0, inprocess=True)
     assert cos["closed"]["complete"] and cos["open"]["complete"]
     assert cos["closed"]["rms_error"] == inp["closed"]["rms_error"]
@@ -207,8 +202,8 @@ def user_pid(dt):
 
 
 def test_user_controller_by_import_path(monkeypatch):
-    from orchestrator.closedloop import closed_and_open
-    from orchestrator.control import ENV_CONTROLLER
+    from helixcosim.closedloop import closed_and_open
+    from helixcosim.control import ENV_CONTROLLER
     monkeypatch.delenv(ENV_CONTROLLER, raising=False)
     _, _, m = closed_and_open("line", "test_control:user_pid", stop=20.0)
     monkeypatch.delenv(ENV_CONTROLLER, raising=False)

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import _link_position_mode, _used_connections, fmu_file, run_scenario
-from orchestrator.scenario import load_scenario
-from orchestrator.units import FmuUnit
+from helixcosim.master import _link_position_mode, _used_connections, fmu_file, run_scenario
+from helixcosim.scenario import load_scenario
+from helixcosim.units import FmuUnit
 
 SCENARIO = """\
 extends = "fig2"
@@ -124,10 +124,10 @@ def test_twice_in_one_process(reference, fmus, scenario_file, tmp_path):
 
 
 def test_in_a_fresh_process(reference, fmus, scenario_file, tmp_path):
-    """``helixcosim run`` (python -m orchestrator.cli) in a new interpreter."""
+    """``helixcosim run`` (python -m helixcosim.cli) in a new interpreter."""
     _, ref = reference
     out = tmp_path / "cli"
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(scenario_file),
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", "run", str(scenario_file),
                            "--out", str(out), "--quiet", "--fmu-dir", str(fmus)],
                           capture_output=True, text=True, timeout=300,
                           env={**os.environ, "PYTHONHASHSEED": "12345"})  # other str hashes
@@ -138,8 +138,8 @@ def test_in_a_fresh_process(reference, fmus, scenario_file, tmp_path):
 def _run_on_worker(scenario_file: str, fmu_dir: str, out: str) -> dict:
     """On a Dask worker: run the scenario, write its files into ``out``, return the columns and
     the worker's process id."""
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario
+    from helixcosim.master import run_scenario
+    from helixcosim.scenario import load_scenario
     res = run_scenario(load_scenario(scenario_file), fmu_dir=Path(fmu_dir))
     if not res.complete:
         raise RuntimeError(res.error)
@@ -155,7 +155,7 @@ def test_on_dask_workers(reference, fmus, scenario_file, tmp_path):
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     res, ref = reference
     # rebuild here if the sources changed since the fixture built the FMUs: two workers finding
-    # them stale at once would both rebuild into one folder (orchestrator.master.fmu_file)
+    # them stale at once would both rebuild into one folder (helixcosim.master.fmu_file)
     for model in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_file(model, fmus)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -180,7 +180,7 @@ def test_on_dask_workers(reference, fmus, scenario_file, tmp_path):
 
 # ---------------------------------------------------------------------------- state
 class Cosim:
-    """The three FMUs as :func:`orchestrator.master.run_scenario` wires and steps them
+    """The three FMUs as :func:`helixcosim.master.run_scenario` wires and steps them
     (Gauss-Seidel in the scenario's order, every unit every step, every output recorded),
     one macro step at a time, so that the run can be stopped, saved and restored."""
 

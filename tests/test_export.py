@@ -21,9 +21,9 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-from orchestrator.export import export_fmu, export_ssp, load_ssp
-from orchestrator.master import run_scenario
-from orchestrator.scenario import Event, ScenarioError, load_scenario
+from helixcosim.export import export_fmu, export_ssp, load_ssp
+from helixcosim.master import run_scenario
+from helixcosim.scenario import Event, ScenarioError, load_scenario
 
 STOP = 0.6      # simulated time of the comparisons [s]
 H = 0.01
@@ -198,7 +198,7 @@ def test_run_ssp_equals_the_scenario_it_came_from(system_ssp, tmp_path, fmu_dir)
     """``helixcosim run X.ssp`` (a fresh process) gives the same numbers as running the
     scenario: the package holds the same FMUs, parameters, wiring, step and algorithm."""
     out = tmp_path / "res"
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(system_ssp), "--out", str(out),
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", "run", str(system_ssp), "--out", str(out),
                            "--quiet"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     got = np.load(out / "results.npz")
@@ -271,7 +271,7 @@ def test_bad_ssp_files_are_refused(content, msg, tmp_path):
                        'name="x"><ssd:Nonsense/></ssd:SystemStructureDescription>')
     with pytest.raises(ScenarioError, match=msg):
         load_ssp(path, tmp_path / "work")
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(path)],
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", "run", str(path)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and msg in proc.stderr and "Traceback" not in proc.stderr
 
@@ -280,13 +280,13 @@ def test_cli_exports(tmp_path, fmu_path, fmu_dir):
     for m in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_path(m)
     for kind, name in (("fmu", "S.fmu"), ("ssp", "S.ssp")):
-        proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", f"export-{kind}", "fig2", "--out",
+        proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", f"export-{kind}", "fig2", "--out",
                                str(tmp_path / name), "--fmu-dir", str(fmu_dir)],
                               capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
         assert (tmp_path / name).is_file()
     assert validate_fmu(str(tmp_path / "S.fmu")) == []
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "export-fmu", "fig3", "--out",
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", "export-fmu", "fig3", "--out",
                            str(tmp_path / "T.fmu"), "--fmu-dir", str(fmu_dir)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "sweep" in proc.stderr and not (tmp_path / "T.fmu").exists()

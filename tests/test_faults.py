@@ -27,10 +27,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from orchestrator.master import INCOMPLETE_MARKER, run_scenario
-from orchestrator.scenario import parse_scenario
-from orchestrator.study import run_many, run_sweep, write_sweep
-from orchestrator.units import CosimError, VarInfo
+from helixcosim.master import INCOMPLETE_MARKER, run_scenario
+from helixcosim.scenario import parse_scenario
+from helixcosim.study import run_many, run_sweep, write_sweep
+from helixcosim.units import CosimError, VarInfo
 
 #: fault kinds (the ``kind`` parameter of both faulty units)
 OK, RAISE, DISCARD, SLEEP, NAN_OUT, NAN_INIT, STALL, CRASH, GET_RAISES = range(9)
@@ -244,7 +244,7 @@ class FaultyFmu(Fmi2Slave):
 
 @pytest.fixture(scope="module")
 def faulty_fmu(tmp_path_factory):
-    """FaultyFmu.fmu, built in a child process (as orchestrator.build does)."""
+    """FaultyFmu.fmu, built in a child process (as helixcosim.build does)."""
     folder = tmp_path_factory.mktemp("faulty_fmu")
     (folder / "FaultyFmu.py").write_text(textwrap.dedent(FAULTY_FMU))
     code = ("from pythonfmu.builder import FmuBuilder; import sys; "
@@ -281,16 +281,27 @@ def test_stall_inside_an_fmu_step_is_interrupted(fmus, faulty_fmu):
 def test_stall_inside_a_glue_fmu_step_is_a_discard(fmus, monkeypatch):
     """In the project's FMUs the alarm's exception is caught by the glue like any failed step
     (fmi2Discard, logged), so the instance is freed normally: here the Tracker FMU's step is
-    slowed down by a sleep in its physics, which it imports from this process."""
-    import camtracker
-    real = camtracker.StereoTracker.advance
+    slowed down by a sleep in its physics.  The FMU imports ``camtracker``: a process keeps the
+    first copy it imported (the slave class is created once per process), else it is the copy
+    the FMU bundles, which this test makes this process's own; every copy is patched."""
+    import sys
+    from helixcosim import camtracker
+    for name, mod in list(sys.modules.items()):
+        if name == "helixcosim.camtracker" or name.startswith("helixcosim.camtracker."):
+            monkeypatch.setitem(sys.modules, name[len("helixcosim."):], mod)
 
-    def slow(self, t, h, *args):
-        if t >= 0.05 - 1e-9:
-            time.sleep(60.0)
-        return real(self, t, h, *args)
+    def patch(cls):
+        real = cls.advance
 
-    monkeypatch.setattr(camtracker.StereoTracker, "advance", slow)
+        def slow(self, t, h, *args):
+            if t >= 0.05 - 1e-9:
+                time.sleep(60.0)
+            return real(self, t, h, *args)
+        monkeypatch.setattr(cls, "advance", slow)
+
+    import gc
+    for cls in [o for o in gc.get_objects() if isinstance(o, type) and o.__name__ == "StereoTracker"]:
+        patch(cls)  # this process's and any copy an FMU imported before (kept by its slave class)
     t0 = time.perf_counter()
     res = run_scenario(scenario(OK, timeout=1.0), fmu_dir=fmus)
     assert time.perf_counter() - t0 < 10.0
@@ -354,7 +365,7 @@ def test_study_interrupts_a_python_stall_itself(fmus):
 def test_a_failed_write_leaves_the_previous_set_and_no_partial_file(tmp_path, monkeypatch):
     sc = scenario()
     cols = {"time": np.arange(3) * 0.01, "fault.y": np.ones(3)}
-    from orchestrator.master import RunResult
+    from helixcosim.master import RunResult
     out = tmp_path / "out"
     RunResult(sc, cols, True).write(out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
@@ -370,7 +381,7 @@ def test_a_failed_write_leaves_the_previous_set_and_no_partial_file(tmp_path, mo
 
 
 def test_non_finite_summary_values_are_written_as_null(tmp_path):
-    from orchestrator.master import RunResult
+    from helixcosim.master import RunResult
     res = RunResult(scenario(), {"time": np.zeros(1)}, False, "x: failed")
     paths = res.write(tmp_path, summary={"mean_speed": math.nan, "peak": np.float64(math.inf), "n": np.int64(3)})
     doc = json.loads(paths["summary"].read_text())
@@ -378,7 +389,7 @@ def test_non_finite_summary_values_are_written_as_null(tmp_path):
 
 
 def test_a_complete_write_removes_a_stale_incomplete_marker(tmp_path):
-    from orchestrator.master import RunResult
+    from helixcosim.master import RunResult
     sc = scenario()
     cols = {"time": np.zeros(2)}
     RunResult(sc, cols, False, "x: failed").write(tmp_path)

@@ -21,15 +21,11 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-# the installed physics packages first: the FMUs then use them instead of their bundled copies
-# (numba caches the plant's kernels by source path; see orchestrator.units._import_physics)
-import camtracker  # noqa: F401
-import helixplant
-import rpmactuator  # noqa: F401
-from helixcosim_fmuglue import SI_UNITS
-from helixcosim_fmuglue.fmi3 import FMI3_TYPES, TIME
-from orchestrator.build import FMI_VERSIONS, FMUS, FMUS3, build_fmu
-from orchestrator.units import load_slave_class
+from helixcosim import helixplant
+from helixcosim.fmuglue import SI_UNITS
+from helixcosim.fmuglue.fmi3 import FMI3_TYPES, TIME
+from helixcosim.build import FMI_VERSIONS, FMUS, FMUS3, build_fmu
+from helixcosim.units import load_slave_class
 
 MODELS = tuple(FMUS)
 MAGNET = ["magnet_x", "magnet_y", "magnet_z", "magnet_vx", "magnet_vy", "magnet_vz",
@@ -462,7 +458,7 @@ def test_the_fmi3_class_runs_from_the_source_tree():
 
 
 def test_cli_builds_the_fmi3_variants(tmp_path, capsys):
-    from orchestrator.cli import main
+    from helixcosim.cli import main
     assert FMI_VERSIONS == (2, 3)
     assert main(["build", "--fmi", "3", "--only", "Tracker,RpmActuator", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

@@ -5,7 +5,7 @@ What pythonfmu 0.7 lets an FMU report (found with a probe FMU, see the glue's Ta
 its C++ wrapper returns fmi2OK from every call whose Python method returns, whatever it
 returns, except fmi2DoStep, where ``False`` becomes fmi2Discard; a Python exception becomes
 fmi2Fatal, after which the instance is unusable and a later call or the process exit can crash.
-So the glue (a lifecycle state machine in ``helixcosim_fmuglue.TableSlave``) never raises:
+So the glue (a lifecycle state machine in ``helixcosim.fmuglue.TableSlave``) never raises:
 
 * a refused fmi2DoStep returns fmi2Discard (fmpy raises ``FMICallException`` with status 2),
   and leaves the instance as it was (a correct step still works afterwards);
@@ -43,10 +43,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
-import camtracker  # noqa: F401 - the installed physics packages, imported before any FMU loads,
-import helixplant  # noqa: F401   so that every FMU uses them (and the plant's numba cache)
-import rpmactuator  # noqa: F401
-from orchestrator.units import FmuUnit
+from helixcosim.units import FmuUnit
 
 MODELS = ("HelixPlant", "RpmActuator", "Tracker")
 OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
@@ -459,7 +456,6 @@ def test_fmu_unit_free_is_idempotent(model):
 
 _CHILD = textwrap.dedent("""
     import ctypes, json, sys
-    import camtracker, helixplant, rpmactuator  # noqa: F401
     from fmpy import calloc, extract, free, read_model_description
     from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
@@ -547,7 +543,6 @@ def test_null_state_pointer_is_fatal(model):
 # ---------------------------------------------------------------------------- libcosim
 _LIBCOSIM = textwrap.dedent("""
     import json, sys
-    import camtracker, helixplant, rpmactuator  # noqa: F401
     from fmpy import read_model_description
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level

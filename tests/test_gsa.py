@@ -1,4 +1,4 @@
-"""Global sensitivity studies (orchestrator.gsa): SALib designs evaluated on a local Dask
+"""Global sensitivity studies (helixcosim.gsa): SALib designs evaluated on a local Dask
 cluster of two worker processes, checkpointed, resumed and analysed.
 
 Known answers: the Ishigami function's analytic Sobol' indices (through the whole
@@ -21,8 +21,8 @@ pytest.importorskip("SALib")
 distributed = pytest.importorskip("distributed")
 import cloudpickle  # noqa: E402 - installed with distributed
 
-from orchestrator import gsa  # noqa: E402
-from orchestrator.scenario import load_scenario  # noqa: E402
+from helixcosim import gsa  # noqa: E402
+from helixcosim.scenario import load_scenario  # noqa: E402
 
 # The evaluators defined here travel to the workers by value (the workers cannot import
 # this test module).
@@ -196,7 +196,7 @@ def test_scenario_study_on_two_worker_processes(scenario_run, scenario_study):
 
 def test_pooled_runs_equal_a_fresh_run(scenario_run, scenario_evaluator):
     """A run on a worker's reused instances gives the same output as a fresh run here."""
-    from orchestrator.master import run_scenario
+    from helixcosim.master import run_scenario
     res = scenario_run[0]
     i = 11
     fresh = run_scenario(scenario_evaluator.scenario_at(res.X[i]), fmu_dir=Path(scenario_evaluator.fmu_dir))

@@ -3,7 +3,7 @@ C++ on the FMI Library, through libcosimpy) loads each FMU and the three wired t
 results are compared with fmpy's (the orchestrator's) for the same inputs and steps.
 
 Also: a bad parameter reaches libcosim as a failure without crashing the process, and
-``python -m orchestrator.hostcheck`` finds the Python library a non-Python host must preload.
+``python -m helixcosim.hostcheck`` finds the Python library a non-Python host must preload.
 """
 from __future__ import annotations
 
@@ -26,12 +26,9 @@ from libcosimpy.CosimLogging import CosimLogLevel, log_output_level  # noqa: E40
 from libcosimpy.CosimObserver import CosimObserver  # noqa: E402
 from libcosimpy.CosimSlave import CosimLocalSlave  # noqa: E402
 
-import camtracker  # noqa: E402,F401 - the installed physics packages, imported before any FMU
-import helixplant  # noqa: E402,F401   loads so that every FMU uses them (and the plant's numba
-import rpmactuator  # noqa: E402,F401  cache) instead of recompiling its bundled copy
-from orchestrator.master import run_scenario  # noqa: E402
-from orchestrator.scenario import parse_scenario  # noqa: E402
-from orchestrator.units import FmuUnit  # noqa: E402
+from helixcosim.master import run_scenario  # noqa: E402
+from helixcosim.scenario import parse_scenario  # noqa: E402
+from helixcosim.units import FmuUnit  # noqa: E402
 
 log_output_level(CosimLogLevel.WARNING)  # libcosim logs every FMI call at its default level
 
@@ -185,7 +182,7 @@ def _libcosim_three(fmu_path, n: int) -> dict:
     lc = LibcosimRun()
     for unit, model in (("plant", "HelixPlant"), ("actuator", "RpmActuator"), ("tracker", "Tracker")):
         lc.add(unit, fmu_path(model), THREE_PARAMS[unit])
-    # the default wiring (orchestrator.scenario.default_connections, sensitivities off)
+    # the default wiring (helixcosim.scenario.default_connections, sensitivities off)
     for m in MAGNET:
         lc.connect(f"actuator.{m}", f"plant.{m}")
     for c in ("x", "y", "z"):
@@ -224,7 +221,6 @@ def test_three_fmus_libcosim_matches_orchestrator_jacobi(fmu_path, fmu_dir):
 # -------------------------------------------------------------------------- failures
 _BAD_PARAMETER = textwrap.dedent("""
     import json, sys
-    import helixplant  # the installed package (and its numba cache), as the orchestrator does
     from fmpy import read_model_description
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -258,20 +254,20 @@ def test_bad_parameter_is_a_libcosim_failure_not_a_crash(fmu_path):
 
 # -------------------------------------------------------------------------- host check
 def test_hostcheck_finds_libpython():
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.hostcheck", "--json"],
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.hostcheck", "--json"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     facts = json.loads(proc.stdout)
     lib = Path(facts["libpython"])
     assert lib.is_file() and lib.name.startswith("libpython3") and ".so" in lib.name
-    text = subprocess.run([sys.executable, "-m", "orchestrator.hostcheck"], capture_output=True,
+    text = subprocess.run([sys.executable, "-m", "helixcosim.hostcheck"], capture_output=True,
                           text=True, timeout=120).stdout
     assert f"LD_PRELOAD={lib}" in text
 
 
 def test_hostcheck_reports_a_missing_python(tmp_path):
     env = {**os.environ, "PATH": str(tmp_path)}  # no python3 on PATH
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.hostcheck"], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.hostcheck"], capture_output=True,
                           text=True, timeout=60, env=env, cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 2
     assert "no python3 on PATH" in proc.stderr

@@ -10,7 +10,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                         fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
-from helixplant import PlantModel, PlantParams, STATE_NAMES, radial_magnet, simulate
+from helixcosim.helixplant import PlantModel, PlantParams, STATE_NAMES, radial_magnet, simulate
 
 MAGNET = ["magnet_x", "magnet_y", "magnet_z", "magnet_vx", "magnet_vy", "magnet_vz",
           "magnet_mx", "magnet_my", "magnet_mz", "magnet_wx", "magnet_wy", "magnet_wz"]
@@ -89,7 +89,7 @@ def test_fmu_is_valid(plant):
 
 
 def test_readme_documents_every_variable(plant):
-    from orchestrator.build import FMUS
+    from helixcosim.build import FMUS
     readme = (FMUS["HelixPlant"].folder / "README.md").read_text()
     _, md, _ = plant
     missing = [v.name for v in md.modelVariables

@@ -11,11 +11,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helixplant import (PLANT_PARAMS, HelixGeometry, PlantModel, PlantParams, axial_magnet,
+from helixcosim.helixplant import (PLANT_PARAMS, HelixGeometry, PlantModel, PlantParams, axial_magnet,
                         discretise, local_coefficients, purcell_abd, radial_magnet, simulate)
-from helixplant.drag import head_matrices, segment_matrices
-from helixplant.magnet import K_MU, field, field_and_jacobians, force
-from helixplant.model import NZ, EulerSingularityError
+from helixcosim.helixplant.drag import head_matrices, segment_matrices
+from helixcosim.helixplant.magnet import K_MU, field, field_and_jacobians, force
+from helixcosim.helixplant.model import NZ, EulerSingularityError
 
 PAPER = HelixGeometry()
 M_ACT = 18.89
@@ -345,7 +345,7 @@ def test_result_independent_of_communication_step():
 
 
 def test_rotation_matrix_is_zyx_product():
-    from helixplant.model import rotation_zyx
+    from helixcosim.helixplant.model import rotation_zyx
 
     def rx(t):
         return np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])

@@ -16,15 +16,15 @@ import pytest
 from hypothesis import HealthCheck, Phase, assume, given, settings
 from hypothesis import strategies as st
 
-from helixplant import HelixGeometry, PlantModel, PlantParams
-from helixplant import kernels as K
-from helixplant.magnet import field as plant_field
-from rpmactuator import (ActuatorInputs, ActuatorParams, RpmActuatorModel, dipole_field,
+from helixcosim.helixplant import HelixGeometry, PlantModel, PlantParams
+from helixcosim.helixplant import kernels as K
+from helixcosim.helixplant.magnet import field as plant_field
+from helixcosim.rpmactuator import (ActuatorInputs, ActuatorParams, RpmActuatorModel, dipole_field,
                          field_axis_for_spin_axis, h_inverse, spin_axis_for_field_axis)
-from camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker, fuse,
+from helixcosim.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker, fuse,
                         helix_axis)
 
-#: shared settings: deterministic (derandomised, no database), no deadline (numba, slow CI)
+#: shared settings: deterministic (derandomised, no database), no deadline (slow CI)
 COMMON = dict(deadline=None, derandomize=True, database=None, print_blob=True,
               phases=(Phase.explicit, Phase.generate, Phase.shrink),
               suppress_health_check=[HealthCheck.too_slow])

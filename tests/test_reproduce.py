@@ -1,4 +1,4 @@
-"""`orchestrator.reproduce`: one quick reproduction (module fixture), checked file by file.
+"""`helixcosim.reproduce`: one quick reproduction (module fixture), checked file by file.
 
 The quick run shortens every scenario and shrinks the Fig. 4 grid to 2 x 2 x 2, so the numbers
 are not the reproduction; what is checked is the machinery: every paper quantity in both reports,
@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import study
-from orchestrator.cli import make_parser
-from orchestrator.reproduce import PAPER, SCENARIOS, reproduce
-from orchestrator.scenario import load_scenario
+from helixcosim import study
+from helixcosim.cli import make_parser
+from helixcosim.reproduce import PAPER, SCENARIOS, reproduce
+from helixcosim.scenario import load_scenario
 
 FIGURES = ("fig2", "fig3", "fig4", "fig7", "fig8")
 

@@ -22,12 +22,12 @@ from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2Ca
 from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
 
-from rpmactuator import (MU0, ActuatorInputs, ActuatorParameterError, ActuatorParams,
+from helixcosim.rpmactuator import (MU0, ActuatorInputs, ActuatorParameterError, ActuatorParams,
                          FollowerLimits, FollowerState, RpmActuatorModel, dipole_field,
                          field_axis_for_spin_axis, h_matrix, parabola_response, ramp_response,
                          spin_axis_for_field_axis)
-from rpmactuator.follower import advance, position_profile
-from rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, STATE_OUTPUTS
+from helixcosim.rpmactuator.follower import advance, position_profile
+from helixcosim.rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, STATE_OUTPUTS
 
 DEFAULTS = {s.name: s.start for s in PARAMETERS}
 GEAR = DEFAULTS["gear_ratio"]

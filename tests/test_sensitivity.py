@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from orchestrator.scenario import ScenarioError, parse_scenario
-from orchestrator.sensitivity import fig5_claim, local_sensitivity, write_study
+from helixcosim.scenario import ScenarioError, parse_scenario
+from helixcosim.sensitivity import fig5_claim, local_sensitivity, write_study
 
 
 def short(f=2.0, eta2=10.0, stop=0.5, interface_x=0.004):
@@ -87,7 +87,7 @@ def test_parameter_of_a_missing_unit_refused():
 
 
 def test_cli_writes_the_study(tmp_path, fmu_path):
-    from orchestrator.cli import main
+    from helixcosim.cli import main
     d = fmu_path("HelixPlant").parent
     fmu_path("RpmActuator")
     toml = tmp_path / "s.toml"

@@ -15,8 +15,8 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
-import camtracker
-from camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker,
+from helixcosim import camtracker
+from helixcosim.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker,
                         axis_from_views, fuse, helix_axis, projected_axis, quantise,
                         rotation_matrix)
 

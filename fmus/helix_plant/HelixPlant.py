@@ -11,15 +11,19 @@ import numpy as np
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-try:
+try:  # inside the FMU: the copies it bundles, under its own names
     import helixplant_fmuglue as glue
-except ImportError:  # running from the source tree
-    import helixcosim_fmuglue as glue
+    import helixplant as physics
+except ImportError:  # in process (helixcosim's InProcessUnit): the installed package
+    from helixcosim import fmuglue as glue
+    from helixcosim import helixplant as physics
 
-from helixplant import (ACTUATOR_PARAMS, SENS_PARAMS, STATE_NAMES, HelixGeometry, MagnetState,
-                        PlantIntegrator, PlantModel, PlantParams)
-from helixplant import kernels as K
-from helixplant.model import rotation_zyx
+K = physics.kernels
+rotation_zyx = physics.model.rotation_zyx
+(ACTUATOR_PARAMS, SENS_PARAMS, STATE_NAMES, HelixGeometry, MagnetState, PlantIntegrator, PlantModel,
+ PlantParams) = (physics.ACTUATOR_PARAMS, physics.SENS_PARAMS, physics.STATE_NAMES,
+                 physics.HelixGeometry, physics.MagnetState, physics.PlantIntegrator,
+                 physics.PlantModel, physics.PlantParams)
 
 Var = glue.Var
 SENS_UNITS = {"f": "Hz", "p": "m", "moment": "A.m2", "eta1": "Pa.s", "eta2": "Pa.s",

@@ -1,7 +1,7 @@
 """HelixPlant3: the FMI 3.0 co-simulation variant of the HelixPlant FMU (pythonfmu3).
 
 The FMI 2 slave :class:`HelixPlant` (the script ``HelixPlant.py``, bundled next to this one)
-driven through :class:`helixcosim_fmuglue.fmi3.Fmi3TableSlave`: the same variables, value
+driven through :class:`helixcosim.fmuglue.fmi3.Fmi3TableSlave`: the same variables, value
 references, physics and results; only the FMI layer differs.  Built by
 ``helixcosim build --fmi 3`` (see ``orchestrator/build.py``).
 """
@@ -11,8 +11,8 @@ from pythonfmu3 import Fmi3Slave
 
 try:
     from helixplant_fmuglue import fmi3
-except ImportError:  # running from the source tree
-    from helixcosim_fmuglue import fmi3
+except ImportError:  # in process: the installed package
+    from helixcosim.fmuglue import fmi3
 
 
 class HelixPlant3(fmi3.Fmi3TableSlave, Fmi3Slave):  # Fmi3Slave named for pythonfmu3's class finder

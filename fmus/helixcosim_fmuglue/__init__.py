@@ -11,7 +11,7 @@ FMI statuses, and saves/restores the whole instance state (including numpy array
 with pickle.
 
 The package is vendored into every FMU under a name unique to that FMU
-(``<package>_fmuglue``) by :mod:`orchestrator.build`, so that FMUs built at
+(``<package>_fmuglue``) by :mod:`helixcosim.build`, so that FMUs built at
 different times never collide in one interpreter's ``sys.modules``.
 """
 from __future__ import annotations

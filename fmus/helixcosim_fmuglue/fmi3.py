@@ -1,8 +1,8 @@
-"""FMI 3.0 co-simulation variant of a :class:`~helixcosim_fmuglue.TableSlave`, with pythonfmu3.
+"""FMI 3.0 co-simulation variant of a :class:`~helixcosim.fmuglue.TableSlave`, with pythonfmu3.
 
 :class:`Fmi3TableSlave` is a ``pythonfmu3.Fmi3Slave`` that *contains* an instance of the FMI 2
 slave class (its :attr:`~Fmi3TableSlave.FMI2_CLASS`) and forwards every FMI call to it, the way
-:class:`orchestrator.units.InProcessUnit` drives a slave without the FMI layer.  Nothing of the
+:class:`helixcosim.units.InProcessUnit` drives a slave without the FMI layer.  Nothing of the
 model is repeated: the variables come from the FMI 2 class's ``VARIABLES`` table (same names,
 same value references, same start values, descriptions and units), the physics, the parameter
 checks, the lifecycle refusals and the saved state are the FMI 2 slave's own.

@@ -12,14 +12,18 @@ import math
 import pythonfmu
 from pythonfmu.enums import Fmi2Status
 
-try:
+try:  # inside the FMU: the copies it bundles, under its own names
     import rpmactuator_fmuglue as glue
-except ImportError:  # source tree
-    import helixcosim_fmuglue as glue
+    import rpmactuator as physics
+except ImportError:  # in process (helixcosim's InProcessUnit): the installed package
+    from helixcosim import fmuglue as glue
+    from helixcosim import rpmactuator as physics
 
-from rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS
-from rpmactuator.model import (OUTPUT_NAMES, ActuatorInputError, ActuatorInputs,
-                               ActuatorParameterError, ActuatorParams, RpmActuatorModel)
+INPUTS, OUTPUTS, PARAMETERS = physics.interface.INPUTS, physics.interface.OUTPUTS, physics.interface.PARAMETERS
+(OUTPUT_NAMES, ActuatorInputError, ActuatorInputs, ActuatorParameterError, ActuatorParams,
+ RpmActuatorModel) = (physics.model.OUTPUT_NAMES, physics.model.ActuatorInputError,
+                      physics.model.ActuatorInputs, physics.model.ActuatorParameterError,
+                      physics.model.ActuatorParams, physics.model.RpmActuatorModel)
 
 _INPUT_NAMES = tuple(s.name for s in INPUTS)
 

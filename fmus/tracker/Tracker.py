@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import pythonfmu
 
-try:
+try:  # inside the FMU: the copies it bundles, under its own names
     import camtracker_fmuglue as glue
-except ImportError:  # source tree
-    import helixcosim_fmuglue as glue
-
-import camtracker
+    import camtracker
+except ImportError:  # in process (helixcosim's InProcessUnit): the installed package
+    from helixcosim import fmuglue as glue
+    from helixcosim import camtracker
 
 _INPUT_NAMES = tuple(s.name for s in camtracker.INPUTS)
 _PARAM_NAMES = tuple(s.name for s in camtracker.PARAMETERS)

@@ -236,11 +236,9 @@ class PlantModel:
         flags[K.FL_KV] = int(params.medium2_model == "gel" and params.gel_kelvin_voigt)
         # the one-medium resistance inverses do not change unless the gel's |eta*| follows the field
         flags[K.FL_SATCACHE] = int(not flags[K.FL_KV])
-        c = np.ascontiguousarray
-        self.arrays = (c(self.theta), flags, pr, c(self.points), c(self.G_flat), c(self.T_tail),
-                       c(self.Q_tail), c(self.A_head), c(self.B_head), c(self.head, dtype=float),
-                       c(self.cov, dtype=float), c(self.e_m, dtype=float), c(self.n_if), c(self.gvec),
-                       np.zeros((2, 6, 6)))
+        self.arrays = K.ModelArrays((self.theta, flags, pr, self.points, self.G_flat, self.T_tail,
+                                     self.Q_tail, self.A_head, self.B_head, self.head, self.cov,
+                                     self.e_m, self.n_if, self.gvec, np.zeros((2, 6, 6))))
         if flags[K.FL_SATCACHE]:
             for side in (0, 1):
                 x = np.zeros(6)

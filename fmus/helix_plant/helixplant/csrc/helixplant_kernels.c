@@ -1,0 +1,712 @@
+/* helixplant_kernels.c: see helixplant_kernels.h.
+ *
+ * Every derivative is hand-derived (the formulas are in the comments) and checked in the tests
+ * against central differences, against the numba kernels this file replaced (stored reference
+ * trajectories, tests/test_kernels_reference.py) and against closed forms.
+ * Small dense matrices are row-major with explicit loops: at 3 x 3 and 6 x 21 a BLAS call costs
+ * more than the arithmetic.  The order of the floating-point operations follows the numba
+ * kernels', so the two agree to round-off.
+ */
+#include "helixplant_kernels.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NZ HP_NZ
+#define ITH HP_ITH
+#define K_MU 1e-7 /* mu0 / (4 pi) [T m / A] */
+
+int hp_abi_version(void) { return HP_ABI_VERSION; }
+
+/* ------------------------------------------------------------------ small linear algebra */
+
+/* C (n x m) = A (n x k, row stride lda) B (k x m, row stride ldb); C has row stride m. */
+static void mm(int n, int k, int m, const double *A, int lda, const double *B, int ldb, double *C)
+{
+    memset(C, 0, sizeof(double) * (size_t)(n * m));
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < k; j++) {
+            double a = A[i * lda + j];
+            if (a != 0.0)
+                for (int c = 0; c < m; c++) C[i * m + c] += a * B[j * ldb + c];
+        }
+}
+
+/* C (n x m) = Aᵀ B with A (k x n, stride lda), B (k x m, stride ldb). */
+static void mtm(int n, int k, int m, const double *A, int lda, const double *B, int ldb, double *C)
+{
+    memset(C, 0, sizeof(double) * (size_t)(n * m));
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < k; j++) {
+            double a = A[j * lda + i];
+            if (a != 0.0)
+                for (int c = 0; c < m; c++) C[i * m + c] += a * B[j * ldb + c];
+        }
+}
+
+/* y (n) = A (n x k, stride lda) x */
+static void mv(int n, int k, const double *A, int lda, const double *x, double *y)
+{
+    for (int i = 0; i < n; i++) {
+        double s = 0.0;
+        for (int j = 0; j < k; j++) s += A[i * lda + j] * x[j];
+        y[i] = s;
+    }
+}
+
+/* y (k) = x (n) A (n x k, stride lda), i.e. Aᵀ x */
+static void vm(int n, int k, const double *x, const double *A, int lda, double *y)
+{
+    for (int j = 0; j < k; j++) y[j] = 0.0;
+    for (int i = 0; i < n; i++) {
+        double xi = x[i];
+        if (xi != 0.0)
+            for (int j = 0; j < k; j++) y[j] += xi * A[i * lda + j];
+    }
+}
+
+static void skew(const double *v, double *S)
+{
+    S[0] = 0.0;   S[1] = -v[2]; S[2] = v[1];
+    S[3] = v[2];  S[4] = 0.0;   S[5] = -v[0];
+    S[6] = -v[1]; S[7] = v[0];  S[8] = 0.0;
+}
+
+static void cross(const double *a, const double *b, double *out)
+{
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* The inverse of a 6 x 6 matrix by LU with partial pivoting; 0 if singular. */
+static int inv6(const double *A, double *out)
+{
+    double a[36];
+    int piv[6];
+    memcpy(a, A, sizeof a);
+    for (int i = 0; i < 6; i++) piv[i] = i;
+    for (int c = 0; c < 6; c++) {
+        int p = c;
+        double best = fabs(a[c * 6 + c]);
+        for (int r = c + 1; r < 6; r++)
+            if (fabs(a[r * 6 + c]) > best) { best = fabs(a[r * 6 + c]); p = r; }
+        if (!(best > 0.0)) return 0; /* also catches NaN */
+        if (p != c) {
+            for (int j = 0; j < 6; j++) { double t = a[c * 6 + j]; a[c * 6 + j] = a[p * 6 + j]; a[p * 6 + j] = t; }
+            int t = piv[c]; piv[c] = piv[p]; piv[p] = t;
+        }
+        for (int r = c + 1; r < 6; r++) {
+            double f = a[r * 6 + c] / a[c * 6 + c];
+            a[r * 6 + c] = f;
+            for (int j = c + 1; j < 6; j++) a[r * 6 + j] -= f * a[c * 6 + j];
+        }
+    }
+    for (int col = 0; col < 6; col++) { /* solve L U x = P e_col */
+        double y[6];
+        for (int i = 0; i < 6; i++) {
+            double s = (piv[i] == col) ? 1.0 : 0.0;
+            for (int j = 0; j < i; j++) s -= a[i * 6 + j] * y[j];
+            y[i] = s;
+        }
+        for (int i = 5; i >= 0; i--) {
+            double s = y[i];
+            for (int j = i + 1; j < 6; j++) s -= a[i * 6 + j] * y[j];
+            y[i] = s / a[i * 6 + i];
+        }
+        for (int i = 0; i < 6; i++) out[i * 6 + col] = y[i];
+    }
+    return 1;
+}
+
+/* ------------------------------------------------------------------ kinematics and field */
+
+/* R = Rz(c) Ry(b) Rx(a); dR/da = R [e_x]x, dR/db = R [Rx(a)ᵀ e_y]x, dR/dc = [e_z]x R. */
+void hp_rotation(double a, double b, double c, int want_d, double *R, double *dR)
+{
+    double ca = cos(a), sa = sin(a), cb = cos(b), sb = sin(b), cc = cos(c), sc = sin(c);
+    R[0] = cc * cb;
+    R[1] = cc * sb * sa - sc * ca;
+    R[2] = cc * sb * ca + sc * sa;
+    R[3] = sc * cb;
+    R[4] = sc * sb * sa + cc * ca;
+    R[5] = sc * sb * ca - cc * sa;
+    R[6] = -sb;
+    R[7] = cb * sa;
+    R[8] = cb * ca;
+    if (!dR) return;
+    memset(dR, 0, sizeof(double) * 27);
+    if (!want_d) return;
+    double Kx[9] = {0, 0, 0, 0, 0, -1.0, 0, 1.0, 0};
+    double Ky[9] = {0, sa, ca, -sa, 0, 0, -ca, 0, 0};
+    double Kz[9] = {0, -1.0, 0, 1.0, 0, 0, 0, 0, 0};
+    mm(3, 3, 3, R, 3, Kx, 3, dR);
+    mm(3, 3, 3, R, 3, Ky, 3, dR + 9);
+    mm(3, 3, 3, Kz, 3, R, 3, dR + 18);
+}
+
+/* B = mu0/(4 pi)[3(M.d)d/r^5 - M/r^3]; dB/dd = mu0/(4 pi)[3(d Mᵀ + M dᵀ + (M.d)I)/r^5
+ * - 15(M.d)d dᵀ/r^7]; dB/dM = mu0/(4 pi)[3 d dᵀ/r^5 - I/r^3]. */
+void hp_dipole_field(const double *d, const double *M, int want_jac, double *B, double *dB_dd,
+                     double *dB_dM)
+{
+    double r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    double r = sqrt(r2);
+    double r3 = r2 * r, r5 = r3 * r2, r7 = r5 * r2;
+    double Md = M[0] * d[0] + M[1] * d[1] + M[2] * d[2];
+    for (int i = 0; i < 3; i++) B[i] = K_MU * (3.0 * Md * d[i] / r5 - M[i] / r3);
+    if (dB_dd) memset(dB_dd, 0, sizeof(double) * 9);
+    if (dB_dM) memset(dB_dM, 0, sizeof(double) * 9);
+    if (!want_jac) return;
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double dij = (i == j) ? 1.0 : 0.0;
+            dB_dd[i * 3 + j] = K_MU * (3.0 * (d[i] * M[j] + M[i] * d[j] + Md * dij) / r5
+                                       - 15.0 * Md * d[i] * d[j] / r7);
+            dB_dM[i * 3 + j] = K_MU * (3.0 * d[i] * d[j] / r5 - dij / r3);
+        }
+}
+
+/* F = grad(m.B) = k[((M.d)m + (m.d)M + (M.m)d)/r^5 - 5(M.d)(m.d)d/r^7], k = 3 mu0/(4 pi), and
+ * dF/dd = k[(m Mᵀ + M mᵀ + (M.m)I)/r^5 - 5 lin dᵀ/r^7 - 5(d((m.d)M + (M.d)m)ᵀ + (M.d)(m.d)I)/r^7
+ *           + 35(M.d)(m.d)d dᵀ/r^9],  dF/dM = k[(m dᵀ + (m.d)I + d mᵀ)/r^5 - 5(m.d)d dᵀ/r^7]
+ * (and M <-> m for dF/dm). */
+void hp_dipole_force(const double *d, const double *M, const double *m, int want_jac,
+                     double *F, double *dF_dd, double *dF_dM, double *dF_dm)
+{
+    double r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    double r = sqrt(r2);
+    double r5 = r2 * r2 * r, r7 = r5 * r2, r9 = r7 * r2;
+    double Md = M[0] * d[0] + M[1] * d[1] + M[2] * d[2];
+    double md = m[0] * d[0] + m[1] * d[1] + m[2] * d[2];
+    double Mm = M[0] * m[0] + M[1] * m[1] + M[2] * m[2];
+    double k = 3.0 * K_MU;
+    double lin[3];
+    for (int i = 0; i < 3; i++) lin[i] = Md * m[i] + md * M[i] + Mm * d[i];
+    for (int i = 0; i < 3; i++) F[i] = k * (lin[i] / r5 - 5.0 * Md * md * d[i] / r7);
+    if (dF_dd) memset(dF_dd, 0, sizeof(double) * 9);
+    if (dF_dM) memset(dF_dM, 0, sizeof(double) * 9);
+    if (dF_dm) memset(dF_dm, 0, sizeof(double) * 9);
+    if (!want_jac) return;
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double dij = (i == j) ? 1.0 : 0.0;
+            dF_dd[i * 3 + j] = k * ((m[i] * M[j] + M[i] * m[j] + Mm * dij) / r5
+                                    - 5.0 * lin[i] * d[j] / r7
+                                    - 5.0 * (d[i] * (md * M[j] + Md * m[j]) + Md * md * dij) / r7
+                                    + 35.0 * Md * md * d[i] * d[j] / r9);
+            dF_dM[i * 3 + j] = k * ((m[i] * d[j] + md * dij + d[i] * m[j]) / r5
+                                    - 5.0 * md * d[i] * d[j] / r7);
+            dF_dm[i * 3 + j] = k * ((M[i] * d[j] + Md * dij + d[i] * M[j]) / r5
+                                    - 5.0 * Md * d[i] * d[j] / r7);
+        }
+}
+
+/* ------------------------------------------------------------------ media */
+
+/* sigma = (1 + tanh(d/w))/2 and dsigma/dd (a sharp step with zero derivative when w = 0). */
+static void smooth_step(double d, double width, double *s, double *ds)
+{
+    if (width <= 0.0) {
+        *s = d > 0.0 ? 1.0 : 0.0;
+        *ds = 0.0;
+        return;
+    }
+    double th = tanh(d / width);
+    *s = 0.5 * (1.0 + th);
+    *ds = 0.5 * (1.0 - th * th) / width;
+}
+
+/* (a1, b1, a2, b2) [Pa s]: the translational and other scales of the two media, and D = d/dz
+ * (4 x NZ) if want_jac. */
+static void medium_coefficients(const double *theta, const double *Om, const int64_t *flags,
+                                double om_floor, int want_jac, double *ab, double *D)
+{
+    double eta1 = theta[0];
+    memset(D, 0, sizeof(double) * 4 * NZ);
+    ab[0] = eta1;
+    ab[1] = eta1;
+    if (want_jac) {
+        D[0 * NZ + ITH] = 1.0;
+        D[1 * NZ + ITH] = 1.0;
+    }
+    if (flags[HP_FL_GEL] == 0) {
+        ab[2] = theta[1];
+        ab[3] = theta[1];
+        if (want_jac) {
+            D[2 * NZ + ITH + 1] = 1.0;
+            D[3 * NZ + ITH + 1] = 1.0;
+        }
+        return;
+    }
+    double eta_gel = theta[2], E = theta[3], kg = theta[4];
+    double he = eta_gel, el = 0.0, wn = 0.0, w = 1.0;
+    if (flags[HP_FL_KV] != 0) { /* |eta*| = sqrt(eta_gel^2 + (E/(3 w))^2) */
+        wn = sqrt(Om[0] * Om[0] + Om[1] * Om[1] + Om[2] * Om[2]);
+        w = wn > om_floor ? wn : om_floor;
+        el = E / (3.0 * w);
+        he = sqrt(eta_gel * eta_gel + el * el);
+    }
+    ab[3] = he;
+    ab[2] = kg * he;
+    if (!want_jac) return;
+    D[3 * NZ + ITH + 2] = eta_gel / he;
+    if (flags[HP_FL_KV] != 0) {
+        D[3 * NZ + ITH + 3] = el / (3.0 * w) / he;
+        if (wn > om_floor)
+            for (int i = 0; i < 3; i++) D[3 * NZ + 12 + i] = -el * el / he * Om[i] / (wn * wn);
+    }
+    for (int c = 0; c < NZ; c++) D[2 * NZ + c] = kg * D[3 * NZ + c];
+    D[2 * NZ + ITH + 4] += he;
+}
+
+/* Medium-2 weights sig of the segments and sh of the head, their derivatives with respect to
+ * the signed distance; returns whether all are saturated (robot wholly on one side). */
+static int media(const hp_model *ma, const double *r, const double *R, const double *hl,
+                 double *sig, double *dsig, double *sh, double *dsh)
+{
+    const double *pr = ma->pr, *n = ma->n_if, *pts = ma->points;
+    double width = pr[HP_PR_WIDTH], c_if = pr[HP_PR_C];
+    int64_t np = ma->n_pts;
+    double dc = r[0] * n[0] + r[1] * n[1] + r[2] * n[2] - c_if;
+    if (fabs(dc) > pr[HP_PR_SAT]) {
+        double side = dc > 0.0 ? 1.0 : 0.0;
+        for (int64_t i = 0; i < np; i++) { sig[i] = side; dsig[i] = 0.0; }
+        *sh = side;
+        *dsh = 0.0;
+        return 1;
+    }
+    double nR[3]; /* n.(R s) = (Rᵀ n).s */
+    vm(3, 3, n, R, 3, nR);
+    for (int64_t i = 0; i < np; i++) {
+        double di = dc + nR[0] * pts[3 * i] + nR[1] * pts[3 * i + 1] + nR[2] * pts[3 * i + 2];
+        smooth_step(di, width, &sig[i], &dsig[i]);
+    }
+    smooth_step(dc + n[0] * hl[0] + n[1] * hl[1] + n[2] * hl[2], width, sh, dsh);
+    return 0;
+}
+
+/* (Xa1, Xa2, Xb1, Xb2) with M_body = a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2 (Eq. 8): the tail segments
+ * weighted by their medium, the translational (U-U) block scaled by a, the rest by b.  When
+ * every weight is saturated (all equal to sh) the sum is sh times the whole tail. */
+static void assemble(const hp_model *ma, const double *sig, double sh, int saturated,
+                     double *Xa1, double *Xa2, double *Xb1, double *Xb2)
+{
+    double W[36], PW[36];
+    if (saturated) {
+        for (int p = 0; p < 36; p++) W[p] = sh * (ma->Ttail[p] + ma->Qtail[p]);
+    } else {
+        vm((int)ma->n_pts, 36, sig, ma->Gflat, 36, W);
+    }
+    memset(PW, 0, sizeof PW);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) PW[i * 6 + j] = W[i * 6 + j];
+    for (int p = 0; p < 36; p++) {
+        Xa1[p] = ma->Ttail[p] - PW[p] + (1.0 - sh) * ma->Ahead[p];
+        Xa2[p] = PW[p] + sh * ma->Ahead[p];
+        Xb1[p] = ma->Qtail[p] - (W[p] - PW[p]) + (1.0 - sh) * ma->Bhead[p];
+        Xb2[p] = (W[p] - PW[p]) + sh * ma->Bhead[p];
+    }
+}
+
+int hp_resistance_body(const hp_model *ma, const double *x, const double *Om, double *out)
+{
+    double R[9], hl[3], ab[4], Xa1[36], Xa2[36], Xb1[36], Xb2[36], sh, dsh;
+    double *D = malloc(sizeof(double) * 4 * NZ);
+    double *sig = malloc(sizeof(double) * (size_t)(2 * ma->n_pts + 1));
+    if (!D || !sig) { free(D); free(sig); return HP_ERR_NOMEM; }
+    hp_rotation(x[3], x[4], x[5], 0, R, NULL);
+    mv(3, 3, R, 3, ma->head, hl);
+    media(ma, x, R, hl, sig, sig + ma->n_pts, &sh, &dsh);
+    medium_coefficients(ma->theta, Om, ma->flags, ma->pr[HP_PR_OMFLOOR], 0, ab, D);
+    assemble(ma, sig, sh, 0, Xa1, Xa2, Xb1, Xb2);
+    for (int p = 0; p < 36; p++) out[p] = ab[0] * Xa1[p] + ab[2] * Xa2[p] + ab[1] * Xb1[p] + ab[3] * Xb2[p];
+    free(D);
+    free(sig);
+    return HP_OK;
+}
+
+/* ------------------------------------------------------------------ right-hand side */
+
+/* work: 2 n_pts doubles (the segments' weights and their derivatives). */
+static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const double *M,
+                    const double *Om, int want_jac, int want_aux, double *g, double *J,
+                    double *aux, double *work)
+{
+    const double *theta = ma->theta, *pr = ma->pr, *pts = ma->points, *n_if = ma->n_if;
+    const int64_t *flags = ma->flags;
+    const int64_t np = ma->n_pts;
+    double alpha = x[3], beta = x[4], gamma = x[5];
+    double cb = cos(beta);
+    if (fabs(cb) < 1e-6) return HP_ERR_EULER;
+    double R[9], dR[27];
+    hp_rotation(alpha, beta, gamma, want_jac, R, dR);
+    const double r[3] = {x[0], x[1], x[2]};
+    double m_mag = theta[5];
+    double hl[3], em_l[3], m[3], pabs[3], d[3];
+    mv(3, 3, R, 3, ma->head, hl);
+    mv(3, 3, R, 3, ma->e_m, em_l);
+    for (int i = 0; i < 3; i++) m[i] = m_mag * em_l[i];
+    for (int i = 0; i < 3; i++) pabs[i] = flags[HP_FL_POSMODE] == 1 ? pm[i] + r[i] : pm[i];
+    for (int i = 0; i < 3; i++) d[i] = r[i] + hl[i] - pabs[i];
+    double dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    if (!(dd >= pr[HP_PR_MIND2])) return HP_ERR_MAGNET; /* also catches NaN */
+    double B[3], dB_dd[9], dB_dM[9];
+    hp_dipole_field(d, M, want_jac || want_aux, B, dB_dd, dB_dM);
+    double F_m[3] = {0, 0, 0}, dF_dd[9] = {0}, dF_dM[9] = {0}, dF_dm[9] = {0};
+    if (flags[HP_FL_FORCE] != 0) hp_dipole_force(d, M, m, want_jac, F_m, dF_dd, dF_dM, dF_dm);
+    double tau_m[3], tau[3], tmp[3];
+    cross(m, B, tau_m);
+    cross(hl, F_m, tmp);
+    for (int i = 0; i < 3; i++) tau[i] = tau_m[i] + tmp[i];
+
+    /* media: weights of the segments and of the head (saturated far from the plane) */
+    double *sig = work, *dsig = work + np, sh, dsh;
+    int saturated = media(ma, r, R, hl, sig, dsig, &sh, &dsh);
+    double ab[4], Dab[4 * NZ];
+    medium_coefficients(theta, Om, flags, pr[HP_PR_OMFLOOR], want_jac, ab, Dab);
+    double a1 = ab[0], b1 = ab[1], a2 = ab[2], b2 = ab[3];
+
+    /* gravity at the CoM, buoyancy at the CoV (or Eq. 5 as printed) */
+    double rho_f = pr[HP_PR_RHO1] + (pr[HP_PR_RHO2] - pr[HP_PR_RHO1]) * sh;
+    double cvl[3], F_g[3], fb[3], F[3];
+    mv(3, 3, R, 3, ma->cov, cvl);
+    double V = pr[HP_PR_VOL];
+    double net = pr[HP_PR_MASS] - rho_f * V;
+    for (int i = 0; i < 3; i++) {
+        F_g[i] = net * ma->gvec[i];
+        fb[i] = flags[HP_FL_PRINTED] != 0 ? net * ma->gvec[i] : -rho_f * V * ma->gvec[i];
+    }
+    cross(cvl, fb, tmp);
+    for (int i = 0; i < 3; i++) {
+        tau[i] = tau[i] + tmp[i];
+        F[i] = F_m[i] + F_g[i];
+    }
+
+    /* resistance matrix M = a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2 (body frame) */
+    int cached = saturated && flags[HP_FL_SATCACHE] != 0;
+    double Xa1[36], Xa2[36], Xb1[36], Xb2[36], Minv[36];
+    if (want_jac || !cached) assemble(ma, sig, sh, saturated, Xa1, Xa2, Xb1, Xb2);
+    if (cached) {
+        memcpy(Minv, ma->Minv_sat + 36 * (int)sh, sizeof Minv);
+    } else {
+        double Mb[36];
+        for (int p = 0; p < 36; p++) Mb[p] = a1 * Xa1[p] + a2 * Xa2[p] + b1 * Xb1[p] + b2 * Xb2[p];
+        if (!inv6(Mb, Minv)) return HP_ERR_SINGULAR;
+    }
+    double f6[6], v[6], Ub[3], wb[3], U[3];
+    vm(3, 3, F, R, 3, f6);       /* Rᵀ F */
+    vm(3, 3, tau, R, 3, f6 + 3); /* Rᵀ tau */
+    mv(6, 6, Minv, 6, f6, v);
+    for (int i = 0; i < 3; i++) { Ub[i] = v[i]; wb[i] = v[3 + i]; }
+    mv(3, 3, R, 3, Ub, U);
+    double sa = sin(alpha), ca = cos(alpha), tb = tan(beta);
+    double tt = wb[1] * sa + wb[2] * ca;
+    g[0] = U[0];
+    g[1] = U[1];
+    g[2] = U[2];
+    g[3] = wb[0] + tt * tb;
+    g[4] = wb[1] * ca - wb[2] * sa;
+    g[5] = tt / cb;
+
+    if (want_aux) {
+        double w_lab[3], whl[3], s = 0.0;
+        mv(3, 3, R, 3, wb, w_lab);
+        for (int i = 0; i < 3; i++) {
+            aux[HP_AUX_U + i] = U[i];
+            aux[HP_AUX_W + i] = w_lab[i];
+            aux[HP_AUX_B + i] = B[i];
+            aux[HP_AUX_FM + i] = F_m[i];
+            aux[HP_AUX_TM + i] = tau_m[i];
+            aux[HP_AUX_AXIS + i] = R[3 * i];
+        }
+        for (int64_t i = 0; i < np; i++) s += sig[i];
+        aux[HP_AUX_TAIL] = s / (double)np;
+        aux[HP_AUX_HEADSIG] = sh;
+        for (int p = 0; p < 9; p++) {
+            aux[HP_AUX_DBDD + p] = dB_dd[p];
+            aux[HP_AUX_DBDM + p] = dB_dM[p];
+        }
+        cross(w_lab, hl, whl);
+        for (int i = 0; i < 3; i++) aux[HP_AUX_HEADV + i] = U[i] + whl[i];
+    }
+    if (!want_jac) return HP_OK;
+
+    /* ---- exact Jacobian by forward propagation of partials (columns: z) */
+    double Jhl[3 * NZ] = {0}, Jm[3 * NZ] = {0}, Jcvl[3 * NZ] = {0}, Jd[3 * NZ];
+    for (int k = 0; k < 3; k++) {
+        double c1[3], c2[3], c3[3];
+        mv(3, 3, dR + 9 * k, 3, ma->head, c1);
+        mv(3, 3, dR + 9 * k, 3, ma->e_m, c2);
+        mv(3, 3, dR + 9 * k, 3, ma->cov, c3);
+        for (int i = 0; i < 3; i++) {
+            Jhl[i * NZ + 3 + k] = c1[i];
+            Jm[i * NZ + 3 + k] = m_mag * c2[i];
+            Jcvl[i * NZ + 3 + k] = c3[i];
+        }
+    }
+    for (int i = 0; i < 3; i++) Jm[i * NZ + ITH + 5] = em_l[i];
+    memcpy(Jd, Jhl, sizeof Jd);
+    for (int i = 0; i < 3; i++) {
+        if (flags[HP_FL_POSMODE] == 0) Jd[i * NZ + i] += 1.0;
+        Jd[i * NZ + 6 + i] -= 1.0;
+    }
+    double JB[3 * NZ], JFm[3 * NZ], T1[3 * NZ], Jtau[3 * NZ], S3[9];
+    mm(3, 3, NZ, dB_dd, 3, Jd, NZ, JB);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) JB[i * NZ + 9 + j] += dB_dM[i * 3 + j];
+    mm(3, 3, NZ, dF_dd, 3, Jd, NZ, JFm);
+    mm(3, 3, NZ, dF_dm, 3, Jm, NZ, T1);
+    for (int p = 0; p < 3 * NZ; p++) JFm[p] += T1[p];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) JFm[i * NZ + 9 + j] += dF_dM[i * 3 + j];
+    /* Jtau = -[B]x Jm + [m]x JB - [F_m]x Jhl + [hl]x JFm */
+    skew(B, S3);
+    mm(3, 3, NZ, S3, 3, Jm, NZ, Jtau);
+    for (int p = 0; p < 3 * NZ; p++) Jtau[p] = -Jtau[p];
+    skew(m, S3);
+    mm(3, 3, NZ, S3, 3, JB, NZ, T1);
+    for (int p = 0; p < 3 * NZ; p++) Jtau[p] = Jtau[p] + T1[p];
+    skew(F_m, S3);
+    mm(3, 3, NZ, S3, 3, Jhl, NZ, T1);
+    for (int p = 0; p < 3 * NZ; p++) Jtau[p] = Jtau[p] - T1[p];
+    skew(hl, S3);
+    mm(3, 3, NZ, S3, 3, JFm, NZ, T1);
+    for (int p = 0; p < 3 * NZ; p++) Jtau[p] = Jtau[p] + T1[p];
+    double Jsh[NZ] = {0};
+    if (dsh != 0.0)
+        for (int i = 0; i < 3; i++) {
+            Jsh[i] = dsh * n_if[i];
+            Jsh[3 + i] = dsh * (n_if[0] * Jhl[0 * NZ + 3 + i] + n_if[1] * Jhl[1 * NZ + 3 + i]
+                                + n_if[2] * Jhl[2 * NZ + 3 + i]);
+        }
+    double JFg[3 * NZ], JF[3 * NZ];
+    double drho = pr[HP_PR_RHO2] - pr[HP_PR_RHO1];
+    for (int i = 0; i < 3; i++)
+        for (int c = 0; c < NZ; c++) JFg[i * NZ + c] = -V * ma->gvec[i] * drho * Jsh[c];
+    skew(fb, S3);
+    mm(3, 3, NZ, S3, 3, Jcvl, NZ, T1);
+    for (int p = 0; p < 3 * NZ; p++) Jtau[p] = Jtau[p] - T1[p];
+    skew(cvl, S3);
+    mm(3, 3, NZ, S3, 3, JFg, NZ, T1);
+    for (int p = 0; p < 3 * NZ; p++) Jtau[p] = Jtau[p] + T1[p];
+    for (int p = 0; p < 3 * NZ; p++) JF[p] = JFm[p] + JFg[p];
+    double Jf6[6 * NZ];
+    mtm(3, 3, NZ, R, 3, JF, NZ, Jf6);
+    mtm(3, 3, NZ, R, 3, Jtau, NZ, Jf6 + 3 * NZ);
+    for (int k = 0; k < 3; k++) {
+        double c1[3], c2[3];
+        vm(3, 3, F, dR + 9 * k, 3, c1);
+        vm(3, 3, tau, dR + 9 * k, 3, c2);
+        for (int i = 0; i < 3; i++) {
+            Jf6[i * NZ + 3 + k] += c1[i];
+            Jf6[(3 + i) * NZ + 3 + k] += c2[i];
+        }
+    }
+    /* (dM/dz) v without forming dM/dz */
+    double xa1[6], xb1[6], xa2[6], xb2[6], DMv[6 * NZ];
+    mv(6, 6, Xa1, 6, v, xa1);
+    mv(6, 6, Xb1, 6, v, xb1);
+    mv(6, 6, Xa2, 6, v, xa2);
+    mv(6, 6, Xb2, 6, v, xb2);
+    for (int i = 0; i < 6; i++)
+        for (int c = 0; c < NZ; c++)
+            DMv[i * NZ + c] = xa1[i] * Dab[0 * NZ + c] + xb1[i] * Dab[1 * NZ + c]
+                              + xa2[i] * Dab[2 * NZ + c] + xb2[i] * Dab[3 * NZ + c];
+    if (!saturated) {
+        /* positional part: sum_i dsig_i/dz [(a2-a1) P(G_i) + (b2-b1) Q(G_i)] v + head term */
+        double nR_d[9]; /* n.(dR_k s) = (dR_kᵀ n).s */
+        for (int k = 0; k < 3; k++) vm(3, 3, n_if, dR + 9 * k, 3, nR_d + 3 * k);
+        for (int64_t i = 0; i < np; i++) {
+            if (dsig[i] == 0.0) continue;
+            const double *Gi = ma->Gflat + 36 * i;
+            const double *pi = pts + 3 * i;
+            double Ds[6], Gv[6], pv[6] = {0};
+            mv(6, 6, Gi, 6, v, Gv);
+            for (int j = 0; j < 3; j++) {
+                Ds[j] = dsig[i] * n_if[j];
+                Ds[3 + j] = dsig[i] * (nR_d[3 * j] * pi[0] + nR_d[3 * j + 1] * pi[1]
+                                       + nR_d[3 * j + 2] * pi[2]);
+            }
+            for (int a = 0; a < 3; a++) { /* P(G_i) v: the translational block */
+                double s = 0.0;
+                for (int b = 0; b < 3; b++) s += Gi[6 * a + b] * v[b];
+                pv[a] = s;
+            }
+            for (int a = 0; a < 6; a++) {
+                double val = (a2 - a1) * pv[a] + (b2 - b1) * (Gv[a] - pv[a]);
+                for (int c = 0; c < 6; c++) DMv[a * NZ + c] += val * Ds[c];
+            }
+        }
+        double Hm[36], hv[6];
+        for (int p = 0; p < 36; p++) Hm[p] = (a2 - a1) * ma->Ahead[p] + (b2 - b1) * ma->Bhead[p];
+        mv(6, 6, Hm, 6, v, hv);
+        for (int a = 0; a < 6; a++)
+            for (int c = 0; c < 6; c++) DMv[a * NZ + c] += hv[a] * Jsh[c];
+    }
+    double Jv[6 * NZ], JU[3 * NZ];
+    for (int p = 0; p < 6 * NZ; p++) Jf6[p] = Jf6[p] - DMv[p];
+    mm(6, 6, NZ, Minv, 6, Jf6, NZ, Jv);
+    mm(3, 3, NZ, R, 3, Jv, NZ, JU);
+    for (int k = 0; k < 3; k++) {
+        double c1[3];
+        mv(3, 3, dR + 9 * k, 3, Ub, c1);
+        for (int i = 0; i < 3; i++) JU[i * NZ + 3 + k] += c1[i];
+    }
+    memcpy(J, JU, sizeof JU);
+    double Ew[9] = {1.0, sa * tb, ca * tb, 0.0, ca, -sa, 0.0, sa / cb, ca / cb};
+    mm(3, 3, NZ, Ew, 3, Jv + 3 * NZ, NZ, J + 3 * NZ);
+    double dtt_da = wb[1] * ca - wb[2] * sa;
+    J[3 * NZ + 3] += dtt_da * tb;
+    J[3 * NZ + 4] += tt / (cb * cb);
+    J[4 * NZ + 3] += -wb[1] * sa - wb[2] * ca;
+    J[5 * NZ + 3] += dtt_da / cb;
+    J[5 * NZ + 4] += tt * tb / cb;
+    return HP_OK;
+}
+
+int hp_rhs(const hp_model *ma, const double *x, const double *pm, const double *M,
+           const double *Om, int want_jac, int want_aux, double *g, double *J, double *aux)
+{
+    if (!ma || ma->n_pts < 1) return HP_ERR_ARGS;
+    double *work = malloc(sizeof(double) * (size_t)(2 * ma->n_pts));
+    if (!work) return HP_ERR_NOMEM;
+    int st = rhs_impl(ma, x, pm, M, Om, want_jac, want_aux, g, J, aux, work);
+    free(work);
+    return st;
+}
+
+/* ------------------------------------------------------------------ the magnet and RK4 */
+
+void hp_rodrigues(const double *phi, double *out)
+{
+    double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
+    double K[9], KK[9];
+    skew(phi, K);
+    mm(3, 3, 3, K, 3, K, 3, KK);
+    for (int p = 0; p < 9; p++) {
+        double I = (p % 4 == 0) ? 1.0 : 0.0;
+        if (th < 1e-8)
+            out[p] = I + K[p] + 0.5 * KK[p];
+        else
+            out[p] = I + sin(th) / th * K[p] + (1.0 - cos(th)) / (th * th) * KK[p];
+    }
+}
+
+void hp_left_jacobian(const double *phi, double *out)
+{
+    double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
+    double K[9], KK[9];
+    skew(phi, K);
+    mm(3, 3, 3, K, 3, K, 3, KK);
+    for (int p = 0; p < 9; p++) {
+        double I = (p % 4 == 0) ? 1.0 : 0.0;
+        if (th < 1e-5)
+            out[p] = I + 0.5 * K[p] + KK[p] / 6.0;
+        else
+            out[p] = I + (1.0 - cos(th)) / (th * th) * K[p] + (th - sin(th)) / (th * th * th) * KK[p];
+    }
+}
+
+/* The magnet after tau s of uniform motion and spin: p_m, M, and with want_d
+ * d(p_m, M, Omega)/d(f, p, moment) into dU (9 x 3): dM = Rot dM0 - tau [M]x J_l(tau Omega) dOm. */
+static void magnet_at(double tau, const double *pos, const double *vel, const double *M0,
+                      const double *Om, const double *dpos, const double *dvel, const double *dM0,
+                      const double *dOm, int want_d, double *pm, double *M, double *dU)
+{
+    double phi[3], Rot[9];
+    for (int i = 0; i < 3; i++) phi[i] = Om[i] * tau;
+    hp_rodrigues(phi, Rot);
+    mv(3, 3, Rot, 3, M0, M);
+    for (int i = 0; i < 3; i++) pm[i] = pos[i] + vel[i] * tau;
+    if (!want_d) return;
+    for (int p = 0; p < 9; p++) dU[p] = dpos[p] + tau * dvel[p];
+    double dMt[9];
+    mm(3, 3, 3, Rot, 3, dM0, 3, dMt);
+    if (tau != 0.0) {
+        double SM[9], Jl[9], T[9], T2[9];
+        skew(M, SM);
+        hp_left_jacobian(phi, Jl);
+        mm(3, 3, 3, SM, 3, Jl, 3, T);
+        mm(3, 3, 3, T, 3, dOm, 3, T2);
+        for (int p = 0; p < 9; p++) dMt[p] = dMt[p] - tau * T2[p];
+    }
+    memcpy(dU + 9, dMt, sizeof dMt);
+    memcpy(dU + 18, dOm, sizeof(double) * 9);
+}
+
+/* gx = g(x), gS = A S + B (S: 6 x k). */
+static int aug(const hp_model *ma, const double *x, const double *S, int64_t k, const double *pm,
+               const double *M, const double *Om, const double *dU, const hp_sens *sens,
+               double *gx, double *gS, double *J, double *work)
+{
+    int want = k > 0;
+    int st = rhs_impl(ma, x, pm, M, Om, want, 0, gx, J, NULL, work);
+    if (st != HP_OK || !want) return st;
+    mm(6, 6, (int)k, J, NZ, S, (int)k, gS);
+    if (sens->n_act > 0) {
+        double Ju[18];
+        mm(6, 9, 3, J + 6, NZ, dU, 3, Ju);
+        for (int64_t i = 0; i < sens->n_act; i++)
+            for (int r = 0; r < 6; r++) gS[r * k + sens->act_col[i]] += Ju[r * 3 + sens->act_q[i]];
+    }
+    for (int64_t i = 0; i < sens->n_pl; i++)
+        for (int r = 0; r < 6; r++) gS[r * k + sens->pl_col[i]] += J[r * NZ + sens->pl_zcol[i]];
+    return HP_OK;
+}
+
+int hp_advance(const hp_model *ma, double *x, double *S, int64_t k, int64_t n, double dt,
+               const double *pos, const double *vel, const double *M0, const double *Om,
+               const double *dpos, const double *dvel, const double *dM0, const double *dOm,
+               const hp_sens *sens, int64_t *done)
+{
+    *done = 0;
+    if (!ma || ma->n_pts < 1 || k < 0 || n < 0) return HP_ERR_ARGS;
+    for (int64_t i = 0; i < sens->n_act; i++)
+        if (sens->act_q[i] < 0 || sens->act_q[i] > 2 || sens->act_col[i] < 0 || sens->act_col[i] >= k)
+            return HP_ERR_ARGS;
+    for (int64_t i = 0; i < sens->n_pl; i++)
+        if (sens->pl_zcol[i] < 0 || sens->pl_zcol[i] >= NZ || sens->pl_col[i] < 0 || sens->pl_col[i] >= k)
+            return HP_ERR_ARGS;
+    int want_d = sens->n_act > 0;
+    size_t ks = (size_t)(6 * k);
+    double *buf = malloc(sizeof(double) * (2 * (size_t)ma->n_pts + 6 * ks + 1));
+    if (!buf) return HP_ERR_NOMEM;
+    double *work = buf, *k1s = buf + 2 * ma->n_pts, *k2s = k1s + ks, *k3s = k2s + ks,
+           *k4s = k3s + ks, *Ss = k4s + ks;
+    double J[6 * NZ], pm0[3], M_0[3], dU0[27] = {0}, pmh[3], M_h[3], dUh[27] = {0};
+    double pm1[3], M_1[3], dU1[27] = {0}, k1x[6], k2x[6], k3x[6], k4x[6], xs[6];
+    int st = HP_OK;
+    magnet_at(0.0, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pm1, M_1, dU1);
+    for (int64_t step = 0; step < n; step++) {
+        double t0 = step * dt;
+        memcpy(pm0, pm1, sizeof pm0);
+        memcpy(M_0, M_1, sizeof M_0);
+        memcpy(dU0, dU1, sizeof dU0);
+        magnet_at(t0 + 0.5 * dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pmh, M_h, dUh);
+        magnet_at(t0 + dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pm1, M_1, dU1);
+        st = aug(ma, x, S, k, pm0, M_0, Om, dU0, sens, k1x, k1s, J, work);
+        if (st != HP_OK) break;
+        for (int i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * dt * k1x[i];
+        for (size_t p = 0; p < ks; p++) Ss[p] = S[p] + 0.5 * dt * k1s[p];
+        st = aug(ma, xs, Ss, k, pmh, M_h, Om, dUh, sens, k2x, k2s, J, work);
+        if (st != HP_OK) break;
+        for (int i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * dt * k2x[i];
+        for (size_t p = 0; p < ks; p++) Ss[p] = S[p] + 0.5 * dt * k2s[p];
+        st = aug(ma, xs, Ss, k, pmh, M_h, Om, dUh, sens, k3x, k3s, J, work);
+        if (st != HP_OK) break;
+        for (int i = 0; i < 6; i++) xs[i] = x[i] + dt * k3x[i];
+        for (size_t p = 0; p < ks; p++) Ss[p] = S[p] + dt * k3s[p];
+        st = aug(ma, xs, Ss, k, pm1, M_1, Om, dU1, sens, k4x, k4s, J, work);
+        if (st != HP_OK) break;
+        for (int i = 0; i < 6; i++) x[i] += dt / 6.0 * (k1x[i] + 2.0 * k2x[i] + 2.0 * k3x[i] + k4x[i]);
+        for (size_t p = 0; p < ks; p++) S[p] += dt / 6.0 * (k1s[p] + 2.0 * k2s[p] + 2.0 * k3s[p] + k4s[p]);
+        int finite = 1;
+        for (int i = 0; i < 6; i++) finite &= isfinite(x[i]) ? 1 : 0;
+        if (!finite) { st = HP_ERR_NONFINITE; break; }
+        *done = step + 1;
+    }
+    free(buf);
+    return st;
+}
