@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.machinery
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -159,20 +160,82 @@ def _model(ma) -> ModelArrays:
     return ma if isinstance(ma, ModelArrays) else ModelArrays(ma)
 
 
+class _Scratch(threading.local):
+    """Per-thread buffers with their addresses computed once: the binding copies its inputs in
+    and its outputs out (half a microsecond each) instead of asking numpy for the address of
+    every argument (1.5 µs each); per thread, because ctypes releases the GIL during a call."""
+
+    def __init__(self):
+        self.u = np.zeros(15)     # x (6), p_m (3), M (3), Omega (3)
+        self.g = np.zeros(6)
+        self.J = np.zeros((6, NZ))
+        self.aux = np.zeros(N_AUX)
+        self.mag = np.zeros(48)   # pos, vel, M0, Om (3 each), dpos, dvel, dM0, dOm (3 x 3 each)
+        self.S = np.zeros(54)       # S (6 x k, k <= 9), row-major
+        base = self.u.ctypes.data
+        self.px, self.ppm, self.pM, self.pOm = base, base + 48, base + 72, base + 96
+        self.pg, self.pJ, self.paux = self.g.ctypes.data, self.J.ctypes.data, self.aux.ctypes.data
+        m = self.mag.ctypes.data
+        self.pmag = [m + 8 * o for o in (0, 3, 6, 9, 12, 21, 30, 39)]
+        self.pS = self.S.ctypes.data
+        self.done = ctypes.c_int64(0)
+        self.pdone = ctypes.addressof(self.done)
+
+
+_SCR = _Scratch()
+
+
+def _size_error(name: str, value, n: int) -> ValueError:
+    return ValueError(f"{name} must have {n} elements, not shape {np.shape(value)}")
+
+
 def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux) -> int:
     """ẋ = g(x, u, λ) into ``g`` (6,); ∂g/∂z into ``J`` (6, NZ) if want_jac; diagnostics into
     ``aux`` (N_AUX,) if want_aux.  Returns a status code (OK, ERR_EULER, ERR_MAGNET, ...)."""
     ma = _model(ma)
-    x, pm, M, Om = _vec(x, 6, "x"), _vec(pm, 3, "pm"), _vec(M, 3, "M"), _vec(Om, 3, "Om")
-    _out(g, 6, "g")
-    _out(J, 6 * NZ, "J")
-    _out(aux, N_AUX, "aux")
-    return _LIB.hp_rhs(ma.ref, _ptr(x), _ptr(pm), _ptr(M), _ptr(Om), bool(want_jac),
-                       bool(want_aux), _ptr(g), _ptr(J), _ptr(aux))
+    s = _SCR
+    u = s.u
+    try:
+        u[0:6] = x
+        u[6:9] = pm
+        u[9:12] = M
+        u[12:15] = Om
+    except ValueError:
+        for name, v, n in (("x", x, 6), ("pm", pm, 3), ("M", M, 3), ("Om", Om, 3)):
+            if np.size(v) != n:
+                raise _size_error(name, v, n) from None
+        raise
+    st = _LIB.hp_rhs(ma.ref, s.px, s.ppm, s.pM, s.pOm, bool(want_jac), bool(want_aux), s.pg, s.pJ,
+                     s.paux)
+    g[:] = s.g
+    if want_jac:
+        J[...] = s.J
+    if want_aux:
+        aux[:] = s.aux
+    return st
 
 
 def _ints(v) -> np.ndarray:
     return np.ascontiguousarray(v, dtype=np.int64)
+
+
+#: the C structs of the sensitivity index tuples seen (by identity, each kept alive with it)
+_SENS_CACHE: dict[int, tuple] = {}
+
+
+def _sens_struct(sens) -> tuple[_Sens, int]:
+    hit = _SENS_CACHE.get(id(sens))
+    if hit is not None and hit[0] is sens:
+        return hit[1], hit[3]
+    act_q, act_col, pl_zcol, pl_col = arrays = tuple(_ints(a) for a in sens)
+    if act_q.size != act_col.size or pl_zcol.size != pl_col.size:
+        raise ValueError("sens: the actuator and plant index arrays must pair up")
+    st = _Sens(act_q.ctypes.data_as(_ip), act_col.ctypes.data_as(_ip), pl_zcol.ctypes.data_as(_ip),
+               pl_col.ctypes.data_as(_ip), act_q.size, pl_zcol.size)
+    if len(_SENS_CACHE) > 256:
+        _SENS_CACHE.clear()
+    _SENS_CACHE[id(sens)] = (sens, st, arrays, ctypes.addressof(st))
+    return st, ctypes.addressof(st)
 
 
 def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tuple[int, int]:
@@ -184,20 +247,35 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
         raise ValueError("S must be an array of shape (6, k)")
     k = S.shape[1]
     _out(S, 6 * k, "S")
-    act_q, act_col, pl_zcol, pl_col = (_ints(a) for a in sens)
-    if act_q.size != act_col.size or pl_zcol.size != pl_col.size:
-        raise ValueError("sens: the actuator and plant index arrays must pair up")
-    st = _Sens(act_q.ctypes.data_as(_ip), act_col.ctypes.data_as(_ip), pl_zcol.ctypes.data_as(_ip),
-               pl_col.ctypes.data_as(_ip), act_q.size, pl_zcol.size)
-    vecs = [_vec(a, n_, name) for a, n_, name in
-            ((pos, 3, "pos"), (vel, 3, "vel"), (M0, 3, "M0"), (Om, 3, "Om"), (dpos, 9, "dpos"),
-             (dvel, 9, "dvel"), (dM0, 9, "dM0"), (dOm, 9, "dOm"))]
-    done = ctypes.c_int64(0)
-    status = _LIB.hp_advance(ma.ref, _ptr(x), _ptr(S), k, int(n), float(dt), *map(_ptr, vecs),
-                             ctypes.addressof(st), ctypes.addressof(done))
+    _, pst = _sens_struct(sens)
+    s = _SCR
+    mag = s.mag
+    try:
+        mag[0:3] = pos
+        mag[3:6] = vel
+        mag[6:9] = M0
+        mag[9:12] = Om
+        mag[12:21] = np.ravel(dpos)
+        mag[21:30] = np.ravel(dvel)
+        mag[30:39] = np.ravel(dM0)
+        mag[39:48] = np.ravel(dOm)
+    except ValueError:
+        raise ValueError("advance: pos, vel, M0, Om must have 3 elements and dpos, dvel, dM0, "
+                         "dOm 9 (3 x 3)") from None
+    if k <= 9:  # the usual case: x and S through the scratch buffers
+        u = s.u
+        u[0:6] = x
+        Sc = s.S[: 6 * k].reshape(6, k)  # contiguous, at the buffer's start
+        Sc[...] = S
+        status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, pst, s.pdone)
+        x[:] = u[0:6]
+        S[...] = Sc
+    else:
+        status = _LIB.hp_advance(ma.ref, x.ctypes.data, S.ctypes.data, k, int(n), float(dt),
+                                 *s.pmag, pst, s.pdone)
     if status == ERR_ARGS:
         raise ValueError(f"advance: bad arguments (n = {n!r}, sensitivity indices {sens!r})")
-    return status, done.value
+    return status, s.done.value
 
 
 def resistance_body(x, Om, ma) -> np.ndarray:
