@@ -17,7 +17,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["FmuSpec", "FMUS", "FMUS3", "FMI_VERSIONS", "BuildError", "build_fmu", "build_all",
+__all__ = ["FmuSpec", "FMUS", "FMUS3", "FMI_VERSIONS", "BuildError", "build_fmu", "build_fmus", "build_all",
            "DEFAULT_OUT", "default_fmu_dir", "fmu_stamp", "up_to_date", "STAMP_FILE"]
 
 #: the file in an FMU's resources that records what it was built from (see :func:`fmu_stamp`)
@@ -137,25 +137,32 @@ class BuildError(RuntimeError):
 
 def build_fmu(spec: FmuSpec, out: Path, fmi: int = 2) -> Path:
     """Build one FMU into ``out`` and return its path (FMI 2.0 with pythonfmu, or with
-    ``fmi=3`` its FMI 3.0 variant ``<Model>3.fmu`` with pythonfmu3).
+    ``fmi=3`` its FMI 3.0 variant ``<Model>3.fmu`` with pythonfmu3); see :func:`build_fmus`."""
+    return build_fmus([spec], out, fmi)[0]
+
+
+def build_fmus(specs: list[FmuSpec], out: Path, fmi: int = 2) -> list[Path]:
+    """Build several FMUs into ``out`` in one child process and return their paths.
 
     The build runs in a child process: pythonfmu's builder imports and instantiates the slave
-    script in the building process, and a process that later also loads the FMUs it built can
-    then crash at exit (seen with pythonfmu 0.7 as glibc heap corruption after interpreter
-    shutdown).  The FMU is written to a temporary name and renamed on success, so a failed
-    build never leaves a half-written ``.fmu`` behind.
+    script in the building process, which should not be the process that later loads the FMUs.
+    One child builds them all (one interpreter start and one import of the builder: about
+    0.3 s per FMU).  Each FMU is written to a temporary name and renamed on success, so a
+    failed build never leaves a half-written ``.fmu`` behind.
     """
     import subprocess
     import sys
 
     out = Path(out)
-    name = spec.model_identifier(fmi)
-    proc = subprocess.run([sys.executable, "-m", "helixcosim.build", spec.model, str(out), str(fmi)],
-                          capture_output=True, text=True)
+    if not specs:
+        return []
+    names = [s.model_identifier(fmi) for s in specs]
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.build", str(out), str(fmi),
+                           *[s.model for s in specs]], capture_output=True, text=True)
     if proc.returncode != 0:
-        raise BuildError(f"building {name}.fmu failed (exit {proc.returncode}):\n"
-                         f"{proc.stderr.strip() or proc.stdout.strip()}")
-    return out / f"{name}.fmu"
+        raise BuildError(f"building {', '.join(n + '.fmu' for n in names)} failed (exit "
+                         f"{proc.returncode}):\n{proc.stderr.strip() or proc.stdout.strip()}")
+    return [out / f"{n}.fmu" for n in names]
 
 
 def _build_here(spec: FmuSpec, out: Path) -> Path:
@@ -284,20 +291,15 @@ def build_all(out: Path | None = None, names: list[str] | None = None, fmi: int 
     _check_fmi(fmi)
     out = Path(out) if out is not None else default_fmu_dir()
     specs = [FMUS[n] for n in names] if names else list(FMUS.values())
-    done = []
-    for s in specs:
-        path = out / f"{s.model_identifier(fmi)}.fmu"
-        if not force and up_to_date(s, path, fmi):
-            done.append((path, False))
-        else:
-            done.append((build_fmu(s, out, fmi), True))
-    return done
+    stale = [s for s in specs if force or not up_to_date(s, out / f"{s.model_identifier(fmi)}.fmu", fmi)]
+    build_fmus(stale, out, fmi)
+    return [(out / f"{s.model_identifier(fmi)}.fmu", s in stale) for s in specs]
 
 
-if __name__ == "__main__":  # python -m helixcosim.build MODEL OUT [FMI] (used by build_fmu)
+if __name__ == "__main__":  # python -m helixcosim.build OUT FMI MODEL... (used by build_fmus)
     import sys
 
-    _model, _out = sys.argv[1], Path(sys.argv[2])
-    _fmi = int(sys.argv[3]) if len(sys.argv) > 3 else 2
+    _out, _fmi = Path(sys.argv[1]), int(sys.argv[2])
     _check_fmi(_fmi)
-    print((_build_here if _fmi == 2 else _build_here3)(FMUS[_model], _out))
+    for _model in sys.argv[3:]:
+        print((_build_here if _fmi == 2 else _build_here3)(FMUS[_model], _out))

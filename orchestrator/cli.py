@@ -321,20 +321,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def console_main() -> None:
-    """The ``helixcosim`` entry point: :func:`main`, then an immediate exit with its status.
-
-    A process that had loaded pythonfmu FMUs could abort in glibc during interpreter shutdown
-    after all its work was done (likely cause, a library unloaded twice by ``FmuUnit.free``,
-    fixed); every result file is written atomically before this point, so the process still
-    ends with ``os._exit`` as a guard against a spurious failure status.  Set
-    HELIXCOSIM_HARD_EXIT=0 for the normal shutdown."""
-    import os
-    rc = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    if os.environ.get("HELIXCOSIM_HARD_EXIT", "1") == "1":
-        os._exit(rc)
-    sys.exit(rc)
+    """The ``helixcosim`` entry point: :func:`main`, then the normal interpreter exit with its
+    status.  (A process that had loaded pythonfmu FMUs used to abort in glibc at exit, because
+    pythonfmu's wrapper releases a destroyed ``shared_ptr`` from a library destructor; the glue
+    now resets it first, see :func:`helixcosim.fmuglue.guard_library_exit`, so no ``os._exit``
+    guard hides a crash at shutdown any more.)"""
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover

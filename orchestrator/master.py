@@ -34,7 +34,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import build
-from .build import FMUS, build_fmu, default_fmu_dir, up_to_date
+from .build import FMUS, build_fmus, default_fmu_dir, up_to_date
 from .scenario import Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
@@ -54,13 +54,15 @@ def fmu_file(model_or_path: str, fmu_dir: Path | None = None) -> Path:
     if model_or_path in FMUS:
         folder = Path(fmu_dir) if fmu_dir else (build.DEFAULT_OUT or default_fmu_dir())
         path = folder / f"{model_or_path}.fmu"
-        spec = FMUS[model_or_path]
-        if not up_to_date(spec, path):
+        if not up_to_date(FMUS[model_or_path], path):
+            # every built-in FMU of the folder that is missing or outdated, in one child process
+            # (a run uses all three)
+            stale = [s for s in FMUS.values() if not up_to_date(s, folder / f"{s.model}.fmu")]
             import sys
             why = "not built yet" if not path.is_file() else "built from other sources"
-            print(f"helixcosim: building {path.name} into {folder.resolve()} ({why}; takes a few "
-                  "seconds, once)", file=sys.stderr, flush=True)
-            path = build_fmu(spec, folder)
+            print(f"helixcosim: building {', '.join(s.model + '.fmu' for s in stale)} into "
+                  f"{folder.resolve()} ({why}; about a second, once)", file=sys.stderr, flush=True)
+            build_fmus(stale, folder)
         return path
     path = Path(model_or_path)
     if not path.is_file():

@@ -36,26 +36,3 @@ def private_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     d.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(d))
     return d
-
-
-# A process that had loaded pythonfmu FMUs could abort in glibc ("corrupted double-linked list")
-# during interpreter shutdown, after every test had run and been reported (about 1 of 3 sessions
-# combining some test files).  The likely cause, FmuUnit.free unloading each library twice, is
-# fixed (0 of 15 sessions with the normal shutdown aborted since); the session still ends with
-# os._exit(exit status) once pytest has printed its summary, as a guard, so that an abort after
-# the work is done cannot turn a green run red.  HELIXCOSIM_HARD_EXIT=0 keeps the normal shutdown.
-_EXIT: dict[str, int] = {}
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT["status"] = int(exitstatus)
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_unconfigure(config):
-    import os
-    import sys
-    if "status" in _EXIT and os.environ.get("HELIXCOSIM_HARD_EXIT", "1") == "1":
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT["status"])

@@ -110,8 +110,12 @@ def _variables() -> tuple[Var, ...]:
         vs += [Var(f"d{n}_d{q}", "input", "1",
                    f"derivative of {n} with respect to actuator parameter {q} "
                    f"[{u}/{SENS_UNITS[q]}]", 0.0) for n, u, _, _ in MAGNET]
-    vs += [Var(n, "output", STATE_UNITS[n], f"state {n} (CoM position / ZYX Euler angle)", 0.0)
-           for n in STATE_NAMES]
+    # init_depends: what each output is in initialisation mode (ModelStructure/InitialUnknowns):
+    # the state is its initial value, the sensitivities are zero (Eq. 15) and no right-hand side
+    # has been evaluated; the other outputs are left undeclared (they depend on the parameters
+    # and the magnet inputs)
+    vs += [Var(n, "output", STATE_UNITS[n], f"state {n} (CoM position / ZYX Euler angle)", 0.0,
+               init_depends=(f"{n}0",)) for n in STATE_NAMES]
     vs += [Var(n, "output", "m/s", f"lab-frame CoM velocity {n[-1]}", 0.0) for n in ("vx", "vy", "vz")]
     vs += [Var(n, "output", "rad/s", f"lab-frame angular velocity {n[-1]}", 0.0) for n in ("wx", "wy", "wz")]
     vs += [Var("spin_rate", "output", "rad/s", "robot rotation rate about its own axis", 0.0)]
@@ -123,9 +127,10 @@ def _variables() -> tuple[Var, ...]:
     vs += [Var(n, "output", "N", f"magnetic force on the robot, {n[-1]}", 0.0) for n in ("Fm_x", "Fm_y", "Fm_z")]
     vs += [Var("tail_fraction", "output", "1", "fraction of the tail past the interface (in medium 2)", 0.0),
            Var("head_medium", "output", "1", "medium the head centre is in (1 or 2)", 1, type="Integer"),
-           Var("n_rhs", "output", "1", "right-hand-side evaluations so far", 0, type="Integer")]
-    vs += [Var(f"S_{s}_{q}", "output", "1", f"sensitivity d{s}/d{q} [{STATE_UNITS[s]}/{SENS_UNITS[q]}]", 0.0)
-           for s in STATE_NAMES for q in SENS_PARAMS]
+           Var("n_rhs", "output", "1", "right-hand-side evaluations so far", 0, type="Integer",
+               init_depends=())]
+    vs += [Var(f"S_{s}_{q}", "output", "1", f"sensitivity d{s}/d{q} [{STATE_UNITS[s]}/{SENS_UNITS[q]}]", 0.0,
+               init_depends=()) for s in STATE_NAMES for q in SENS_PARAMS]
     return tuple(vs)
 
 

@@ -82,6 +82,11 @@ class Var:
     depends : tuple of str
         For outputs: the inputs with direct feedthrough (an output computed only
         in ``do_step`` has none).
+    init_depends : tuple of str or None
+        For outputs, as initial unknowns: the parameters and inputs whose start values
+        determine the output's value in initialisation mode.  None (default): not declared
+        (the ``dependencies`` attribute is left out, meaning it may depend on every known);
+        ``()`` declares that it depends on none of them.
     """
 
     name: str
@@ -92,6 +97,7 @@ class Var:
     type: str = "Real"
     variability: str | None = None
     depends: tuple[str, ...] = ()
+    init_depends: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.causality not in ("parameter", "input", "output", "local"):
@@ -164,6 +170,76 @@ def _fmi_entry(call: str, on_error: Any):
                 return on_error(*args) if callable(on_error) else on_error
         return wrapper
     return decorate
+
+
+#: the FMU libraries whose exit handler is registered (see :func:`guard_library_exit`), process-wide
+#: (a set kept on ``sys``, because every FMU has its own copy of this module)
+_GUARDED: set = sys.__dict__.setdefault("_helixcosim_fmu_exit_guards", set())
+
+
+def guard_library_exit(resources: str | None) -> list[str]:
+    """Keep pythonfmu's wrapper from corrupting the heap when its library is unloaded or the
+    process exits (in any host).
+
+    pythonfmu's C++ wrapper (0.7; pythonfmu3 0.3 alike) keeps the interpreter's owner in a
+    static ``std::shared_ptr<PyState>`` and also resets it from a library destructor
+    (``__attribute__((destructor))`` -> ``finalizePythonInterpreter``).  When the library is
+    unloaded (``dlclose`` in fmpy, or ``_dl_fini`` at process exit) the C++ static destructor
+    runs first and frees the ``PyState``; then the library destructor assigns ``nullptr`` to
+    the destroyed ``shared_ptr`` and so decrements a use count inside the freed block: a write
+    into the heap's free lists, and a later ``free`` (numpy's bundled libgfortran closing its
+    units in ``_dl_fini``) aborts with ``free(): corrupted unsorted chunks`` (exit 134).  The
+    cure is to reset the pointer, through the library's own exported
+    ``finalizePythonInterpreter``, while it is alive; the later resets then find it empty:
+
+    * in a Python program (``sys.orig_argv`` not empty: the interpreter existed before the
+      FMU), the wrapper's ``PyState`` owns nothing (its thread saw an initialised interpreter
+      and ended), so it is reset at once, at every instantiation;
+    * where the wrapper (or another embedder) started the interpreter (``sys.orig_argv``
+      empty: a C host), resetting it finalises the interpreter, which must wait for the exit:
+      the function is registered as a plain C exit handler (``__cxa_atexit``, no Python in
+      it), which runs before the static destructor, and the library is pinned
+      (``RTLD_NODELETE``) so that the handler cannot outlive it (one mapping per extraction
+      stays until the exit).
+
+    Returns the libraries handled (none outside an FMU)."""
+    import _ctypes
+    import ctypes
+    import os
+    from pathlib import Path
+
+    if not resources or not sys.platform.startswith("linux"):
+        return []
+    embedded = not getattr(sys, "orig_argv", None)
+    done = []
+    root = Path(resources).resolve().parent / "binaries"
+    for lib in sorted(root.glob("*/*.so")) if root.is_dir() else []:
+        key = str(lib)
+        if embedded and key in _GUARDED:
+            continue
+        mode = os.RTLD_NOLOAD | os.RTLD_LAZY | (os.RTLD_NODELETE if embedded else 0)
+        try:  # only a library this process has loaded: RTLD_NOLOAD never loads one
+            handle = ctypes.CDLL(key, mode=mode)
+        except OSError:
+            continue
+        try:
+            reset = handle.finalizePythonInterpreter
+        except AttributeError:
+            _ctypes.dlclose(handle._handle)
+            continue
+        if embedded:
+            cxa_atexit = ctypes.CDLL(None).__cxa_atexit
+            cxa_atexit.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+            cxa_atexit.restype = ctypes.c_int
+            if cxa_atexit(ctypes.cast(reset, ctypes.c_void_p), None, None) == 0:
+                _GUARDED.add(key)
+                done.append(key)
+        else:
+            reset.restype = None
+            reset()
+            done.append(key)
+        _ctypes.dlclose(handle._handle)  # this lookup's own reference (the pin stays)
+    return done
 
 
 #: one reference to a slave module's globals per re-execution (see :class:`_OnceSlaveMeta`)
@@ -243,6 +319,10 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        try:
+            guard_library_exit(kwargs.get("resources"))
+        except Exception:  # noqa: BLE001 - never fail an instantiation over the exit guard
+            pass
         self.author = "helixcosim developers"
         self.license = "MIT"
         self.version = "0.1.0"
@@ -697,8 +777,14 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                 if deps:
                     attrib["dependenciesKind"] = " ".join("dependent" for _ in var.depends)
                 SubElement(out_node, "Unknown", attrib)
-                SubElement(init_node, "Unknown", {"index": str(index[var.name]), "dependencies": deps,
-                                                  **({"dependenciesKind": attrib["dependenciesKind"]}
-                                                     if deps else {})})
+                # as initial unknowns the outputs are computed from the parameters and inputs
+                # set so far: declared only where the table says which (an empty list that is
+                # not true would be worse than none)
+                init = {"index": str(index[var.name])}
+                if var.init_depends is not None:
+                    init["dependencies"] = " ".join(str(index[d]) for d in var.init_depends)
+                    if var.init_depends:
+                        init["dependenciesKind"] = " ".join("dependent" for _ in var.init_depends)
+                SubElement(init_node, "Unknown", init)
             structure.append(init_node)
         return root

@@ -10,8 +10,9 @@ checks, the lifecycle refusals and the saved state are the FMI 2 slave's own.
 What the adapter adds:
 
 * the FMI 3 model description: ``Float64`` / ``Int32`` / ``Boolean`` variables, the SI
-  ``UnitDefinitions``, outputs ``initial="calculated"``, a ``ModelStructure`` whose outputs and
-  initial unknowns list their real dependencies (value references; ``""`` = none), and start
+  ``UnitDefinitions``, outputs ``initial="calculated"``, a ``ModelStructure`` whose outputs list
+  their direct feedthrough (value references; ``""`` = none) and whose initial unknowns list
+  what the variable table declares (the attribute left out where it declares nothing), and start
   values written with ``repr`` (round-trip exact; pythonfmu3 writes 16 digits);
 * the FMI 2 slave's log messages forwarded to the FMI 3 logger after every call (status kept;
   the FMI 2 function names in them are translated, ``fmi2SetReal`` -> ``fmi3SetFloat64``);
@@ -376,9 +377,13 @@ class Fmi3TableSlave(Fmi3Slave):
         outputs = [var for vr, var in sorted(by_vr.items()) if var.causality == "output"]
         for tag in ("Output", "InitialUnknown"):
             for var in outputs:
-                attrib = {"valueReference": str(vr_of[var.name]),
-                          "dependencies": " ".join(str(vr_of[d]) for d in var.depends)}
-                if var.depends:
-                    attrib["dependenciesKind"] = " ".join("dependent" for _ in var.depends)
+                # outputs: the direct feedthrough; initial unknowns: what the table declares
+                # (nothing declared: the attribute is left out, i.e. every known may matter)
+                deps = var.depends if tag == "Output" else var.init_depends
+                attrib = {"valueReference": str(vr_of[var.name])}
+                if deps is not None:
+                    attrib["dependencies"] = " ".join(str(vr_of[d]) for d in deps)
+                    if deps:
+                        attrib["dependenciesKind"] = " ".join("dependent" for _ in deps)
                 SubElement(structure, tag, attrib)
         return root

@@ -1,0 +1,93 @@
+/* A minimal FMI 2.0 co-simulation host, the way a non-Python tool loads an FMU: dlopen the
+ * binary, instantiate with the resources URI, set start values, initialise, step, terminate,
+ * free, dlclose, return 0.  Used by tests/test_chost.py.
+ *
+ * usage: fmi2host UNZIPDIR MODEL_ID GUID STEPS H OUT_VRS [VR=VALUE ...]
+ *   OUT_VRS: comma-separated value references of Real outputs printed after every step.
+ * Prints one line "t v1 v2 ..." per step (%.17g), and "status <call> <code>" for any call that
+ * does not return fmi2OK; exits 0 after a complete run, 2 on usage errors, 3 when a call failed. */
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                   fmi2String category, fmi2String message, ...)
+{
+    (void)env;
+    va_list ap;
+    va_start(ap, message);
+    fprintf(stderr, "[%s] %d %s: ", name ? name : "", (int)status, category ? category : "");
+    vfprintf(stderr, message, ap);
+    fputc('\n', stderr);
+    va_end(ap);
+}
+
+#define LOAD(name)                                                                           \
+    name##TYPE *name = (name##TYPE *)dlsym(lib, #name);                                      \
+    if (!name) { fprintf(stderr, "missing symbol %s\n", #name); return 2; }
+
+#define CALL(expr, what)                                                                     \
+    do {                                                                                     \
+        fmi2Status st_ = (expr);                                                             \
+        if (st_ != fmi2OK) { printf("status %s %d\n", what, (int)st_); failed = 1; }          \
+        if (st_ > fmi2Warning) goto done;                                                    \
+    } while (0)
+
+int main(int argc, char **argv)
+{
+    if (argc < 7) {
+        fprintf(stderr, "usage: %s UNZIPDIR MODEL_ID GUID STEPS H OUT_VRS [VR=VALUE ...]\n", argv[0]);
+        return 2;
+    }
+    const char *dir = argv[1], *model = argv[2], *guid = argv[3];
+    int steps = atoi(argv[4]);
+    double h = atof(argv[5]);
+    fmi2ValueReference out[256];
+    size_t nout = 0;
+    char *vrs = strdup(argv[6]);
+    for (char *tok = strtok(vrs, ","); tok && nout < 256; tok = strtok(NULL, ",")) out[nout++] = (fmi2ValueReference)strtoul(tok, NULL, 10);
+    free(vrs);
+
+    char path[4096], uri[4096];
+    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, model);
+    snprintf(uri, sizeof uri, "file://%s/resources", dir);
+    void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!lib) { fprintf(stderr, "dlopen %s: %s\n", path, dlerror()); return 2; }
+    LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
+    LOAD(fmi2ExitInitializationMode) LOAD(fmi2DoStep) LOAD(fmi2GetReal) LOAD(fmi2SetReal)
+    LOAD(fmi2Terminate) LOAD(fmi2FreeInstance)
+
+    fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+    int failed = 0;
+    fmi2Component c = fmi2Instantiate("host", fmi2CoSimulation, guid, uri, &cb, fmi2False, fmi2False);
+    if (!c) { printf("status fmi2Instantiate null\n"); dlclose(lib); return 3; }
+    CALL(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0), "fmi2SetupExperiment");
+    CALL(fmi2EnterInitializationMode(c), "fmi2EnterInitializationMode");
+    for (int i = 7; i < argc; i++) {
+        fmi2ValueReference vr = (fmi2ValueReference)strtoul(argv[i], NULL, 10);
+        const char *eq = strchr(argv[i], '=');
+        if (!eq) { fprintf(stderr, "bad start value %s\n", argv[i]); return 2; }
+        fmi2Real v = atof(eq + 1);
+        CALL(fmi2SetReal(c, &vr, 1, &v), "fmi2SetReal");
+    }
+    CALL(fmi2ExitInitializationMode(c), "fmi2ExitInitializationMode");
+    fmi2Real vals[256];
+    for (int k = 0; k < steps; k++) {
+        double t = k * h;
+        CALL(fmi2DoStep(c, t, h, fmi2True), "fmi2DoStep");
+        CALL(fmi2GetReal(c, out, nout, vals), "fmi2GetReal");
+        printf("%.17g", (k + 1) * h);
+        for (size_t i = 0; i < nout; i++) printf(" %.17g", vals[i]);
+        printf("\n");
+    }
+    CALL(fmi2Terminate(c), "fmi2Terminate");
+done:
+    if (getenv("FMI2HOST_NO_FREE") == NULL) fmi2FreeInstance(c);
+    fflush(stdout);
+    if (getenv("FMI2HOST_NO_DLCLOSE") == NULL) dlclose(lib);
+    return failed ? 3 : 0;
+}
