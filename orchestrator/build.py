@@ -61,11 +61,14 @@ class FmuSpec:
         ``helixcosim.<package>``, bundled in the FMU under this unique top-level name.
     folder_name : str
         Its source folder under ``fmus/`` (installed as :mod:`helixcosim.fmus` package data).
+    compiled : bool
+        Its physics carries a compiled library (built for this machine's platform only).
     """
 
     model: str
     package: str
     folder_name: str
+    compiled: bool = False
 
     @property
     def folder(self) -> Path:
@@ -122,7 +125,7 @@ def _ignored(path: Path) -> bool:
 
 
 FMUS: dict[str, FmuSpec] = {
-    "HelixPlant": FmuSpec("HelixPlant", "helixplant", "helix_plant"),
+    "HelixPlant": FmuSpec("HelixPlant", "helixplant", "helix_plant", compiled=True),
     "RpmActuator": FmuSpec("RpmActuator", "rpmactuator", "rpm_actuator"),
     "Tracker": FmuSpec("Tracker", "camtracker", "tracker"),
 }
@@ -188,7 +191,7 @@ def _build_here(spec: FmuSpec, out: Path) -> Path:
             canHandleVariableCommunicationStepSize=True,
         )
         final = out / f"{spec.model}.fmu"
-        _install(built, final)
+        _install(built, final, spec)
     return final
 
 
@@ -228,7 +231,7 @@ def _build_here3(spec: FmuSpec, out: Path) -> Path:
             canHandleVariableCommunicationStepSize=True,
         )
         final = out / f"{name}.fmu"
-        _install(built, final)
+        _install(built, final, spec)
     return final
 
 
@@ -274,12 +277,40 @@ def up_to_date(spec: FmuSpec, path: Path, fmi: int = 2) -> bool:
     return Path(path).is_file() and fmu_stamp(path) == spec.stamp(fmi)
 
 
-def _install(built: Path, final: Path) -> None:
+def _install(built: Path, final: Path, spec: FmuSpec | None = None) -> None:
     """Copy ``built`` to ``final`` atomically (:func:`helixcosim.master.write_atomic`: a unique
     temporary sibling, renamed when complete), so processes building the same FMU into one folder
-    at once never see or remove each other's half-written copy."""
+    at once never see or remove each other's half-written copy.  An FMU whose physics carries a
+    compiled library (the plant's kernels) keeps only the binaries of this machine's platform:
+    pythonfmu adds a win64 wrapper, but the kernels in it are built for this machine."""
     from .master import write_atomic  # master imports this module
-    write_atomic(final, lambda tmp: shutil.copy2(built, tmp))
+    keep = platform_folders() if spec is not None and spec.compiled else None
+
+    def write(tmp: Path) -> None:
+        if keep is None:
+            shutil.copy2(built, tmp)
+            return
+        import zipfile
+        with zipfile.ZipFile(built) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for item in src.infolist():
+                parts = item.filename.split("/")
+                if parts[0] == "binaries" and len(parts) > 2 and parts[1] not in keep:
+                    continue
+                dst.writestr(item, src.read(item.filename))
+    write_atomic(final, write)
+
+
+def platform_folders() -> set[str]:
+    """This machine's FMI binary folder names (FMI 2 and FMI 3 spelling)."""
+    import platform
+    import sys
+    machine = platform.machine().lower()
+    bits = "64" if sys.maxsize > 2**32 else "32"
+    if sys.platform.startswith("linux"):
+        return {f"linux{bits}", f"{'x86_64' if machine in ('x86_64', 'amd64') else machine}-linux"}
+    if sys.platform == "darwin":
+        return {f"darwin{bits}", f"{'x86_64' if machine == 'x86_64' else 'aarch64'}-darwin"}
+    return {f"win{bits}", f"{'x86_64' if machine in ('x86_64', 'amd64') else machine}-windows"}
 
 
 def build_all(out: Path | None = None, names: list[str] | None = None, fmi: int = 2,

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import functools
 import json
+import re
+import shutil
 import tempfile
 import uuid
 import zipfile
@@ -181,6 +183,7 @@ def export_fmu(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
         raw = Path(tmp) / "raw.fmu"
         create_container_fmu(config, work, raw)
         _repair_container(work)
+        _container_platforms(work, [p.fmu for p in parts])
 
         def write(tmp_path: Path) -> None:
             _zip_dir(work, tmp_path)
@@ -197,6 +200,35 @@ def _repair_container(work: Path) -> None:
     for v in cfg["variables"]:
         v["variableType"] = _CONTAINER_TYPE.get(v["variableType"], v["variableType"])
     cfg_path.write_text(json.dumps(cfg, indent=1), encoding="utf-8")
+
+
+def _fmu_platforms(fmu: Path) -> set[str]:
+    with zipfile.ZipFile(fmu) as z:
+        return {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and n.count("/") >= 2
+                and n.split("/")[2]}
+
+
+def _container_platforms(work: Path, fmus: list[Path]) -> None:
+    """fmpy copies its container runtime for darwin64, linux64 and win64 whatever the parts
+    support, and declares ``needsExecutionTool="false"``: keep only the platforms every part
+    has binaries for, and say that a tool is needed when any part needs one (ours need a Python
+    installation with numpy, scipy and pythonfmu)."""
+    keep = set.intersection(*(_fmu_platforms(f) for f in fmus)) if fmus else set()
+    for d in (work / "binaries").iterdir() if (work / "binaries").is_dir() else []:
+        if d.name not in keep:
+            shutil.rmtree(d)
+    needs = False
+    for f in fmus:
+        with zipfile.ZipFile(f) as z:
+            needs |= 'needsExecutionTool="true"' in z.read("modelDescription.xml").decode("utf-8", "replace")
+    md = work / "modelDescription.xml"
+    text = md.read_text(encoding="utf-8")
+    flag = f'needsExecutionTool="{str(needs).lower()}"'
+    if "needsExecutionTool=" in text:
+        text = re.sub(r'needsExecutionTool="[^"]*"', flag, text, count=1)
+    else:  # absent means false
+        text = text.replace("<CoSimulation ", f"<CoSimulation {flag} ", 1)
+    md.write_text(text, encoding="utf-8")
 
 
 def _zip_dir(folder: Path, dest: Path) -> None:
@@ -273,11 +305,13 @@ def export_ssp(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
     pset = etree.SubElement(etree.SubElement(binding, q("ssd", "ParameterValues")), q("ssv", "ParameterSet"),
                             version="1.0", name=f"{scenario.name}_parameters")
     params = etree.SubElement(pset, q("ssv", "Parameters"))
+    packaged = {}
     for p in parts:
         mvars = p.variables
         values = dict(p.starts)
         if for_fmpy and "zero_moment_no_magnet" in mvars:
             values["zero_moment_no_magnet"] = True
+        packaged[p.name] = values
         for k, val in values.items():
             v = mvars[k]
             el = etree.SubElement(etree.SubElement(params, q("ssv", "Parameter"), name=f"{p.name}.{k}"),
@@ -311,9 +345,37 @@ def export_ssp(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
         with zipfile.ZipFile(tmp_path, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", xml)
             for p in parts:
-                z.write(p.fmu, sources[p.name])
+                z.writestr(sources[p.name], _fmu_with_starts(p.fmu, packaged[p.name]))
     write_atomic(out, write)
     return out
+
+
+def _fmu_with_starts(fmu: Path, values: dict[str, Any]) -> bytes:
+    """A copy of ``fmu`` whose parameters start at ``values``: in its model description's
+    ``start`` attributes and in ``resources/helixcosim_starts.json``, which the glue applies at
+    instantiation.  A host that applies no SSP parameter bindings (fmpy's ``simulate_ssp``
+    without ``parameter_set=``) then runs the package with its parameter values as exported;
+    one that applies them sets the same values again."""
+    import io
+    import xml.etree.ElementTree as ET
+    from helixcosim.fmuglue import STARTS_FILE
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as dst:
+        md = ET.fromstring(src.read("modelDescription.xml"))
+        for sv in md.find("ModelVariables"):
+            if sv.get("name") in values:
+                child = next(iter(sv))
+                val = values[sv.get("name")]
+                child.set("start", _literal(val, child.tag))
+        for item in src.infolist():
+            if item.filename == "modelDescription.xml":
+                dst.writestr(item, ET.tostring(md, encoding="UTF-8", xml_declaration=True))
+            elif item.filename != f"resources/{STARTS_FILE}":
+                dst.writestr(item, src.read(item.filename))
+        dst.writestr(f"resources/{STARTS_FILE}", json.dumps(
+            {k: (bool(v) if isinstance(v, bool) else v) for k, v in values.items()}, indent=1))
+    return buf.getvalue()
 
 
 def _order_ssd(root, q) -> None:

@@ -4,7 +4,8 @@ The FMUs are built with pythonfmu: their binary embeds CPython but is not linked
 libpython.  Inside a Python host (fmpy, libcosimpy) it reuses the host's interpreter; a
 non-Python host (cosim CLI, OMSimulator, a C++ program) must preload the Python library, and
 the embedded interpreter then finds its prefix (standard library, site-packages) from the
-``python3`` first on PATH, or from PYTHONHOME / PYTHONPATH.  That interpreter must be able to
+``python3`` first on PATH, or from PYTHONHOME / PYTHONPATH (the FMI 3 variants, built with
+pythonfmu3, ignore PATH: their packages must come from PYTHONPATH).  That interpreter must be able to
 import pythonfmu and the FMUs' run-time dependencies (numpy, scipy); the physics, and the
 plant's compiled kernels, are bundled in each FMU.
 
@@ -25,10 +26,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["REQUIRED", "OPTIONAL", "probe", "find_libpython", "check", "main"]
+__all__ = ["REQUIRED", "REQUIRED_FMI3", "OPTIONAL", "probe", "find_libpython", "check", "main"]
 
 #: importable by the embedded interpreter, or the FMUs cannot run
 REQUIRED = ("pythonfmu", "numpy", "scipy")
+#: what the FMI 3 variants need from the Python they run in (they bundle pythonfmu and pythonfmu3)
+REQUIRED_FMI3 = ("numpy", "scipy")
 #: reported but not needed: the FMUs bundle their physics packages (and the plant's compiled
 #: kernels) and never import the installed ones
 OPTIONAL = ("helixcosim",)
@@ -101,6 +104,16 @@ def find_libpython(info: dict) -> tuple[Path | None, list[str]]:
     return None, tried
 
 
+def _base_interpreter(info: dict) -> str | None:
+    """The interpreter of the base prefix (what an embedded Python without a venv runs as)."""
+    ver = str(info.get("VERSION") or "3")
+    for name in (f"python{ver}", "python3"):
+        p = Path(info["base_prefix"]) / "bin" / name
+        if p.is_file() and os.access(p, os.X_OK):
+            return str(p)
+    return None
+
+
 def check(python: str | None = None) -> tuple[int, dict, list[str], list[str]]:
     """Run every check; returns (exit code, facts, report lines, problems)."""
     env = os.environ
@@ -161,6 +174,34 @@ def check(python: str | None = None) -> tuple[int, dict, list[str], list[str]]:
         else:
             lines.append(f"{name + ':':<16}not installed (not needed: the FMUs bundle their physics)")
 
+    # FMI 3 variants: pythonfmu3's wrapper names its program "./PythonFMU", so the embedded
+    # interpreter takes the prefix compiled into libpython (the base interpreter's), never the
+    # venv on PATH: its packages must come from PYTHONPATH
+    base_python = _base_interpreter(info)
+    facts["fmi3_python"] = base_python
+    recipe = f"export PYTHONPATH={info['purelib']}"
+    facts["fmi3_recipe"] = recipe
+    if base_python is None:
+        problems.append(f"FMI 3 FMUs: cannot find the base interpreter of {info['executable']} under "
+                        f"{info['base_prefix']}/bin to check what pythonfmu3's embedded Python imports")
+    else:
+        try:
+            fmi3 = probe(base_python, modules=REQUIRED_FMI3)
+        except (OSError, RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
+            fmi3 = {"modules": {n: {"ok": False, "error": str(exc)} for n in REQUIRED_FMI3}}
+        missing3 = [n for n in REQUIRED_FMI3 if not fmi3["modules"][n]["ok"]]
+        facts["fmi3_missing"] = missing3
+        if missing3:
+            problems.append(f"FMI 3 FMUs (pythonfmu3 ignores the venv on PATH and runs {base_python}'s "
+                            f"prefix): {', '.join(missing3)} not importable there with the current "
+                            f"PYTHONPATH; set it: {recipe}")
+            lines.append(f"FMI 3:          {', '.join(missing3)} missing; {recipe}")
+        else:
+            lines.append(f"FMI 3:          ok (pythonfmu3 uses {base_python}'s prefix; "
+                         f"{'PYTHONPATH supplies the packages' if env.get('PYTHONPATH') else 'its own site-packages have the packages'})")
+        lines.append(f"both FMI versions: export LD_PRELOAD={lib}; {recipe}" if lib else
+                     f"both FMI versions: {recipe}")
+
     home, path = env.get("PYTHONHOME"), env.get("PYTHONPATH")
     lines.append(f"PYTHONHOME:     {home if home is not None else '(not set)'}")
     lines.append(f"PYTHONPATH:     {path if path is not None else '(not set)'}")
@@ -194,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             for p in problems:
                 print(f"  - {p}", file=sys.stderr)
         else:
-            print("\nOK: a non-Python FMI host can run these FMUs with the LD_PRELOAD line above.")
+            print("\nOK: a non-Python FMI host can run these FMUs (FMI 2 and FMI 3) with the lines above.")
     return code
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -150,6 +151,10 @@ def default_connections(components: Mapping[str, Component]) -> tuple[Connection
 
 
 # ---------------------------------------------------------------------- parsing
+#: a component (FMU instance) name: ASCII letters, digits and underscores
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
 def _fail(path: str, value: Any, why: str) -> ScenarioError:
     return ScenarioError(f"{path}: {value!r} {why}")
 
@@ -241,6 +246,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     comps: dict[str, Component] = {}
     for cname, c in comps_raw.items():
         path = f"components.{cname}"
+        if not _NAME.fullmatch(cname):
+            # the component name is the FMU's instance name: pythonfmu's C++ wrapper crashes the
+            # process in fmi2Instantiate on a non-ASCII one, so it is refused before any FMU loads
+            raise _fail(path, cname, "must be an ASCII name: letters, digits and _ (starting "
+                        "with a letter or _; it becomes the FMU instance name)")
         _check_keys(c, {"fmu", "every", "parameters"}, path)
         fmu = c.get("fmu")
         if not isinstance(fmu, str) or not fmu:

@@ -98,6 +98,16 @@ class FmuUnit(Unit):
         self.variables = {v.name: VarInfo(v.name, v.valueReference, v.type, v.causality,
                                           v.variability, v.description or "", v.start)
                           for v in self.md.modelVariables}
+        # pythonfmu's C++ wrapper takes the instance name and the resources path as narrow
+        # strings and crashes the process in fmi2Instantiate on non-ASCII ones: refused here
+        if not name.isascii():
+            raise CosimError(name, "load", None, f"instance name {name!r} is not ASCII (pythonfmu's "
+                             "fmi2Instantiate crashes on it); use letters, digits and _")
+        tmp_root = tempfile.gettempdir()
+        if not tmp_root.isascii():
+            raise CosimError(name, "load", None, f"the temporary folder {tmp_root!r} the FMU would be "
+                             "extracted into is not an ASCII path (pythonfmu's fmi2Instantiate crashes "
+                             "on it): set TMPDIR to an ASCII folder")
         self._tmp = tempfile.mkdtemp(prefix=f"helixcosim_{name}_")
         self.messages: list[tuple[int, str]] = []
         self._fatal = False

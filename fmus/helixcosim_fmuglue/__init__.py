@@ -172,6 +172,9 @@ def _fmi_entry(call: str, on_error: Any):
     return decorate
 
 
+#: the file in an FMU's resources with packaged parameter start values (name -> value)
+STARTS_FILE = "helixcosim_starts.json"
+
 #: the FMU libraries whose exit handler is registered (see :func:`guard_library_exit`), process-wide
 #: (a set kept on ``sys``, because every FMU has its own copy of this module)
 _GUARDED: set = sys.__dict__.setdefault("_helixcosim_fmu_exit_guards", set())
@@ -351,9 +354,33 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                 kw["setter"] = self._make_setter(var)
             self.register_variable(cls(var.name, **kw), nested=False)
         by_name = {var.name: var for var in self.VARIABLES}
+        self._apply_packaged_starts(kwargs.get("resources"), by_name)
         self._spec = {vr: by_name[v.name] for vr, v in self.vars.items()}  # vr -> Var
         self._names = {vr: v.name for vr, v in self.vars.items()}
         self._real_vrs = frozenset(vr for vr, v in self._spec.items() if v.type == "Real")
+
+    def _apply_packaged_starts(self, resources: str | None, by_name: dict) -> None:
+        """Start values packaged with this copy of the FMU (``resources/`` :data:`STARTS_FILE`,
+        written by ``helixcosim export-ssp`` beside the same values in the model description's
+        ``start`` attributes), so that a package runs with its parameter values in a host that
+        applies no parameter bindings (fmpy's ``simulate_ssp``)."""
+        if not resources:
+            return
+        import json
+        from pathlib import Path
+        path = Path(resources) / STARTS_FILE
+        if not path.is_file():
+            return
+        try:
+            values = json.loads(path.read_text(encoding="utf-8"))
+            for name, value in values.items():
+                var = by_name[name]
+                if var.causality != "parameter":
+                    raise ValueError(f"{name} is a {var.causality}, not a parameter")
+                self.v[name] = _PY_TYPES[var.type](value)
+        except Exception as exc:  # noqa: BLE001 - refused, never raised
+            self._refuse("fmi2Instantiate", f"cannot apply the packaged start values {path}: "
+                         f"{type(exc).__name__}: {exc}")
 
     # --------------------------------------------------------------- reporting
     def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None,

@@ -81,14 +81,41 @@ def fmi3_message(msg: str) -> str:
     return msg.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
-def fmi2_slave_class(model: str, here: str | Path) -> type:
-    """The FMI 2 slave class ``model`` for an FMI 3 script at ``here``.
+class MissingDependency:
+    """What :func:`fmi2_slave_class` returns when the FMI 2 script cannot be imported in this
+    Python (a package the FMU needs is missing): the FMI 3 slave then refuses to be created,
+    naming the reason, so ``fmi3InstantiateCoSimulation`` returns NULL with the reason logged.
+    (pythonfmu3 0.3.4 dereferences an uninitialised class pointer, SIGSEGV, when the script's
+    own import fails, so the script must import and only its instantiation may fail.)"""
+
+    def __init__(self, model: str, exc: BaseException):
+        self.model = model
+        self.reason = f"{type(exc).__name__}: {exc}"
+
+    def message(self) -> str:
+        import sys as _sys
+        return (f"{self.model}3 cannot start in the Python at {_sys.prefix}: {self.reason}. The "
+                "FMU needs pythonfmu, numpy and scipy importable there; pythonfmu3 ignores the "
+                "venv on PATH, so set PYTHONPATH to that venv's site-packages (python -m "
+                "helixcosim.hostcheck prints the line)")
+
+
+def fmi2_slave_class(model: str, here: str | Path) -> type | MissingDependency:
+    """The FMI 2 slave class ``model`` for an FMI 3 script at ``here`` (or, when it cannot be
+    imported here, a :class:`MissingDependency` naming why).
 
     In the FMI 3 FMU the FMI 2 script ``<model>.py`` is bundled in the resources (on ``sys.path``)
     and imported under its own name, the name the FMI 2 FMU gives it too: in one process both
     resolve to one module, which is right as long as both FMUs come from the same sources (the
     rule for every module a pythonfmu FMU bundles).  In the source tree the script next to
     ``here`` is loaded under a private module name."""
+    try:
+        return _fmi2_slave_class(model, here)
+    except ImportError as exc:
+        return MissingDependency(model, exc)
+
+
+def _fmi2_slave_class(model: str, here: str | Path) -> type:
     try:
         module = importlib.import_module(model)
     except ModuleNotFoundError as exc:
@@ -128,11 +155,13 @@ class Fmi3TableSlave(Fmi3Slave):
     The model name and identifier are the class name.  The FMI 2 instance is :attr:`fmi2`.
     """
 
-    FMI2_CLASS: ClassVar[type]
+    FMI2_CLASS: ClassVar[type | MissingDependency]
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
         cls = type(self).FMI2_CLASS
+        if isinstance(cls, MissingDependency):
+            raise ImportError(cls.message())
+        super().__init__(**kwargs)
         inner = cls(instance_name=self.instance_name, resources=self.resources,
                     visible=self.visible)
         self.fmi2: TableSlave = inner

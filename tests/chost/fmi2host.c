@@ -63,7 +63,8 @@ int main(int argc, char **argv)
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     int failed = 0;
-    fmi2Component c = fmi2Instantiate("host", fmi2CoSimulation, guid, uri, &cb, fmi2False, fmi2False);
+    fmi2Boolean logging_on = getenv("FMI2HOST_LOGGING") ? fmi2True : fmi2False;
+    fmi2Component c = fmi2Instantiate("host", fmi2CoSimulation, guid, uri, &cb, fmi2False, logging_on);
     if (!c) { printf("status fmi2Instantiate null\n"); dlclose(lib); return 3; }
     CALL(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0), "fmi2SetupExperiment");
     CALL(fmi2EnterInitializationMode(c), "fmi2EnterInitializationMode");
