@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -48,6 +48,9 @@ __all__ = [
     "spectral_peaks",
     "wobble_amplitude",
     "step_out",
+    "whole_slip_cycle_ratio",
+    "step_out_frequency",
+    "STEP_OUT_RATIO",
     "normalised_sensitivity",
     "jsonable",
     "summary",
@@ -736,6 +739,117 @@ def step_out(cols: Cols, prefix: str = "plant", threshold: float = 0.95, *,
     out["step_out"] = any(v is not None and v["step_out"] for v in list(out.values()))
     out["threshold"] = float(threshold)
     return out
+
+
+# ---------------------------------------------------------------------------
+# step-out frequency, measured by bisection
+# ---------------------------------------------------------------------------
+#: The step-out criterion: the robot is out of sync when its mean rotation rate about its axis is
+#: below this fraction of the field's mean rotation rate, over whole slip cycles [1].
+STEP_OUT_RATIO = 0.98
+
+
+def whole_slip_cycle_ratio(cols: Cols, prefix: str = "plant", *, t_skip: float = T_SKIP,
+                           robot_rate: str = "spin_rate",
+                           field_rate: Sequence[str] = ("field_rate_x", "field_rate_y", "field_rate_z"),
+                           ) -> dict[str, Any]:
+    """The robot's mean rotation rate over the field's, averaged over whole slip cycles.
+
+    The slip angle φ(t) = ∫ (‖ω_field‖ − |ω_spin|) dt (after ``t_skip``) grows by 2π per slip
+    cycle.  With at least one whole cycle the means are taken between the first and the last
+    time φ first reaches a multiple of 2π (its running maximum: an in-sync robot's lag only
+    oscillates), so a partial cycle (the robot catching up or falling
+    behind) does not bias the ratio; with none the whole window is used (in sync, or slipping
+    so slowly that the run is too short to tell: then the ratio is close to 1).
+
+    Returns
+    -------
+    dict
+        ``ratio`` [1] (None if the field does not turn), ``slip_cycles`` (whole cycles
+        used), ``window`` [s], ``robot_rate``, ``field_rate`` [rad/s].
+    """
+    t = _time(cols)
+    wr = np.abs(column(cols, f"{prefix}.{robot_rate}"))
+    wh = np.linalg.norm(np.column_stack([column(cols, f"{prefix}.{v}") for v in field_rate]), axis=1)
+    sel = t >= t[0] + t_skip - 1e-12
+    t, wr, wh = t[sel], wr[sel], wh[sel]
+    if len(t) < 2:
+        raise ValueError(f"fewer than 2 samples after t_skip = {t_skip!r} s")
+    dt = np.diff(t)
+    phi = np.concatenate([[0.0], np.cumsum(0.5 * (wh[1:] - wr[1:] + wh[:-1] - wr[:-1]) * dt)])
+    # whole cycles of the running maximum: an in-sync robot's lag oscillates, and without the
+    # maximum every oscillation across a multiple of 2 pi would count as a cycle
+    cycles = np.floor(np.maximum.accumulate(phi) / (2 * np.pi))
+    crossings = np.nonzero(np.diff(cycles) > 0)[0] + 1
+    if len(crossings) >= 2:
+        a, b = crossings[0], crossings[-1]
+        n = len(crossings) - 1
+    else:
+        a, b, n = 0, len(t) - 1, 0
+
+    def mean(w):
+        return float(np.sum(0.5 * (w[a + 1:b + 1] + w[a:b]) * dt[a:b]) / (t[b] - t[a]))
+    r_mean, h_mean = mean(wr), mean(wh)
+    return {"ratio": (r_mean / h_mean) if h_mean > 0 else None, "slip_cycles": int(n),
+            "window": [float(t[a]), float(t[b])], "robot_rate": r_mean, "field_rate": h_mean}
+
+
+def step_out_frequency(run: Callable[[float], Cols], f_sync: float, f_slip: float, *,
+                       threshold: float = STEP_OUT_RATIO, rel_tol: float = 2e-3, max_runs: int = 40,
+                       ratio: Callable[[Cols], dict[str, Any]] | None = None) -> dict[str, Any]:
+    """The step-out frequency, measured: bisection on the field frequency between ``f_sync``
+    (in sync) and ``f_slip`` (out of sync), each trial a whole run ``run(f)`` judged by
+    :func:`whole_slip_cycle_ratio` (out of sync when the ratio is below ``threshold``).
+
+    Parameters
+    ----------
+    run : callable
+        ``run(f)`` [Hz] -> the run's columns (the robot's ``spin_rate`` and the field's
+        ``field_rate_*``).
+    f_sync, f_slip : float
+        The bracket [Hz]; both ends are checked (a ValueError names the one that is not what
+        it should be).
+    threshold, rel_tol, max_runs : float, float, int
+        The criterion [1]; the bracket's relative width at which to stop [1]; the most runs.
+    ratio : callable, optional
+        ``ratio(cols)`` -> a dict with ``ratio`` (default :func:`whole_slip_cycle_ratio`).
+
+    Returns
+    -------
+    dict
+        ``f_step_out`` [Hz] (the bracket's midpoint), ``bracket`` [Hz], ``rel_width``,
+        ``threshold``, ``criterion`` (text), ``trials`` (f, ratio, in sync) and ``runs``.
+    """
+    if not 0 < threshold <= 1:
+        raise ValueError(f"threshold = {threshold!r} must lie in (0, 1]")
+    if not (math.isfinite(f_sync) and math.isfinite(f_slip) and 0 < f_sync < f_slip):
+        raise ValueError(f"the bracket f_sync = {f_sync!r} Hz, f_slip = {f_slip!r} Hz must satisfy "
+                         "0 < f_sync < f_slip")
+    judge = ratio or whole_slip_cycle_ratio
+    trials: list[dict[str, Any]] = []
+
+    def in_sync(f: float) -> bool:
+        res = judge(run(f))
+        r = res["ratio"]
+        ok = r is not None and r >= threshold
+        trials.append({"f": float(f), "ratio": r, "in_sync": bool(ok),
+                       "slip_cycles": res.get("slip_cycles")})
+        return ok
+
+    if not in_sync(f_sync):
+        raise ValueError(f"f_sync = {f_sync!r} Hz is not in sync (ratio {trials[-1]['ratio']!r} < {threshold})")
+    if in_sync(f_slip):
+        raise ValueError(f"f_slip = {f_slip!r} Hz is in sync (ratio {trials[-1]['ratio']!r} >= {threshold})")
+    lo, hi = float(f_sync), float(f_slip)
+    while (hi - lo) / hi > rel_tol and len(trials) < max_runs:
+        mid = 0.5 * (lo + hi)
+        if in_sync(mid):
+            lo = mid
+        else:
+            hi = mid
+    return {"f_step_out": 0.5 * (lo + hi), "bracket": [lo, hi], "rel_width": (hi - lo) / hi,
+            "threshold": float(threshold), "runs": len(trials), "trials": trials,
+            "criterion": f"mean spin rate / mean field rate < {threshold:g} over whole slip cycles"}
 
 
 # ---------------------------------------------------------------------------

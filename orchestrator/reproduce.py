@@ -191,11 +191,30 @@ def _actuation(sc: Scenario) -> str:
     return _ACTUATION.get(int(mode), f"actuator mode {mode}")
 
 
-def _adler_fso(f: float, ratio: float | None) -> float | None:
-    """Step-out frequency from the mean rate ratio past step-out (Adler: r = 1 - sqrt(1 - (fso/f)^2))."""
-    if ratio is None or not 0.0 < ratio < SYNC_THRESHOLD:
-        return None
-    return float(f * math.sqrt(max(0.0, 1.0 - (1.0 - ratio) ** 2)))
+def _measure_step_out(fig3: Scenario, eta: float, quick: bool, errs: list[str],
+                      fmu_dir: Path | None) -> dict[str, Any] | None:
+    """The step-out frequency in one medium, measured (:func:`helixcosim.analysis.step_out_frequency`):
+    the fig3 set-up (ideal radial control, p = 75 mm) with the robot wholly in a fluid of ``eta``
+    [Pa s], one co-simulation per trial frequency, judged over whole slip cycles."""
+    base = _shorten(fig3, sweep={}, params={"plant": {"eta1": eta, "eta2": eta, "interface_x": 10.0}})
+    base = dataclasses.replace(base, outputs=dataclasses.replace(
+        base.outputs, variables=["plant.spin_rate", "plant.field_rate_x", "plant.field_rate_y",
+                                 "plant.field_rate_z"], decimate=1))
+    turns = 15.0 if quick else 30.0
+
+    def run(f: float) -> Mapping[str, np.ndarray]:
+        stop = round(an.T_SKIP + turns / f, 2)
+        sc = _shorten(base, stop=stop, params={"actuator": {"f": float(f)}})
+        res = run_scenario(sc, fmu_dir=fmu_dir)
+        if not res.complete:
+            raise RuntimeError(f"the run at f = {f:g} Hz failed: {res.error}")
+        return res.columns
+
+    def go():
+        # a Stokes robot's step-out frequency scales as 1/eta: about 25 Hz Pa s / eta here
+        guess = 25.0 / eta
+        return an.step_out_frequency(run, 0.5 * guess, 2.0 * guess, rel_tol=0.05 if quick else 5e-3)
+    return _safe(go, errs, f"step-out frequency in {eta:g} Pa s")
 
 
 def _safe(fn: Callable[[], Any], errors: list[str], what: str) -> Any:
@@ -299,8 +318,6 @@ def _measure_fig3(results: Sequence[RunResult], errs: list[str]) -> dict[float, 
                              if t1 - an.T_SKIP >= 0.5 else None)
         m["spectra_after"] = (_spectra(c, (tc, t_end), errs, f"fig3 {f:g} Hz spectra after contact")
                               if tc is not None and t_end - tc >= 1.0 else None)
-        m["fso_eta1"] = _adler_fso(f, _ratio("medium1", so))
-        m["fso_eta2"] = _adler_fso(f, _ratio("medium2", so))
     return out
 
 
@@ -417,14 +434,18 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
     short = " (quick run: too short to reach this phase)" if quick else ""
     rows: dict[str, tuple[Any, str, dict]] = {}
 
-    # step-out frequencies estimated from the fig3 runs (Adler), used by several explanations
-    fso1 = [v["fso_eta1"] for v in m3.values() if v.get("fso_eta1")]
-    fso2 = [v["fso_eta2"] for v in m3.values() if v.get("fso_eta2")]
-    fso1_med = float(np.median(fso1)) if fso1 else None
-    fso2_med = float(np.median(fso2)) if fso2 else None
-    fso_txt = (f"our step-out frequency in 5 Pa s at p = 75 mm is {fso1_med:.2f} Hz (Adler's law inverted "
-               f"from the mean rotation rates of the fig3 runs past step-out)" if fso1_med else
-               "our step-out frequency in 5 Pa s could not be estimated from this run")
+    # step-out frequencies measured by bisection (analysis.step_out_frequency), used by several
+    # explanations
+    mso = ctx.get("step_out") or {}
+    so1, so2 = mso.get("eta1"), mso.get("eta2")
+    fso1_med = so1["f_step_out"] if so1 else None
+    fso2_med = so2["f_step_out"] if so2 else None
+    fso1 = [fso1_med] if fso1_med else []
+    fso2 = [fso2_med] if fso2_med else []
+    crit = (so1 or so2 or {}).get("criterion", "mean spin / field rate below 0.98 over whole slip cycles")
+    fso_txt = (f"our step-out frequency in {mso.get('eta1_Pa_s', 5.0):g} Pa s at p = 75 mm is {fso1_med:.2f} Hz "
+               f"(measured by bisection on the field frequency, {so1['runs']} runs, step-out when the {crit})"
+               if fso1_med else "our step-out frequency in 5 Pa s could not be measured in this run")
 
     # ---- Fig. 2
     def fig2_rows() -> None:
@@ -496,7 +517,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             if r32 is not None and r32 >= SYNC_THRESHOLD else
             f"Ours {r32:.2f}: past step-out in 9 Pa s. Doubling (here x1.8) the viscosity divides the step-out "
             f"frequency by the same factor in a Stokes model: {fso_txt}; divided by 1.8 that is "
-            f"{(fso1_med or float('nan')) / 1.8:.2f} Hz, and the runs in 9 Pa s give "
+            f"{(fso1_med or float('nan')) / 1.8:.2f} Hz, and the measurement in 9 Pa s gives "
             f"{(fso2_med or float('nan')):.2f} Hz directly, just below 3 Hz. The paper's own results put its "
             "eta1 step-out between 5 Hz (in sync) and 7 Hz (6.2 % lower), hence 2.8-3.9 Hz in 9 Pa s: 3 Hz is "
             "borderline for its model too; ours falls just on the wrong side."
@@ -545,13 +566,14 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             txt = f"Not measured: the 10 Hz run did not reach the interface early enough{short}."
         rows["fig3.peak_10hz_eta2"] = (pk, txt, {"spectra_after": spa, "step_out": so10})
         rows["fig3.stepout_eta2"] = (fso2_med, (
-            f"Ours {fso2_med:.2f} Hz: Adler's law (mean rate ratio r = 1 - sqrt(1 - (f_so/f)^2)) inverted from the runs wholly in 9 Pa s past step-out "
-            f"({', '.join(f'{v:.2f}' for v in fso2)} Hz); in 5 Pa s the same estimate gives "
-            f"{(fso1_med or float('nan')):.2f} Hz, and the ratio {(fso1_med or float('nan')) / fso2_med:.2f} is "
-            "close to the viscosity ratio 1.8, as a Stokes model requires. Adler's law is exact only for a "
-            "uniform rotating field; the radial field's non-uniform rate makes this an estimate."
-            if fso2_med else f"Not measured: no run settled in eta2 past step-out{short}."),
-            {"fso_eta2": fso2, "fso_eta1": fso1})
+            f"Ours {fso2_med:.2f} Hz, measured by bisection on the field frequency with the robot wholly in "
+            f"{mso.get('eta2_Pa_s', 9.0):g} Pa s (step-out when the {crit}; {so2['runs']} runs, bracket "
+            f"{so2['bracket'][0]:.3f}-{so2['bracket'][1]:.3f} Hz); in {mso.get('eta1_Pa_s', 5.0):g} Pa s the same "
+            f"measurement gives {(fso1_med or float('nan')):.2f} Hz, and the ratio "
+            f"{(fso1_med or float('nan')) / fso2_med:.2f} is the viscosity ratio 1.8 of a Stokes model. The "
+            "paper reads its 2.7 Hz from the peak of the robot's rate spectrum after the interface."
+            if fso2_med else f"Not measured: the bisection in eta2 did not complete{short}."),
+            {"fso_eta2": fso2, "fso_eta1": fso1, "bisection_eta1": so1, "bisection_eta2": so2})
 
     # ---- Fig. 4
     def fig4_rows() -> None:
@@ -897,6 +919,12 @@ def reproduce(out: Path, jobs: int = 2, quick: bool = False,
     ctx: dict[str, Any] = {"fig2_stop": scen["fig2"].experiment.stop}
     ctx["fig2"] = _measure_fig2(results["fig2"][0], merr) if results["fig2"][0].columns else {}
     ctx["fig3"] = _measure_fig3(results["fig3"], merr)
+    eta1 = float(_param(scen["fig3"], "plant", "eta1", 5.0))
+    eta2 = float(_param(scen["fig3"], "plant", "eta2", 9.0))
+    t0 = time.perf_counter()
+    ctx["step_out"] = {"eta1": _measure_step_out(scen["fig3"], eta1, quick, merr, fmu_dir),
+                       "eta2": _measure_step_out(scen["fig3"], eta2, quick, merr, fmu_dir),
+                       "eta1_Pa_s": eta1, "eta2_Pa_s": eta2, "wall_time_s": time.perf_counter() - t0}
     ctx["fig4"] = _measure_fig4(results["fig4"], float(_param(scen["fig4"], "plant", "eta1", 5.0)), merr)
     openloop: dict[str, Any] = {}
     for name in ("fig7", "fig8"):

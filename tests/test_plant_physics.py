@@ -384,3 +384,31 @@ def test_resistance_matrix_spd_and_consistent_with_rhs(frame):
         assert np.allclose(f, np.concatenate([info["F_m"], tau]), rtol=1e-9, atol=1e-18)
         # dissipation U.F + w.tau >= 0
         assert np.concatenate([info["U"], info["omega"]]) @ f > 0
+
+
+def test_step_out_frequency_by_bisection_matches_the_closed_form():
+    """analysis.step_out_frequency, on a uniform rotating field (axial magnet at a fixed offset,
+    torque only), against f_so = m B / (2π D_eff) (the torque's maximum over the effective
+    rotational resistance about the axis): within 1 %."""
+    from helixcosim import analysis as an
+    params = PlantParams(n_segments=48, eta1=5.0, eta2=5.0, magnetic_force=False, gravity=False,
+                         position_mode=1, interface_point=(1.0, 0.0, 0.0), max_step=1e-3)
+    model = PlantModel(params)
+    p_mag = 0.075
+    Bmag = K_MU * M_ACT / (p_mag + model.head[0]) ** 3
+    f_closed = params.m_head * Bmag / d_eff_full(model) / (2 * np.pi)
+
+    def run(f: float) -> dict:
+        mag = axial_magnet(f, p_mag, M_ACT, offset_mode=True)
+        t_end = round(0.5 + 40.0 / f, 2)  # the transient, then 40 field turns
+        res = simulate(model, np.zeros(6), mag, t_end=t_end, h=0.01)
+        fr = res["field_rate"]
+        return {"time": res["t"], "plant.spin_rate": res["spin_rate"], "plant.field_rate_x": fr[:, 0],
+                "plant.field_rate_y": fr[:, 1], "plant.field_rate_z": fr[:, 2]}
+
+    found = an.step_out_frequency(run, 0.8 * f_closed, 1.25 * f_closed, rel_tol=2e-3)
+    assert found["f_step_out"] == pytest.approx(f_closed, rel=0.01)
+    assert found["rel_width"] <= 2e-3 and found["runs"] <= 40
+    assert any(not tr["in_sync"] and tr["slip_cycles"] >= 1 for tr in found["trials"])
+    with pytest.raises(ValueError, match="f_slip .* is in sync"):
+        an.step_out_frequency(run, 0.5 * f_closed, 0.7 * f_closed)

@@ -179,3 +179,17 @@ def test_cli_has_reproduce():
     with pytest.raises(SystemExit) as exc:
         make_parser().parse_args(["reproduce", "--help"])
     assert exc.value.code == 0
+
+
+def test_step_out_frequency_is_measured_by_bisection(quick):
+    """The reported step-out frequency is measured (analysis.step_out_frequency), not inverted from
+    Adler's law, and a Stokes model's step-out scales as 1/eta between the two media."""
+    doc = json.loads((quick["out"] / "report.json").read_text())
+    row = {q["key"]: q for q in doc["quantities"]}["fig3.stepout_eta2"]
+    assert row["ours"] is not None and "bisection" in row["explanation"]
+    assert "Adler" not in row["explanation"]
+    f2 = row["ours"]
+    f1 = (row["detail"].get("fso_eta1") or [None])[0]
+    assert row["detail"]["bisection_eta2"]["criterion"].startswith("mean spin rate / mean field rate < 0.98")
+    if f1 is not None:  # quick runs: a 5 % bracket
+        assert f1 / f2 == pytest.approx(9.0 / 5.0, rel=0.12)
