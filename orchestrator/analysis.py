@@ -355,7 +355,7 @@ def rotation_rmse(cols: Cols, prefix: str = "plant", axis: int | str = 0,
     ``t_skip`` (or inside ``window``).
 
     In the radial position the field's own rate oscillates between 0.5× and 2×
-    its mean, so even a robot in perfect sync shows a sizeable RMSE (brief §9):
+    its mean, so even a robot in perfect sync shows a sizeable RMSE:
     use :func:`step_out` to decide synchrony.
 
     Parameters
@@ -680,7 +680,7 @@ def step_out(cols: Cols, prefix: str = "plant", threshold: float = 0.95, *,
     beat that shows up in the robot's rate spectrum (:func:`spectral_peaks`).
 
     Note: a large Eq. 12 RMSE alone is *not* step-out in the radial position,
-    where the field's own rate oscillates between 0.5× and 2× its mean (brief §9);
+    where the field's own rate oscillates between 0.5× and 2× its mean (the field of a magnet spinning above the robot);
     only the mean rates decide.
 
     Parameters

@@ -121,7 +121,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from .reproduce import reproduce
+    from .reproduce import reproduce, verdict_counts
     from .scenario import ScenarioError
     out = Path(args.out)
     try:
@@ -135,8 +135,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"helixcosim reproduce: {e}", file=sys.stderr)
     if not args.quiet:
         n = len(doc["quantities"])
-        have = sum(q["ours"] is not None for q in doc["quantities"])
-        print(f"{have}/{n} paper quantities measured{' (quick run)' if doc['quick'] else ''} in "
+        c = verdict_counts(doc["quantities"])
+        print(f"of {n} paper quantities: {c['agrees']} agree, {c['differs']} differ, "
+              f"{c['not comparable']} not comparable, {c['not measured']} not measured"
+              f"{' (quick run: not the reproduction)' if doc['quick'] else ''}; "
               f"{doc['wall_time_s']:.1f} s; report in {out / 'report.md'}")
     return 1 if doc["errors"] else 0
 

@@ -2,7 +2,7 @@
 
 :func:`reproduce` runs the built-in scenarios ``fig2``, ``fig3``, ``fig4`` (the 60-run grid, in
 ``jobs`` worker processes through :func:`helixcosim.study.run_sweep`), ``fig7`` and ``fig8``;
-computes our value of every quantity in :data:`PAPER` (the paper's numbers, brief §7) with
+computes our value of every quantity in :data:`PAPER` (the paper's numbers, read from its text and figures) with
 :mod:`helixcosim.analysis`; and writes into ``out``:
 
 - ``report.md``  — one table paper vs ours (with ours/paper) and, per quantity, a sentence on
@@ -74,62 +74,90 @@ class PaperValue:
     unit: str
     show: str
     source: str
+    #: "agrees" when |ours / paper - 1| <= tol (a trend: when it holds); None: not comparable
+    tol: float | None = 0.2
+    #: the one-line reason shown when ours differs (or, with tol None, why it is not comparable)
+    why: str = ""
 
 
 PAPER: tuple[PaperValue, ...] = (
     PaperValue("fig2.speed_eta1", "Fig. 2", "mean speed in eta1 = 5 Pa s, f = 5 Hz", 5.02e-3, "m/s",
-               "mm/s", "Fig. 2a and text: 'the average swimming speed is 5.02 mm/s'"),
+               "mm/s", "Fig. 2a and text: 'the average swimming speed is 5.02 mm/s'",
+               tol=0.2, why="the paper gives neither its drag coefficients nor its head model; Lighthill's coefficients and an equal-volume sphere give 0.64-0.92 mm per field turn, the paper's 1.0"),
     PaperValue("fig2.speed_eta2", "Fig. 2", "mean speed in eta2 = 10 Pa s, f = 5 Hz", 3.16e-3, "m/s",
-               "mm/s", "Fig. 2a: 'decreases to 3.16 mm/s after crossing the interface'"),
+               "mm/s", "Fig. 2a: 'decreases to 3.16 mm/s after crossing the interface'",
+               tol=0.2, why="our robot is past step-out in 10 Pa s at 5 Hz (a Stokes model halves the step-out frequency when the viscosity doubles); the paper's keeps swimming at 63 % of its oil speed"),
     PaperValue("fig2.wobble_drops", "Fig. 2", "y-z wobble amplitude drops after the interface", True, "",
                "trend", "Fig. 2b: 'the amplitude of the periodic solution decreases'"),
     PaperValue("fig3.sync_3hz_eta1", "Fig. 3", "3 Hz, eta1: in sync (mean robot / field rotation rate)",
-               1.0, "1", "ratio", "Fig. 3a: 'S_r and S_h are identical regardless of the viscosity'"),
+               1.0, "1", "ratio", "Fig. 3a: 'S_r and S_h are identical regardless of the viscosity'", tol=0.05),
     PaperValue("fig3.sync_3hz_eta2", "Fig. 3", "3 Hz, eta2 = 9 Pa s: in sync (mean robot / field rate)",
-               1.0, "1", "ratio", "Fig. 3a: 'regardless of the viscosity'"),
+               1.0, "1", "ratio", "Fig. 3a: 'regardless of the viscosity'",
+               tol=0.05, why='our step-out frequency in 9 Pa s is just below 3 Hz (fig3.stepout_eta2)'),
     PaperValue("fig3.spectra_5hz", "Fig. 3", "5 Hz: S_r below S_h by", 0.005, "1", "%",
-               "Fig. 3b: 'S_r is less than S_h by 0.5 %'"),
+               "Fig. 3b: 'S_r is less than S_h by 0.5 %'",
+               tol=None, why="the paper does not define 'S_r is less than S_h by x %'"),
     PaperValue("fig3.spectra_7hz", "Fig. 3", "7 Hz: S_r below S_h by", 0.062, "1", "%",
-               "Fig. 3c: 'by 6.2 %'"),
+               "Fig. 3c: 'by 6.2 %'",
+               tol=None, why="the paper does not define 'S_r is less than S_h by x %'"),
     PaperValue("fig3.spectra_10hz", "Fig. 3", "10 Hz, eta1: S_r below S_h by", 0.32, "1", "%",
-               "Fig. 3d: 'by 32.0 % for eta1'"),
+               "Fig. 3d: 'by 32.0 % for eta1'",
+               tol=None, why="the paper does not define 'S_r is less than S_h by x %'"),
     PaperValue("fig3.peak_10hz_eta2", "Fig. 3", "10 Hz: robot's spectral peak after the interface", 2.7,
-               "Hz", "Hz", "Fig. 3d: 'the power spectrum at 2.7 Hz' in the high-viscosity fluid"),
+               "Hz", "Hz", "Fig. 3d: 'the power spectrum at 2.7 Hz' in the high-viscosity fluid",
+               tol=0.1, why='our robot is past step-out at 10 Hz already in eta1, so its rate beats at the slip frequency, not near 2.7 Hz'),
     PaperValue("fig3.stepout_eta2", "Fig. 3", "step-out frequency in eta2 = 9 Pa s (the 2.7 Hz peak read "
                "as step-out)", 2.7, "Hz", "Hz", "Fig. 3d text: 'cannot rotate in sync ... reaching "
-               "step-out frequency'"),
+               "step-out frequency'",
+               tol=0.1, why='the paper reads its value from a spectral peak; ours is measured by bisection on the frequency'),
     PaperValue("fig4.rmse_grows_f", "Fig. 4", "Eq. 12 RMSE grows with f", True, "", "trend",
-               "Fig. 4 and text: 'the error increases with ... f'"),
+               "Fig. 4 and text: 'the error increases with ... f'",
+               tol=0.0, why='the trend does not hold in our grid'),
     PaperValue("fig4.rmse_grows_p", "Fig. 4", "Eq. 12 RMSE grows with p", True, "", "trend",
-               "Fig. 4 caption: 'the RMSE increases with p'"),
+               "Fig. 4 caption: 'the RMSE increases with p'",
+               tol=0.0, why='the trend does not hold in our grid'),
     PaperValue("fig4.rmse_grows_eta0", "Fig. 4", "Eq. 12 RMSE grows with eta0 = eta2/eta1", True, "",
-               "trend", "Fig. 4 caption: 'the RMSE increases with ... eta0'"),
+               "trend", "Fig. 4 caption: 'the RMSE increases with ... eta0'",
+               tol=0.0, why='the trend does not hold in our grid'),
     PaperValue("fig4.rmse_5hz", "Fig. 4", "Eq. 12 RMSE at f = 5 Hz", 20.0, "rad/s", "rad/s",
-               "text: 'For f = 5 Hz, the errors are already substantial (~20 rad/s)'"),
+               "text: 'For f = 5 Hz, the errors are already substantial (~20 rad/s)'",
+               tol=0.3, why='our grid runs meet the interface within 0.5 s and include the stepped-out part in eta2, which raises the RMSE'),
     PaperValue("fig7.speed_max_oil", "Fig. 7", "2 Hz: maximum speed in oil", 2.5e-3, "m/s", "mm/s",
-               "Fig. 7c and text: 'maximum swimming speed of 2.5 mm/s at t = 7 s'"),
+               "Fig. 7c and text: 'maximum swimming speed of 2.5 mm/s at t = 7 s'",
+               tol=0.2, why="the maximum of a camera-tracked speed is set by the cameras' noise as much as by the robot"),
     PaperValue("fig7.speed_gel", "Fig. 7", "2 Hz: speed in gel", 0.5e-3, "m/s", "mm/s",
-               "Fig. 7c: 'reaching 0.5 mm/s' in the viscoelastic medium"),
+               "Fig. 7c: 'reaching 0.5 mm/s' in the viscoelastic medium",
+               tol=0.2, why="our oil speed is lower than the paper's, and the gel model keeps the gel/oil speed ratio at 1/k_gel"),
     PaperValue("fig7.box_dy", "Fig. 7", "2 Hz: wobble box, delta y", 22.1e-3, "m", "mm",
-               "Fig. 7b text: 'rectangular region with edge length delta y = 22.1 mm'"),
+               "Fig. 7b text: 'rectangular region with edge length delta y = 22.1 mm'",
+               tol=0.25, why="the box includes the sideways drift, which the paper's hand-moved magnet sets and ours does not reproduce"),
     PaperValue("fig7.box_dz", "Fig. 7", "2 Hz: wobble box, delta z", 7.2e-3, "m", "mm",
-               "Fig. 7b text: 'delta z = 7.2 mm'"),
+               "Fig. 7b text: 'delta z = 7.2 mm'",
+               tol=0.25, why="the box's height is mostly the rise towards the magnet (fig7.rise) plus the wobble"),
     PaperValue("fig7.rise", "Fig. 7", "2 Hz: height above the start when crossing the interface", 7e-3,
-               "m", "mm", "§4.2: 'it crosses the interface at a height of 7 mm'"),
+               "m", "mm", "§4.2: 'it crosses the interface at a height of 7 mm'",
+               tol=0.25, why="the rise is the balance of the magnet's pull and the robot's weight and nose-down swimming, sensitive to the head's position and the field"),
     PaperValue("fig8.speed_max_oil", "Fig. 8", "3 Hz: maximum speed in oil", 2.71e-3, "m/s", "mm/s",
-               "text: 'reaches maximum speed of 2.71 mm/s at t = 7 s'"),
+               "text: 'reaches maximum speed of 2.71 mm/s at t = 7 s'",
+               tol=0.2, why="the maximum of a camera-tracked speed is set by the cameras' noise as much as by the robot"),
     PaperValue("fig8.speed_gel", "Fig. 8", "3 Hz: speed in gel", 0.75e-3, "m/s", "mm/s",
-               "Fig. 8c caption: 'decreasing to 0.75 mm/s'"),
+               "Fig. 8c caption: 'decreasing to 0.75 mm/s'",
+               tol=0.2, why='the gel model keeps the gel/oil speed ratio at 1/k_gel = 0.2 at every frequency, the paper measured 0.28 at 3 Hz'),
     PaperValue("fig8.speed_min_gel", "Fig. 8", "3 Hz: minimum speed in gel", 0.2e-3, "m/s", "mm/s",
-               "text: 'minimum speed of 0.2 mm/s is measured at t = 34 s'"),
+               "text: 'minimum speed of 0.2 mm/s is measured at t = 34 s'",
+               tol=0.2, why="at gel speeds the extremes of the tracked speed are set by the cameras' noise (0.2 mm per frame)"),
     PaperValue("fig8.speed_max_gel", "Fig. 8", "3 Hz: maximum speed in gel", 1.44e-3, "m/s", "mm/s",
-               "text: 'the maximum speed in the gelatin phantom is 1.44 mm/s (at t = 77 s)'"),
+               "text: 'the maximum speed in the gelatin phantom is 1.44 mm/s (at t = 77 s)'",
+               tol=0.2, why="at gel speeds the extremes of the tracked speed are set by the cameras' noise (0.2 mm per frame)"),
     PaperValue("fig8.box_dy", "Fig. 8", "3 Hz: wobble box, delta y", 19.2e-3, "m", "mm",
-               "Fig. 8b text: 'delta y = 19.2 mm'"),
+               "Fig. 8b text: 'delta y = 19.2 mm'",
+               tol=0.25, why="the box includes the sideways drift, which the paper's hand-moved magnet sets and ours does not reproduce"),
     PaperValue("fig8.box_dz", "Fig. 8", "3 Hz: wobble box, delta z", 11e-3, "m", "mm",
-               "Fig. 8b text: 'delta z = 11 mm'"),
+               "Fig. 8b text: 'delta z = 11 mm'",
+               tol=0.25, why="the box's height is mostly the rise towards the magnet (fig8.rise) plus the wobble"),
     PaperValue("fig8.rise", "Fig. 8", "3 Hz: height above the start when crossing the interface", 12e-3,
-               "m", "mm", "§4.2: 'the helical robot reaches the interface at 12 mm'"),
+               "m", "mm", "§4.2: 'the helical robot reaches the interface at 12 mm'",
+               tol=0.25, why="the rise is the balance of the magnet's pull and the robot's weight and nose-down swimming, sensitive to the head's position and the field"),
 )
 
 _SCALE = {"mm/s": 1e3, "mm": 1e3, "%": 100.0, "Hz": 1.0, "rad/s": 1.0, "ratio": 1.0}
@@ -457,7 +485,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             f"Ours {_mms(v1)} at 5 Hz, in sync (mean spin / field rate {r1:.3f}), i.e. "
             f"{v1 / 5 * 1e3:.2f} mm per field turn. The paper gives neither its drag coefficients nor its head "
             "model; with Lighthill's coefficients and an equal-volume sphere as head, the force-free closed form "
-            "(brief §3) gives 0.64-0.92 mm per turn (3.2-4.6 mm/s at 5 Hz), and our full 6-DOF run sits in that "
+            "(Purcell's A, B with the head's drag, v = B omega / (A + 6 pi eta r_head)) gives 0.64-0.92 mm per turn (3.2-4.6 mm/s at 5 Hz), and our full 6-DOF run sits in that "
             "range. The paper's 5.02 mm/s (1.0 mm per turn) is above it, so its coefficients or head model "
             "differ from ours (a less draggy head or a larger drag anisotropy of the tail); we do not tune "
             "them to match."
@@ -469,7 +497,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             f"rate {r2:.2f}), so it slips and swims far slower. Below step-out the speed would not depend on the "
             "viscosity at all (v = B w / A, both proportional to eta). The paper's 3.16 mm/s (63 % of its eta1 "
             "speed) suggests that its robot was only partly out of sync in 10 Pa s, i.e. that its step-out "
-            "frequency was higher than ours; we report the difference rather than tune the model (brief §9)."
+            "frequency was higher than ours; we report the difference rather than tune the model."
             if v1 and v2 is not None and r2 is not None else
             f"Not measured: the robot did not settle wholly in eta2 within the run{short}."),
             {"ratio_spin_field": r2, "t_contact": sp and sp.get("t_contact"), "t_crossed": sp and sp.get("t_crossed"),
@@ -538,7 +566,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
                        f"{_fmt(spec['reduction_mean_removed'], '%')} at the field's peak ({spec['peak_field']:.1f} "
                        f"Hz, twice f) and ||S_r - S_h||/||S_h|| = {_fmt(spec['l1_mean_removed'], '%')}, large even "
                        "in sync, because in the radial position the field's rate swings between 0.5x and 2x its "
-                       "mean and the robot follows that swing only in part (brief §9).")
+                       "mean and the robot follows that swing only in part.")
                 if f >= 7:
                     txt += (f" {fso_txt[0].upper() + fso_txt[1:]}: at {f} Hz our robot is far past step-out, "
                             f"while the paper's {next(p.paper for p in PAPER if p.key == key):.1%} implies that "
@@ -591,7 +619,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
                             "field's own rate; there the slower robot also meets the interface later.")
                 if axis == "f":
                     txt += (" Higher f past step-out means more slip; and the field's rate swing grows with f "
-                            "even in sync (brief §9).")
+                            "even in sync.")
                 if axis == "p":
                     txt += " A larger p weakens the field (1/p^3) and lowers the step-out frequency."
                 holds = tr["holds"]
@@ -607,7 +635,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             "within 0.5 s, so they include the stepped-out part in eta2, which raises the RMSE. The paper reads it as 'not rotating in "
             "sync', which contradicts its own Fig. 3b (in sync at 5 Hz); in our fig2 run the robot is in sync at "
             f"5 Hz in eta1 and still has an RMSE of {(rm1 or float('nan')):.1f} rad/s there, because the radial "
-            "field's rate oscillates between 0.5x and 2x its mean: a large RMSE alone is not step-out (brief §9)."
+            "field's rate oscillates between 0.5x and 2x its mean: a large RMSE alone is not step-out."
             if r5 is not None else f"Not measured: the grid has no 5 Hz run{short}."), {"rmse_5hz": at5})
 
     # ---- Figs. 7, 8
@@ -698,7 +726,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
         rows[f"{fig}.rise"] = (rise, (
             f"Ours {_mm(rise)} (plant truth {_mm(ri.get('rise_truth'))}) when the CoM crosses the interface "
             f"plane at t = {ri['t_cross']:.0f} s. The mean magnetic pull is {(pull or float('nan')) * 1e6:.0f} "
-            "uN upwards, about twice the robot's net weight (brief §9)." + budget
+            "uN upwards, about twice the robot's net weight." + budget
             + (f" With open-loop travel, where the magnet stays at a fixed height as in the experiment, the rise "
                f"is {_mm(ol_rise)}"
                + (", much closer to the paper's." if ol_rise is not None and rise > 0 and ol_rise > 0 and
@@ -736,10 +764,36 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
         failed = [e for e in ctx.get("errors", []) if e.split(" ")[0] == pv.key.split(".")[0]]
         if ours is None and failed:
             txt += " Run errors: " + "; ".join(failed[:3])
+        verdict, reason = _verdict(pv, ours, _fin(ratio))
         out.append({"key": pv.key, "figure": pv.figure, "quantity": pv.quantity, "unit": pv.unit,
                     "show": pv.show, "source": pv.source, "paper": pv.paper, "ours": ours,
-                    "ratio": _fin(ratio), "explanation": txt, "detail": an.jsonable(_clean(detail))})
+                    "ratio": _fin(ratio), "verdict": verdict, "verdict_reason": reason,
+                    "tolerance": pv.tol, "explanation": txt, "detail": an.jsonable(_clean(detail))})
     return out
+
+
+#: the verdicts of the report's column, in the order of the summary line
+VERDICTS = ("agrees", "differs", "not comparable", "not measured")
+
+
+def _verdict(pv: PaperValue, ours: Any, ratio: float | None) -> tuple[str, str]:
+    """The report's verdict on one quantity and its one-line reason: "agrees" (a trend that
+    holds, or a number within ``pv.tol`` of the paper's), "differs" (with ``pv.why``), "not
+    comparable" (``pv.tol`` None: the paper's quantity is not defined) or "not measured"."""
+    if pv.tol is None:
+        return "not comparable", pv.why
+    if ours is None:
+        return "not measured", ""
+    if isinstance(pv.paper, bool):
+        return ("agrees", "") if bool(ours) == pv.paper else ("differs", pv.why)
+    if ratio is not None and abs(ratio - 1.0) <= pv.tol:
+        return "agrees", f"within {pv.tol:.0%}"
+    return "differs", pv.why
+
+
+def verdict_counts(quantities: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """How many quantities have each verdict."""
+    return {v: sum(q.get("verdict") == v for q in quantities) for v in VERDICTS}
 
 
 def _clean(obj: Any) -> Any:
@@ -754,6 +808,13 @@ def _clean(obj: Any) -> Any:
 # ---------------------------------------------------------------------------
 # the report
 # ---------------------------------------------------------------------------
+def _verdict_cell(q: Mapping[str, Any]) -> str:
+    v, why = q.get("verdict", ""), q.get("verdict_reason") or ""
+    if v == "agrees" and q.get("tolerance"):
+        return f"agrees (within {q['tolerance']:.0%})"
+    return f"{v}: {why}" if why and v in ("differs", "not comparable") else v
+
+
 def _markdown(doc: dict[str, Any]) -> str:
     lines = ["# Reproduction of Venezian & Khalil: paper vs ours", ""]
     if doc["quick"]:
@@ -763,12 +824,13 @@ def _markdown(doc: dict[str, Any]) -> str:
     lines += [f"Generated {doc['created']} in {doc['wall_time_s']:.1f} s wall time "
               f"({doc['jobs']} worker processes for the sweeps). Units: the table prints mm, mm/s, %, Hz "
               "and rad/s; report.json holds the same numbers in SI.", "",
-              "| figure | key | quantity | paper | ours | ours/paper |",
-              "|---|---|---|---|---|---|"]
+              "| figure | key | quantity | paper | ours | ours/paper | verdict |",
+              "|---|---|---|---|---|---|---|"]
     for q in doc["quantities"]:
         lines.append(f"| {q['figure']} | `{q['key']}` | {q['quantity']} | {_fmt(q['paper'], q['show'])} | "
                      f"{_fmt(q['ours'], q['show'])} | "
-                     f"{'n/a' if q['ratio'] is None else format(q['ratio'], '.2f')} |")
+                     f"{'n/a' if q['ratio'] is None else format(q['ratio'], '.2f')} | "
+                     f"{_verdict_cell(q)} |")
     lines += ["", "## Why ours differs, quantity by quantity", ""]
     for q in doc["quantities"]:
         lines += [f"- **`{q['key']}`** ({q['figure']}, paper: {q['source']}). {q['explanation']}"]
@@ -790,6 +852,7 @@ def _markdown(doc: dict[str, Any]) -> str:
                   "under ideal radial control:", "",
                   "| run | travel | gel speed | spin/field in gel | magnet ahead at end | field start -> end "
                   "| box dy x dz | rise at crossing |", "|---|---|---|---|---|---|---|---|"]
+        outcomes = [f"- {name} open-loop: {m['outcome']}." for name, m in ol.items() if m.get("outcome")]
         for name, m in ol.items():
             ri, bx = m.get("rise") or {}, m.get("box") or {}
             so = (m.get("step_out") or {}).get("medium2") or {}
@@ -801,9 +864,11 @@ def _markdown(doc: dict[str, Any]) -> str:
                 f"{_mm(ri.get('magnet_ahead_end'))} | "
                 f"{'n/a' if fs is None or fe is None else f'{fs * 1e3:.1f} -> {fe * 1e3:.1f} mT'} | "
                 f"{_mm(bx.get('dy_box'))} x {_mm(bx.get('dz_box'))} | {_mm(ri.get('rise'))} |")
-        lines += ["", "Open-loop travel at a constant speed keeps the robot in the oil but loses it in the gel, "
-                  "where the robot slows fivefold and the magnet runs on; ideal radial control is the "
-                  "reproducible stand-in for the experimenters' hand-adjusted magnet speed.", ""]
+        lines += [""] + outcomes + ([""] if outcomes else []) + [
+            "Open-loop travel at a constant speed keeps the robot in the oil but not in the gel, where the "
+            "robot slows fivefold: the magnet runs on (the field fades), or, with the head leading and pulled "
+            "towards the magnet, the robot climbs to it; ideal radial control is the reproducible stand-in for "
+            "the experimenters' hand-adjusted magnet speed.", ""]
     f4 = doc.get("fig4_parallel") or {}
     lines += ["## Fig. 4 grid in parallel", "",
               f"{f4.get('n_runs')} runs with jobs = {f4.get('jobs')}: worker processes "
@@ -938,10 +1003,17 @@ def reproduce(out: Path, jobs: int = 2, quick: bool = False,
         t0 = time.perf_counter()
         ro = run_scenario(variant, progress=prog(variant.name), **kw)
         ro.write(runs_dir / variant.name)
-        if not ro.complete:
+        # the check's own outcome, not a failure of the reproduction: without control the magnet
+        # can pull the robot onto itself (the plant then refuses the step, naming the distance)
+        captured = (not ro.complete and ro.error is not None and "is at the robot's head" in ro.error
+                    and "fmi2DoStep" in ro.error)
+        if not ro.complete and not captured:
             errors.append(f"{variant.name}: {ro.error}")
         mo = _measure_exp(ro, merr, variant.name) if ro.columns else {}
+        t_end = float(ro.columns["time"][-1]) if ro.columns.get("time") is not None and len(ro.columns["time"]) else None
         mo.update(travel_speed=travel, complete=ro.complete, error=ro.error,
+                  outcome=(f"the magnet pulled the robot onto itself at t = {t_end:.1f} s (the run stops there)"
+                           if captured and t_end is not None else None),
                   wall_time_s=time.perf_counter() - t0)
         ctx[name]["openloop"] = openloop[name] = mo
     ctx["errors"] = errors

@@ -1,6 +1,6 @@
 """Physics of the helix plant against known answers (issue 2, tests 1-7).
 
-Closed forms: Purcell's A, B, D (brief §3); force-free swimming speed; Adler's
+Closed forms: Purcell's A, B, D (slender-body resistive-force theory of a helix); force-free swimming speed; Adler's
 step-out law; magpylib's exact field of the 35 x 20 mm magnet; finite
 differences for every derivative.
 """
@@ -52,8 +52,9 @@ def test_tail_matches_purcell_closed_form(geom, model):
     assert np.all(np.linalg.eigvalsh(Mfull) > 0)
 
 
-def test_paper_coefficients_match_brief():
-    """Brief §2: at 5 Pa s, Lighthill C_t = 11.76, C_n = 19.82; Gray-Hancock 7.65, 12.31 N s/m^2."""
+def test_paper_coefficients_match_the_closed_forms():
+    """Lighthill's and Gray-Hancock's coefficients of the paper's helix at 5 Pa s: Lighthill
+    C_t = 11.76, C_n = 19.82; Gray-Hancock 7.65, 12.31 N s/m^2."""
     assert local_coefficients(PAPER, "lighthill", 5.0) == pytest.approx((11.76, 19.82), abs=0.006)
     assert local_coefficients(PAPER, "gray_hancock", 5.0) == pytest.approx((7.65, 12.31), abs=0.006)
     assert np.degrees(PAPER.pitch_angle) == pytest.approx(51.5, abs=0.05)
@@ -220,8 +221,8 @@ def test_force_is_gradient_of_energy(seed):
     assert np.allclose(force(p, M, m), grad, rtol=1e-6, atol=1e-9 * np.abs(grad).max())
 
 
-def test_field_magnitude_at_75mm_matches_brief():
-    """Brief §4: the 1x dipole field at 75 mm is 4.48 mT."""
+def test_field_magnitude_at_75mm_matches_the_dipole_formula():
+    """The dipole field of the 18.89 A m^2 magnet 75 mm away, at right angles to its moment: 4.48 mT."""
     assert K_MU * M_ACT / 0.075**3 == pytest.approx(4.48e-3, rel=1e-3)
 
 
@@ -324,7 +325,8 @@ def test_sensitivities_match_central_differences_of_runs(case):
 def test_two_media_with_equal_viscosity_give_single_medium_result():
     f, p = 3.0, 0.075
     base = PlantParams(position_mode=1, eta1=5.0, eta2=5.0, rho2=971.0)
-    crossing = replace(base, interface_point=(0.002, 0, 0), interface_width=1e-4)
+    # the head leads (its front 0.84 mm ahead of the CoM): a plane at 0.5 mm is straddled from the start
+    crossing = replace(base, interface_point=(0.0005, 0, 0), interface_width=1e-4)
     far = replace(base, interface_point=(10.0, 0, 0))
     a = run_with(crossing, f, p, M_ACT, t_end=1.0)
     b = run_with(far, f, p, M_ACT, t_end=1.0)
@@ -412,3 +414,23 @@ def test_step_out_frequency_by_bisection_matches_the_closed_form():
     assert any(not tr["in_sync"] and tr["slip_cycles"] >= 1 for tr in found["trials"])
     with pytest.raises(ValueError, match="f_slip .* is in sync"):
         an.step_out_frequency(run, 0.5 * f_closed, 0.7 * f_closed)
+
+
+def test_default_robot_swims_head_first():
+    """The paper's robot: its magnetic head leads.  With the default geometry (head one head
+    radius beyond the tail's end) and a field turning about +x, the robot swims along +x and its
+    head is ahead of the tail's free end all the way."""
+    geom = HelixGeometry()
+    assert geom.head_position == pytest.approx(geom.length + geom.head_radius)
+    model = PlantModel(PlantParams(eta1=5.0, eta2=5.0))
+    res = simulate(model, np.zeros(6), radial_magnet(3.0, 0.075, M_ACT, sense=-1.0, offset_mode=True),
+                   t_end=3.0, h=0.01)
+    x = res["x"]
+    assert x[-1, 0] - x[50, 0] > 1e-3  # swims along +x: > 1 mm in 2.5 s
+    tail_end = model.points[np.argmin(model.points[:, 0])]  # the tail's free end, body frame
+    for k in range(50, len(x), 25):
+        from helixcosim.helixplant.model import rotation_zyx
+        R, _ = rotation_zyx(*x[k, 3:6], derivatives=False)
+        head_x = x[k, 0] + (R @ model.head)[0]
+        tail_x = x[k, 0] + (R @ tail_end)[0]
+        assert head_x - tail_x > 0.9 * geom.length, (res["t"][k], head_x, tail_x)

@@ -193,3 +193,23 @@ def test_step_out_frequency_is_measured_by_bisection(quick):
     assert row["detail"]["bisection_eta2"]["criterion"].startswith("mean spin rate / mean field rate < 0.98")
     if f1 is not None:  # quick runs: a 5 % bracket
         assert f1 / f2 == pytest.approx(9.0 / 5.0, rel=0.12)
+
+
+def test_every_quantity_has_a_verdict(quick):
+    """agrees (within the stated tolerance), differs (with its reason) or not comparable (why), or
+    not measured; the table says which."""
+    from helixcosim.reproduce import VERDICTS, verdict_counts
+    doc = json.loads((quick["out"] / "report.json").read_text())
+    md = (quick["out"] / "report.md").read_text()
+    assert "| verdict |" in md
+    for q in doc["quantities"]:
+        assert q["verdict"] in VERDICTS, q["key"]
+        if q["verdict"] in ("differs", "not comparable"):
+            assert q["verdict_reason"], q["key"]
+        if q["verdict"] == "agrees" and q["ratio"] is not None:
+            assert abs(q["ratio"] - 1) <= q["tolerance"]
+        if q["verdict"] == "differs" and q["ratio"] is not None:
+            assert abs(q["ratio"] - 1) > q["tolerance"]
+    counts = verdict_counts(doc["quantities"])
+    assert sum(counts.values()) == len(doc["quantities"])
+    assert counts["not comparable"] == 3  # the paper's undefined spectral percentages

@@ -11,7 +11,7 @@ from helixcosim.scenario import ScenarioError, parse_scenario
 from helixcosim.sensitivity import fig5_claim, local_sensitivity, write_study
 
 
-def short(f=2.0, eta2=10.0, stop=0.5, interface_x=0.004):
+def short(f=2.0, eta2=10.0, stop=0.5, interface_x=0.0005):
     return parse_scenario({
         "name": "sens-short",
         "experiment": {"stop": stop, "step": 0.01},
@@ -38,7 +38,8 @@ def test_analytic_matches_central_differences_below_step_out(study):
     for r in study.comparison:
         if r["scale"] > 1e-12:
             assert r["max_rel_diff"] <= 1e-5
-    # the robot crosses part of its tail into medium 2, so eta2 matters
+    # the robot straddles the plane (the head leads, its front 0.84 mm ahead of the CoM, the plane at
+    # 0.5 mm), so eta2 matters
     j = study.params.index("eta2")
     assert np.abs(study.analytic[:, 0, j]).max() > 1e-6
 

@@ -59,7 +59,8 @@ GEOMETRY = (("length", "m", "helix axial length L", 11.7e-3),
             ("helix_radius", "m", "helix centre-line radius R (d_r/2)", 0.6e-3),
             ("filament_radius", "m", "filament radius a (d_t/2)", 0.06e-3),
             ("head_radius", "m", "radius of the equal-volume sphere modelling the NdFeB disk head", 0.5715e-3),
-            ("head_position", "m", "axial position of the head centre (helix spans 0..L on the body e1 axis)", -0.5715e-3),
+            ("head_position", "m", "axial position of the head centre (helix spans 0..L on the body e1 axis; "
+             "default L + head radius: the head leads when swimming along +e1)", 12.2715e-3),
             ("rho_head", "kg/m3", "head density (NdFeB)", 7500.0),
             ("rho_tail", "kg/m3", "helix material density (photopolymer resin)", 1200.0))
 REALS = (("eta1", "Pa.s", "viscosity of medium 1", 5.0),

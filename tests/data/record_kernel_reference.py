@@ -10,6 +10,7 @@ are installed, so only rerun it on purpose (a changed model), and say so in the 
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -22,8 +23,21 @@ OUT = Path(__file__).with_name("kernel_reference.npz")
 H, STEPS = 0.01, 60  # communication step [s] and steps recorded (0.6 s)
 
 
+#: the geometry the reference was recorded with: the head behind the tail's start (the default
+#: until issue 14 moved it to the leading end); pinned so that the stored data stays the reference
+OLD_GEOMETRY = HelixGeometry(head_position=-0.5715e-3)
+
+
 def _params(name: str) -> tuple[PlantParams, dict]:
     """The plant parameters and the magnet of one configuration (``magnet``: kind and kwargs)."""
+    params, magnet = _configured(name)
+    if params.geometry.head_position == HelixGeometry().head_position:
+        params = dataclasses.replace(params, geometry=dataclasses.replace(
+            params.geometry, head_position=OLD_GEOMETRY.head_position))
+    return params, magnet
+
+
+def _configured(name: str) -> tuple[PlantParams, dict]:
     radial = {"kind": "radial", "f": 3.0, "p": 0.075, "moment": 12.6, "offset_mode": True}
     if name == "lighthill_oil":
         return PlantParams(eta1=5.0, eta2=5.0), radial

@@ -88,7 +88,7 @@ def head_matrices(disc: Discretisation, radius: float) -> np.ndarray:
     """Head resistance per unit viscosity about the CoM, body frame.
 
     The head is a sphere (equal volume to the 1 mm x 1 mm disk): translational
-    drag 6πr, rotational 8πr³ (brief §2).  At offset h from the CoM:
+    drag 6πr, rotational 8πr³ (Stokes' sphere).  At offset h from the CoM:
     [[a I, −a H], [a H, −a H H + d I]], H = [h]x.
 
     Returns
@@ -107,7 +107,7 @@ def head_matrices(disc: Discretisation, radius: float) -> np.ndarray:
 
 
 def purcell_abd(geom: HelixGeometry, ct: float, cn: float) -> tuple[float, float, float]:
-    """Purcell's closed-form axial propulsion coefficients (brief §3).
+    """Purcell's closed-form axial propulsion coefficients (resistive-force theory).
 
     A = ℓ (C_n sin²θ + C_t cos²θ), B = ℓ R (C_n − C_t) sin θ cos θ,
     D = ℓ R² (C_n cos²θ + C_t sin²θ); exact for a whole number of turns.

@@ -1,4 +1,4 @@
-"""Helix and head geometry, discretised along the arc length (paper Fig. 1a, brief §1).
+"""Helix and head geometry, discretised along the arc length (paper Fig. 1a).
 
 Body frame: the helix axis is e1; the centre line starts at the origin of the
 *geometric* frame and runs to ``L`` along e1.  Everything the dynamics uses is
@@ -36,7 +36,12 @@ class HelixGeometry:
         disk head [m] (0.572 mm).
     head_position : float
         Axial coordinate of the head centre in the geometric frame [m]; the
-        default puts the head just behind the start of the tail.
+        default puts the head one head radius beyond the tail's end (x = L),
+        touching it: a right-handed helix driven by a field turning about +e1
+        swims along +e1, so the head leads, as in the paper's experiments
+        ("the magnetic head reaches the interface ... when the helical body is
+        completely immersed", Fig. 8).  A negative value behind x = 0 puts the
+        head at the trailing end.
     rho_head : float
         Head density [kg/m^3] (sintered NdFeB, 7500).
     rho_tail : float
@@ -53,7 +58,7 @@ class HelixGeometry:
     filament_radius: float = 0.06e-3
     handedness: int = 1
     head_radius: float = 0.5715e-3
-    head_position: float = -0.5715e-3
+    head_position: float = 12.2715e-3  # L + head_radius: the head leads
     rho_head: float = 7500.0
     rho_tail: float = 1200.0
     moment_direction: tuple[float, float, float] = (0.0, 1.0, 0.0)

@@ -37,7 +37,7 @@ def field_and_jacobians(p: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def force(p: np.ndarray, M: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """F = (m·∇)B = ∇(m·B) [N] on a dipole m at offset p (Eq. 1, brief §4)."""
+    """F = (m·∇)B = ∇(m·B) [N] on a dipole m at offset p (Eq. 1)."""
     return _K.dipole_force(_c(p), _c(M), _c(m), False)[0]
 
 

@@ -51,7 +51,8 @@ class EulerSingularityError(ArithmeticError):
 
 @dataclass(frozen=True)
 class PlantParams:
-    """All plant parameters, SI units (defaults: the paper's robot in silicone oil, brief §1).
+    """All plant parameters, SI units (defaults: the paper's robot in silicone oil: L = 11.7 mm,
+    pitch 3 mm, helix diameter 1.2 mm, filament diameter 0.12 mm, a 1 mm x 1 mm NdFeB disk head).
 
     Attributes
     ----------
@@ -70,7 +71,7 @@ class PlantParams:
         Gel elastic modulus [Pa] (688 Pa); enters only with ``gel_kelvin_voigt``.
     k_gel : float
         Factor on the translational resistance in the gel [-], >= 1; calibrated to
-        the measured fivefold slow-down oil -> gel at 2 Hz (brief §6).  In the gel
+        the measured fivefold slow-down oil -> gel at 2 Hz (2.5 -> 0.5 mm/s, Fig. 7).  In the gel
         the matrix is η (k P + Q), P its translational block: k >= 1 keeps it
         positive definite for every geometry (the paper's robot wholly in the gel
         gets an indefinite matrix, i.e. negative dissipation, below k = 0.65).
@@ -91,7 +92,8 @@ class PlantParams:
         Gravitational acceleration [m/s^2], along −z.
     buoyancy_torque_printed : bool
         Use Eq. 5 as printed, τ_g = (r_CoV − r_CoM) x V(ρ_r − ρ_f) g, instead of
-        the physical (r_CoV − r_CoM) x (−ρ_f V g) (brief §9).
+        the physical (r_CoV − r_CoM) x (−ρ_f V g) (the buoyancy acts at the centre of
+        volume; as printed, Eq. 5 takes the net weight, opposite in sign).
     position_mode : int
         0: magnet position input is absolute (lab frame); 1: it is the offset of
         the magnet from the robot's CoM (ideal radial control).

@@ -1,6 +1,6 @@
 """Point-dipole field of the actuator magnet and the rotation-axis map of Eq. 3.
 
-Conventions (brief §4): the magnet, a point dipole of moment ``M`` [A m²], sits
+Conventions: the magnet, a point dipole of moment ``M`` [A m²], sits
 at the origin of the vector ``r`` [m] that points from the magnet to the field
 point.  With ``r̂ = r / ‖r‖`` and ``H = 3 r̂ r̂ᵀ − I``::
 
@@ -16,7 +16,7 @@ unit axis ``ω̂_h`` the magnet must spin about ``Ω̂_act = H ω̂_h / ‖H ω�
 * axial (``Ω̂_act ∥ r̂``): ``H⁻¹ Ω̂ = Ω̂ / 2`` — the field turns with the magnet,
   at a uniform rate, with magnitude ``μ0 ‖M‖ / (4π ‖r‖³)``;
 * radial (``Ω̂_act ⊥ r̂``): ``H⁻¹ Ω̂ = −Ω̂`` — the field turns in the *opposite*
-  sense, at a non-uniform rate, between 1× and 2× that magnitude (brief §9).
+  sense, at a non-uniform rate, between 1× and 2× that magnitude.
 """
 from __future__ import annotations
 

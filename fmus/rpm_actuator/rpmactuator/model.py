@@ -22,7 +22,7 @@ Modes (parameter ``mode``):
 1. open-loop radial travel: the magnet starts at ``robot0 + p ê`` and the
    manipulator follows a velocity command ``travel_speed`` along +x; spin axis
    ``−spin_sign · x``, so that on the robot's line the field turns about
-   ``+spin_sign · x`` (radial position: ``H⁻¹ Ω̂ = −Ω̂``, brief §9);
+   ``+spin_sign · x`` (radial position: ``H⁻¹ Ω̂ = −Ω̂``: the field turns opposite to the magnet);
 2. ideal radial control (the paper's simulations): the magnet stays at the
    constant offset ``p ê`` from the robot's centre of mass; the position
    outputs ARE that offset (plant parameter ``position_mode = 1``) and the
