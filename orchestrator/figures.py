@@ -199,7 +199,8 @@ def fig2_trajectory(cols: Mapping[str, np.ndarray], out: Path, interface_x: floa
 def fig3_rates(runs: Mapping[str, Mapping[str, np.ndarray]], out: Path, *, prefix: str = "plant",
                t_skip: float = an.T_SKIP, window: tuple[float, float] | None = None,
                fmax: float | None = None, title: str | None = None,
-               figsize: tuple[float, float] | None = None) -> Path:
+               figsize: tuple[float, float] | None = None,
+               panel_metrics: Mapping[str, str] | None = None) -> Path:
     """Fig. 3: ω_r (robot, ``wx``) and ω_h (field, ``field_rate_x``) over time, and their spectra.
 
     One row per run: left, the two angular velocities about the lab x axis over
@@ -223,6 +224,9 @@ def fig3_rates(runs: Mapping[str, Mapping[str, np.ndarray]], out: Path, *, prefi
         Figure title.
     figsize : (float, float), optional
         Size [in] (default: 9.6 wide, 2.2 per run).
+    panel_metrics : mapping of str to str, optional
+        Label to the text of that row's spectra title, in place of the L1 difference (the
+        reproduction report passes its own table's quantities, so figure and table agree).
 
     Returns
     -------
@@ -264,9 +268,13 @@ def fig3_rates(runs: Mapping[str, Mapping[str, np.ndarray]], out: Path, *, prefi
                 axr.annotate(f"{p['freq']:.2f} Hz", (p["freq"], p["psd"]), fontsize=7,
                              xytext=(3, 3), textcoords="offset points", color=C_ROBOT)
         rel = sp["rel_diff_l1"]
-        axr.set_title(f"{label}: power spectra" + ("" if rel is None else
-                                                    f", ‖S_r−S_h‖₁/‖S_h‖₁ = {100 * rel:.1f} %"),
-                      fontsize=9)
+        metric = (panel_metrics or {}).get(label)
+        if metric is not None:
+            axr.set_title(f"{label}: {metric}", fontsize=8)
+        else:
+            axr.set_title(f"{label}: power spectra" + ("" if rel is None else
+                                                        f", ‖S_r−S_h‖₁/‖S_h‖₁ = {100 * rel:.1f} %"),
+                          fontsize=9)
         axr.set_ylabel("PSD [(rad/s)²/Hz]")
         axr.grid(True, lw=0.3)
         axr.legend(fontsize=7, loc="upper right")
@@ -481,8 +489,9 @@ def fig78_experiment(cols: Mapping[str, np.ndarray], out: Path, interface_x: flo
     if interface_x is not None:
         for ax in (axa, axb):
             ax.axvline(interface_x * 1e3, color="0.4", lw=1.0, ls="--", label="interface")
-    axa.set(xlabel="x [mm]", ylabel="y [mm]", title="(a) top view (x–y)")
-    axb.set(xlabel="x [mm]", ylabel="z [mm]", title="(b) side view (x–z)")
+    tracked = " — camera-tracked" if prefix == "tracker" else ""
+    axa.set(xlabel="x [mm]", ylabel="y [mm]", title=f"(a) top view (x–y){tracked}")
+    axb.set(xlabel="x [mm]", ylabel="z [mm]", title=f"(b) side view (x–z){tracked}")
     wob = an.wobble_amplitude(cols, prefix, t_skip=0.0, pos_names=pos_names)
     y0, z0 = rm[:, 1].min(), rm[:, 2].min()
     from matplotlib.patches import Rectangle
@@ -490,7 +499,7 @@ def fig78_experiment(cols: Mapping[str, np.ndarray], out: Path, interface_x: flo
     axc.add_patch(Rectangle((y0, z0), wob["dy_box"] * 1e3, wob["dz_box"] * 1e3, fill=False,
                             ec="0.3", ls=":", lw=1.0,
                             label=f"Δy × Δz = {wob['dy_box'] * 1e3:.1f} × {wob['dz_box'] * 1e3:.1f} mm"))
-    axc.set(xlabel="y [mm]", ylabel="z [mm]", title="(c) y–z plane and wobble box")
+    axc.set(xlabel="y [mm]", ylabel="z [mm]", title=f"(c) y–z plane and wobble box{tracked}")
     ss = _stride(t.size)
     axd.plot(t[::ss], vabs[::ss] * 1e3, color="k", lw=0.9, label=f"‖v‖ (over {smooth:g} s)")
     axd.plot(t[::ss], v[::ss, 0] * 1e3, color="tab:purple", lw=0.8, alpha=0.8, label="v_x")
@@ -501,7 +510,7 @@ def fig78_experiment(cols: Mapping[str, np.ndarray], out: Path, interface_x: flo
             if ph is not None:
                 axd.hlines(ph["speed_x"] * 1e3, ph["t_start"], ph["t_end"], colors=colour, lw=2.0,
                            label=f"mean {key[:-1]} {key[-1]}: {ph['speed_x'] * 1e3:.2f} mm/s")
-    axd.set(xlabel="time [s]", ylabel="speed [mm/s]", title="(d) swimming speed")
+    axd.set(xlabel="time [s]", ylabel="speed [mm/s]", title=f"(d) swimming speed{tracked}")
     axd.grid(True, lw=0.3)
     for ax in (axa, axb, axc, axd):
         ax.legend(fontsize=6)

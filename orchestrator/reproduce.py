@@ -796,6 +796,23 @@ def verdict_counts(quantities: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     return {v: sum(q.get("verdict") == v for q in quantities) for v in VERDICTS}
 
 
+def _fig3_panel_metrics(quantities: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """The Fig. 3 spectra titles: the report table's own quantities for each frequency."""
+    by = {q["key"]: q for q in quantities}
+
+    def val(key: str) -> str:
+        q = by.get(key) or {}
+        return "n/a" if q.get("ours") is None else _fmt(q["ours"], q["show"])
+
+    out = {"f = 3 Hz": f"mean ω_r/ω_h {val('fig3.sync_3hz_eta1')} in eta1, {val('fig3.sync_3hz_eta2')} in eta2 "
+                       "(paper: 1, 1)"}
+    for f in (5, 7, 10):
+        key = f"fig3.spectra_{f}hz"
+        if key in by:
+            out[f"f = {f} Hz"] = f"S_r below S_h by {val(key)} (paper: {_fmt(by[key]['paper'], '%')})"
+    return out
+
+
 def _clean(obj: Any) -> Any:
     """Detail dicts without numpy arrays too big for a report."""
     if isinstance(obj, Mapping):
@@ -1037,7 +1054,8 @@ def reproduce(out: Path, jobs: int = 2, quick: bool = False,
         title="Fig. 2: 5 Hz, 5 -> 10 Pa s, ideal radial control"))
     figure("fig3", lambda p: fg.fig3_rates(
         {f"f = {r.point.get('actuator.f', 0):g} Hz": r.columns for r in results["fig3"] if r.columns}, p,
-        title="Fig. 3: 5 -> 9 Pa s, ideal radial control, p = 7.5 cm"))
+        title="Fig. 3: 5 -> 9 Pa s, ideal radial control, p = 7.5 cm",
+        panel_metrics=_fig3_panel_metrics(quantities)))
     figure("fig4", lambda p: fg.fig4_rmse_grid(ctx["fig4"]["grid"], p))
     for name, f in (("fig7", 2), ("fig8", 3)):
         r = results[name][0]
