@@ -579,12 +579,19 @@ int hp_rhs(const hp_model *ma, const double *x, const double *pm, const double *
 
 /* ------------------------------------------------------------------ the magnet and RK4 */
 
-void hp_rodrigues(const double *phi, double *out)
+/* |phi|, [phi]x and [phi]x^2: what exp and the left Jacobian of SO(3) are built from. */
+static double so3_parts(const double *phi, double *K, double *KK)
 {
-    double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
-    double K[9], KK[9];
     skew(phi, K);
     mm(3, 3, 3, K, 3, K, 3, KK);
+    return sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
+}
+
+/* exp([phi]x) = I + sin(th)/th K + (1 - cos(th))/th^2 K^2 (series below 1e-8). */
+void hp_rodrigues(const double *phi, double *out)
+{
+    double K[9], KK[9];
+    double th = so3_parts(phi, K, KK);
     for (int p = 0; p < 9; p++) {
         double I = (p % 4 == 0) ? 1.0 : 0.0;
         if (th < 1e-8)
@@ -594,12 +601,11 @@ void hp_rodrigues(const double *phi, double *out)
     }
 }
 
+/* J_l(phi) = I + (1 - cos(th))/th^2 K + (th - sin(th))/th^3 K^2 (series below 1e-5). */
 void hp_left_jacobian(const double *phi, double *out)
 {
-    double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
     double K[9], KK[9];
-    skew(phi, K);
-    mm(3, 3, 3, K, 3, K, 3, KK);
+    double th = so3_parts(phi, K, KK);
     for (int p = 0; p < 9; p++) {
         double I = (p % 4 == 0) ? 1.0 : 0.0;
         if (th < 1e-5)
