@@ -11,6 +11,7 @@ through :mod:`helixcosim.fmuglue.fmi3`, so the variables and the physics stay si
 """
 from __future__ import annotations
 
+import functools
 import importlib
 import shutil
 import tempfile
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["FmuSpec", "FMUS", "FMUS3", "FMI_VERSIONS", "BuildError", "build_fmu", "build_fmus", "build_all",
-           "DEFAULT_OUT", "default_fmu_dir", "fmu_stamp", "up_to_date", "STAMP_FILE"]
+           "stale", "default_fmu_dir", "fmu_stamp", "up_to_date", "STAMP_FILE"]
 
 #: the file in an FMU's resources that records what it was built from (see :func:`fmu_stamp`)
 STAMP_FILE = "helixcosim_build.json"
@@ -35,9 +36,6 @@ def default_fmu_dir() -> Path:
     cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(cache) / "helixcosim" / "fmus"
 
-
-#: the default FMU folder of the runs (None: :func:`default_fmu_dir`, resolved at each use)
-DEFAULT_OUT: Path | None = None
 #: the FMI versions an FMU can be built for (2: pythonfmu, 3: pythonfmu3)
 FMI_VERSIONS = (2, 3)
 
@@ -111,13 +109,23 @@ class FmuSpec:
     def stamp(self, fmi: int = 2) -> str:
         """The build stamp of the FMI ``fmi`` FMU: a digest of the helixcosim version, the FMI
         version and every bundled source file's path and contents (an FMU whose stamp equals
-        this one is up to date)."""
-        import hashlib
-        from . import __version__
-        h = hashlib.sha256(f"helixcosim {__version__} fmi {fmi} {self.model}\n".encode())
-        for f in self.sources(fmi):
-            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-        return h.hexdigest()
+        this one is up to date); computed once per process (the installed sources do not change
+        under a running program)."""
+        return _stamp(self, fmi)
+
+    def fmu_path(self, out: Path, fmi: int = 2) -> Path:
+        """Where the FMI ``fmi`` FMU is in the folder ``out``."""
+        return Path(out) / f"{self.model_identifier(fmi)}.fmu"
+
+
+@functools.lru_cache(maxsize=None)
+def _stamp(spec: FmuSpec, fmi: int) -> str:
+    import hashlib
+    from . import __version__
+    h = hashlib.sha256(f"helixcosim {__version__} fmi {fmi} {spec.model}\n".encode())
+    for f in spec.sources(fmi):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def _ignored(path: Path) -> bool:
@@ -165,7 +173,7 @@ def build_fmus(specs: list[FmuSpec], out: Path, fmi: int = 2) -> list[Path]:
     if proc.returncode != 0:
         raise BuildError(f"building {', '.join(n + '.fmu' for n in names)} failed (exit "
                          f"{proc.returncode}):\n{proc.stderr.strip() or proc.stdout.strip()}")
-    return [out / f"{n}.fmu" for n in names]
+    return [s.fmu_path(out, fmi) for s in specs]
 
 
 def _build_here(spec: FmuSpec, out: Path) -> Path:
@@ -190,7 +198,7 @@ def _build_here(spec: FmuSpec, out: Path) -> Path:
             canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=True,
         )
-        final = out / f"{spec.model}.fmu"
+        final = spec.fmu_path(out)
         _install(built, final, spec)
     return final
 
@@ -230,7 +238,7 @@ def _build_here3(spec: FmuSpec, out: Path) -> Path:
             canSerializeFMUState=True,
             canHandleVariableCommunicationStepSize=True,
         )
-        final = out / f"{name}.fmu"
+        final = spec.fmu_path(out, 3)
         _install(built, final, spec)
     return final
 
@@ -313,6 +321,13 @@ def platform_folders() -> set[str]:
     return {f"win{bits}", f"{'x86_64' if machine in ('x86_64', 'amd64') else machine}-windows"}
 
 
+def stale(out: Path, names: list[str] | None = None, fmi: int = 2) -> list[FmuSpec]:
+    """The FMUs (all, or those in ``names``) missing from ``out`` or not built from the installed
+    sources."""
+    specs = [FMUS[n] for n in names] if names else list(FMUS.values())
+    return [s for s in specs if not up_to_date(s, s.fmu_path(out, fmi), fmi)]
+
+
 def build_all(out: Path | None = None, names: list[str] | None = None, fmi: int = 2,
               force: bool = False) -> list[tuple[Path, bool]]:
     """Build every FMU the project has (or those in ``names``, FMI 2 model names) into ``out``
@@ -322,9 +337,9 @@ def build_all(out: Path | None = None, names: list[str] | None = None, fmi: int 
     _check_fmi(fmi)
     out = Path(out) if out is not None else default_fmu_dir()
     specs = [FMUS[n] for n in names] if names else list(FMUS.values())
-    stale = [s for s in specs if force or not up_to_date(s, out / f"{s.model_identifier(fmi)}.fmu", fmi)]
-    build_fmus(stale, out, fmi)
-    return [(out / f"{s.model_identifier(fmi)}.fmu", s in stale) for s in specs]
+    todo = specs if force else stale(out, names, fmi)
+    build_fmus(todo, out, fmi)
+    return [(s.fmu_path(out, fmi), s in todo) for s in specs]
 
 
 if __name__ == "__main__":  # python -m helixcosim.build OUT FMI MODEL... (used by build_fmus)

@@ -25,9 +25,6 @@ def _cmd_build(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"building into {out.resolve()} ...", file=sys.stderr, flush=True)
     done = build_all(out, names, fmi=args.fmi, force=args.force)
-    if not done:  # pragma: no cover - FMUS is never empty
-        print("helixcosim build: nothing to build", file=sys.stderr)
-        return 1
     for path, built in done:
         print(f"{'built' if built else 'up to date'} {path}")
     if not any(built for _, built in done) and not args.quiet:

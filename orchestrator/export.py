@@ -183,7 +183,7 @@ def export_fmu(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
         raw = Path(tmp) / "raw.fmu"
         create_container_fmu(config, work, raw)
         _repair_container(work)
-        _container_platforms(work, [p.fmu for p in parts])
+        _container_platforms(work, parts)
 
         def write(tmp_path: Path) -> None:
             _zip_dir(work, tmp_path)
@@ -208,19 +208,16 @@ def _fmu_platforms(fmu: Path) -> set[str]:
                 and n.split("/")[2]}
 
 
-def _container_platforms(work: Path, fmus: list[Path]) -> None:
+def _container_platforms(work: Path, parts: list[_Part]) -> None:
     """fmpy copies its container runtime for darwin64, linux64 and win64 whatever the parts
     support, and declares ``needsExecutionTool="false"``: keep only the platforms every part
     has binaries for, and say that a tool is needed when any part needs one (ours need a Python
     installation with numpy, scipy and pythonfmu)."""
-    keep = set.intersection(*(_fmu_platforms(f) for f in fmus)) if fmus else set()
+    keep = set.intersection(*(_fmu_platforms(p.fmu) for p in parts)) if parts else set()
     for d in (work / "binaries").iterdir() if (work / "binaries").is_dir() else []:
         if d.name not in keep:
             shutil.rmtree(d)
-    needs = False
-    for f in fmus:
-        with zipfile.ZipFile(f) as z:
-            needs |= 'needsExecutionTool="true"' in z.read("modelDescription.xml").decode("utf-8", "replace")
+    needs = any(p.md.coSimulation.needsExecutionTool for p in parts)
     md = work / "modelDescription.xml"
     text = md.read_text(encoding="utf-8")
     flag = f'needsExecutionTool="{str(needs).lower()}"'
@@ -373,8 +370,7 @@ def _fmu_with_starts(fmu: Path, values: dict[str, Any]) -> bytes:
                 dst.writestr(item, ET.tostring(md, encoding="UTF-8", xml_declaration=True))
             elif item.filename != f"resources/{STARTS_FILE}":
                 dst.writestr(item, src.read(item.filename))
-        dst.writestr(f"resources/{STARTS_FILE}", json.dumps(
-            {k: (bool(v) if isinstance(v, bool) else v) for k, v in values.items()}, indent=1))
+        dst.writestr(f"resources/{STARTS_FILE}", json.dumps(values, indent=1))
     return buf.getvalue()
 
 

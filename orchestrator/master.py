@@ -33,8 +33,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import build
-from .build import FMUS, build_fmus, default_fmu_dir, up_to_date
+from .build import FMUS, build_fmus, default_fmu_dir, stale, up_to_date
 from .scenario import Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
@@ -52,17 +51,15 @@ def fmu_file(model_or_path: str, fmu_dir: Path | None = None) -> Path:
     if model_or_path.startswith(PYTHON_PREFIX):
         raise ScenarioError(f"fmu: {model_or_path!r} is a Python unit, not an FMU file")
     if model_or_path in FMUS:
-        folder = Path(fmu_dir) if fmu_dir else (build.DEFAULT_OUT or default_fmu_dir())
-        path = folder / f"{model_or_path}.fmu"
+        folder = Path(fmu_dir) if fmu_dir else default_fmu_dir()
+        path = FMUS[model_or_path].fmu_path(folder)
         if not up_to_date(FMUS[model_or_path], path):
-            # every built-in FMU of the folder that is missing or outdated, in one child process
-            # (a run uses all three)
-            stale = [s for s in FMUS.values() if not up_to_date(s, folder / f"{s.model}.fmu")]
+            todo = stale(folder)  # every built-in FMU of the folder: a run uses all three
             import sys
             why = "not built yet" if not path.is_file() else "built from other sources"
-            print(f"helixcosim: building {', '.join(s.model + '.fmu' for s in stale)} into "
+            print(f"helixcosim: building {', '.join(s.model + '.fmu' for s in todo)} into "
                   f"{folder.resolve()} ({why}; about a second, once)", file=sys.stderr, flush=True)
-            build_fmus(stale, folder)
+            build_fmus(todo, folder)
         return path
     path = Path(model_or_path)
     if not path.is_file():

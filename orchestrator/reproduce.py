@@ -466,14 +466,12 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
     # explanations
     mso = ctx.get("step_out") or {}
     so1, so2 = mso.get("eta1"), mso.get("eta2")
-    fso1_med = so1["f_step_out"] if so1 else None
-    fso2_med = so2["f_step_out"] if so2 else None
-    fso1 = [fso1_med] if fso1_med else []
-    fso2 = [fso2_med] if fso2_med else []
+    fso1 = so1["f_step_out"] if so1 else None
+    fso2 = so2["f_step_out"] if so2 else None
     crit = (so1 or so2 or {}).get("criterion", "mean spin / field rate below 0.98 over whole slip cycles")
-    fso_txt = (f"our step-out frequency in {mso.get('eta1_Pa_s', 5.0):g} Pa s at p = 75 mm is {fso1_med:.2f} Hz "
+    fso_txt = (f"our step-out frequency in {mso.get('eta1_Pa_s', 5.0):g} Pa s at p = 75 mm is {fso1:.2f} Hz "
                f"(measured by bisection on the field frequency, {so1['runs']} runs, step-out when the {crit})"
-               if fso1_med else "our step-out frequency in 5 Pa s could not be measured in this run")
+               if fso1 else "our step-out frequency in 5 Pa s could not be measured in this run")
 
     # ---- Fig. 2
     def fig2_rows() -> None:
@@ -493,7 +491,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
         rows["fig2.speed_eta2"] = (v2, (
             f"Ours {_mms(v2)} ({v2 / v1:.0%} of our eta1 speed): in a pure Stokes model doubling the viscosity "
             f"halves the step-out frequency; {fso_txt}, so in 10 Pa s it is about "
-            f"{(fso1_med or float('nan')) / 2:.1f} Hz and at 5 Hz our robot is past step-out (mean spin / field "
+            f"{(fso1 or float('nan')) / 2:.1f} Hz and at 5 Hz our robot is past step-out (mean spin / field "
             f"rate {r2:.2f}), so it slips and swims far slower. Below step-out the speed would not depend on the "
             "viscosity at all (v = B w / A, both proportional to eta). The paper's 3.16 mm/s (63 % of its eta1 "
             "speed) suggests that its robot was only partly out of sync in 10 Pa s, i.e. that its step-out "
@@ -545,8 +543,8 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             if r32 is not None and r32 >= SYNC_THRESHOLD else
             f"Ours {r32:.2f}: past step-out in 9 Pa s. Doubling (here x1.8) the viscosity divides the step-out "
             f"frequency by the same factor in a Stokes model: {fso_txt}; divided by 1.8 that is "
-            f"{(fso1_med or float('nan')) / 1.8:.2f} Hz, and the measurement in 9 Pa s gives "
-            f"{(fso2_med or float('nan')):.2f} Hz directly, just below 3 Hz. The paper's own results put its "
+            f"{(fso1 or float('nan')) / 1.8:.2f} Hz, and the measurement in 9 Pa s gives "
+            f"{(fso2 or float('nan')):.2f} Hz directly, just below 3 Hz. The paper's own results put its "
             "eta1 step-out between 5 Hz (in sync) and 7 Hz (6.2 % lower), hence 2.8-3.9 Hz in 9 Pa s: 3 Hz is "
             "borderline for its model too; ours falls just on the wrong side."
             if r32 is not None else f"Not measured: the 3 Hz run did not settle in eta2{short}."),
@@ -593,15 +591,15 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
         else:
             txt = f"Not measured: the 10 Hz run did not reach the interface early enough{short}."
         rows["fig3.peak_10hz_eta2"] = (pk, txt, {"spectra_after": spa, "step_out": so10})
-        rows["fig3.stepout_eta2"] = (fso2_med, (
-            f"Ours {fso2_med:.2f} Hz, measured by bisection on the field frequency with the robot wholly in "
+        rows["fig3.stepout_eta2"] = (fso2, (
+            f"Ours {fso2:.2f} Hz, measured by bisection on the field frequency with the robot wholly in "
             f"{mso.get('eta2_Pa_s', 9.0):g} Pa s (step-out when the {crit}; {so2['runs']} runs, bracket "
             f"{so2['bracket'][0]:.3f}-{so2['bracket'][1]:.3f} Hz); in {mso.get('eta1_Pa_s', 5.0):g} Pa s the same "
-            f"measurement gives {(fso1_med or float('nan')):.2f} Hz, and the ratio "
-            f"{(fso1_med or float('nan')) / fso2_med:.2f} is the viscosity ratio 1.8 of a Stokes model. The "
+            f"measurement gives {(fso1 or float('nan')):.2f} Hz, and the ratio "
+            f"{(fso1 or float('nan')) / fso2:.2f} is the viscosity ratio 1.8 of a Stokes model. The "
             "paper reads its 2.7 Hz from the peak of the robot's rate spectrum after the interface."
-            if fso2_med else f"Not measured: the bisection in eta2 did not complete{short}."),
-            {"fso_eta2": fso2, "fso_eta1": fso1, "bisection_eta1": so1, "bisection_eta2": so2})
+            if fso2 else f"Not measured: the bisection in eta2 did not complete{short}."),
+            {"bisection_eta1": so1, "bisection_eta2": so2})
 
     # ---- Fig. 4
     def fig4_rows() -> None:

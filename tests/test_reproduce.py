@@ -189,7 +189,7 @@ def test_step_out_frequency_is_measured_by_bisection(quick):
     assert row["ours"] is not None and "bisection" in row["explanation"]
     assert "Adler" not in row["explanation"]
     f2 = row["ours"]
-    f1 = (row["detail"].get("fso_eta1") or [None])[0]
+    f1 = (row["detail"].get("bisection_eta1") or {}).get("f_step_out")
     assert row["detail"]["bisection_eta2"]["criterion"].startswith("mean spin rate / mean field rate < 0.98")
     if f1 is not None:  # quick runs: a 5 % bracket
         assert f1 / f2 == pytest.approx(9.0 / 5.0, rel=0.12)

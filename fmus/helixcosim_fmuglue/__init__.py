@@ -172,6 +172,23 @@ def _fmi_entry(call: str, on_error: Any):
     return decorate
 
 
+def load_fmi3(script: str):
+    """This glue's FMI 3 adapter (:mod:`.fmi3`) for the FMI 3 slave script at ``script``.
+
+    A process can hold this package from an earlier extraction of the FMU (FMI 2 and FMI 3
+    FMUs share its name) whose folder is gone, and then its submodule cannot be found there:
+    the copy bundled next to ``script`` is added to the package's path first."""
+    import importlib
+    from pathlib import Path
+    mine = Path(script).resolve().parent / __name__.rsplit(".", 1)[-1]
+    if mine.is_dir() and all(Path(p).resolve() != mine for p in __path__):
+        __path__.append(str(mine))
+    try:
+        return importlib.import_module(f"{__name__}.fmi3")
+    except ModuleNotFoundError:  # a script of the source tree, run where such a stale copy is loaded
+        return importlib.import_module("helixcosim.fmuglue.fmi3")
+
+
 #: the file in an FMU's resources with packaged parameter start values (name -> value)
 STARTS_FILE = "helixcosim_starts.json"
 

@@ -93,9 +93,8 @@ class MissingDependency:
         self.reason = f"{type(exc).__name__}: {exc}"
 
     def message(self) -> str:
-        import sys as _sys
-        return (f"{self.model}3 cannot start in the Python at {_sys.prefix}: {self.reason}. The "
-                "FMU needs pythonfmu, numpy and scipy importable there; pythonfmu3 ignores the "
+        return (f"{self.model}3 cannot start in the Python at {sys.prefix}: {self.reason}. The "
+                "FMU needs numpy and scipy importable there; pythonfmu3 ignores the "
                 "venv on PATH, so set PYTHONPATH to that venv's site-packages (python -m "
                 "helixcosim.hostcheck prints the line)")
 

@@ -7,21 +7,13 @@ camera models and results; only the FMI layer differs.  Built by ``helixcosim bu
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 from pythonfmu3 import Fmi3Slave
 
-try:  # the glue this FMU bundles; the installed one in process
-    from camtracker_fmuglue import fmi3
-except ImportError:
-    _glue = sys.modules.get("camtracker_fmuglue")
-    _mine = Path(__file__).resolve().parent / "camtracker_fmuglue"
-    if _glue is not None and _mine.is_dir():  # the glue of an earlier extraction whose folder is
-        _glue.__path__.append(str(_mine))      # gone (FMI 2 and 3 share it): this FMU's copy too
-        from camtracker_fmuglue import fmi3
-    else:
-        from helixcosim.fmuglue import fmi3
+try:  # inside the FMU: the glue it bundles
+    import camtracker_fmuglue as _glue
+except ModuleNotFoundError:  # in process: the installed package
+    from helixcosim import fmuglue as _glue
+fmi3 = _glue.load_fmi3(__file__)
 
 
 class Tracker3(fmi3.Fmi3TableSlave, Fmi3Slave):  # Fmi3Slave named for pythonfmu3's class finder

@@ -6,13 +6,10 @@
  *   OUT_VRS: comma-separated value references of Real outputs printed after every step.
  * Prints one line "t v1 v2 ..." per step (%.17g), and "status <call> <code>" for any call that
  * does not return fmi2OK; exits 0 after a complete run, 2 on usage errors, 3 when a call failed. */
-#include <dlfcn.h>
 #include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
 
 #include "fmi2Functions.h"
+#include "host_common.h"
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
@@ -26,10 +23,6 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
     va_end(ap);
 }
 
-#define LOAD(name)                                                                           \
-    name##TYPE *name = (name##TYPE *)dlsym(lib, #name);                                      \
-    if (!name) { fprintf(stderr, "missing symbol %s\n", #name); return 2; }
-
 #define CALL(expr, what)                                                                     \
     do {                                                                                     \
         fmi2Status st_ = (expr);                                                             \
@@ -39,24 +32,17 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
 
 int main(int argc, char **argv)
 {
-    if (argc < 7) {
-        fprintf(stderr, "usage: %s UNZIPDIR MODEL_ID GUID STEPS H OUT_VRS [VR=VALUE ...]\n", argv[0]);
-        return 2;
-    }
-    const char *dir = argv[1], *model = argv[2], *guid = argv[3];
-    int steps = atoi(argv[4]);
-    double h = atof(argv[5]);
-    fmi2ValueReference out[256];
-    size_t nout = 0;
-    char *vrs = strdup(argv[6]);
-    for (char *tok = strtok(vrs, ","); tok && nout < 256; tok = strtok(NULL, ",")) out[nout++] = (fmi2ValueReference)strtoul(tok, NULL, 10);
-    free(vrs);
-
-    char path[4096], uri[4096];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, model);
-    snprintf(uri, sizeof uri, "file://%s/resources", dir);
-    void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!lib) { fprintf(stderr, "dlopen %s: %s\n", path, dlerror()); return 2; }
+    host_args a;
+    if (parse_args(argc, argv, &a)) return 2;
+    const char *guid = a.token;
+    int steps = a.steps;
+    double h = a.h;
+    const fmi2ValueReference *out = a.out;
+    size_t nout = a.nout;
+    char uri[4096];
+    snprintf(uri, sizeof uri, "file://%s/resources", a.dir);
+    void *lib = open_fmu(&a, "linux64");
+    if (!lib) return 2;
     LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
     LOAD(fmi2ExitInitializationMode) LOAD(fmi2DoStep) LOAD(fmi2GetReal) LOAD(fmi2SetReal)
     LOAD(fmi2Terminate) LOAD(fmi2FreeInstance)
@@ -76,7 +62,7 @@ int main(int argc, char **argv)
         CALL(fmi2SetReal(c, &vr, 1, &v), "fmi2SetReal");
     }
     CALL(fmi2ExitInitializationMode(c), "fmi2ExitInitializationMode");
-    fmi2Real vals[256];
+    fmi2Real vals[MAX_VRS];
     for (int k = 0; k < steps; k++) {
         double t = k * h;
         CALL(fmi2DoStep(c, t, h, fmi2True), "fmi2DoStep");

@@ -11,6 +11,7 @@ are installed, so only rerun it on purpose (a changed model), and say so in the 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 from pathlib import Path
 
@@ -30,38 +31,31 @@ OLD_GEOMETRY = HelixGeometry(head_position=-0.5715e-3)
 
 def _params(name: str) -> tuple[PlantParams, dict]:
     """The plant parameters and the magnet of one configuration (``magnet``: kind and kwargs)."""
-    params, magnet = _configured(name)
-    if params.geometry.head_position == HelixGeometry().head_position:
-        params = dataclasses.replace(params, geometry=dataclasses.replace(
-            params.geometry, head_position=OLD_GEOMETRY.head_position))
-    return params, magnet
-
-
-def _configured(name: str) -> tuple[PlantParams, dict]:
+    P = functools.partial(PlantParams, geometry=OLD_GEOMETRY)  # noqa: N806
     radial = {"kind": "radial", "f": 3.0, "p": 0.075, "moment": 12.6, "offset_mode": True}
     if name == "lighthill_oil":
-        return PlantParams(eta1=5.0, eta2=5.0), radial
+        return P(eta1=5.0, eta2=5.0), radial
     if name == "gray_hancock_oil":
-        return PlantParams(drag_model="gray_hancock", eta1=5.0, eta2=5.0), radial
+        return P(drag_model="gray_hancock", eta1=5.0, eta2=5.0), radial
     if name == "interface":  # the robot straddles the plane for the whole run
-        return PlantParams(eta1=5.0, eta2=20.0, rho2=1050.0, interface_point=(0.002, 0.0, 0.0),
+        return P(eta1=5.0, eta2=20.0, rho2=1050.0, interface_point=(0.002, 0.0, 0.0),
                            interface_width=2e-4), {**radial, "f": 5.0}
     if name == "gel":
-        return PlantParams(eta1=5.0, medium2_model="gel", interface_point=(0.001, 0.0, 0.0),
+        return P(eta1=5.0, medium2_model="gel", interface_point=(0.001, 0.0, 0.0),
                            k_gel=5.0, eta_gel=4.39), {**radial, "f": 2.0}
     if name == "gel_kelvin_voigt":
-        return (PlantParams(eta1=5.0, medium2_model="gel", gel_kelvin_voigt=True,
+        return (P(eta1=5.0, medium2_model="gel", gel_kelvin_voigt=True,
                             interface_point=(0.001, 0.0, 0.0), k_gel=3.0, E_gel=688.0),
                 {**radial, "f": 3.0})
     if name == "left_handed":
-        geom = HelixGeometry(handedness=-1)
-        return PlantParams(geometry=geom, eta1=5.0, eta2=10.0), {**radial, "f": -4.0}
+        geom = dataclasses.replace(OLD_GEOMETRY, handedness=-1)
+        return P(geometry=geom, eta1=5.0, eta2=10.0), {**radial, "f": -4.0}
     if name == "absolute_axial":  # position_mode 0: a magnet behind the robot on its axis, moving
-        return (PlantParams(position_mode=0, eta1=5.0, eta2=5.0, buoyancy_torque_printed=True),
+        return (P(position_mode=0, eta1=5.0, eta2=5.0, buoyancy_torque_printed=True),
                 {"kind": "axial", "f": 3.0, "p": 0.06, "moment": 12.6, "speed": 1e-3,
                  "offset_mode": False})
     if name == "no_force_sharp":  # magnetic torque only, a sharp interface
-        return (PlantParams(magnetic_force=False, eta1=2.0, eta2=8.0, interface_width=0.0,
+        return (P(magnetic_force=False, eta1=2.0, eta2=8.0, interface_width=0.0,
                             interface_point=(0.003, 0.0, 0.0), n_segments=40), radial)
     raise KeyError(name)
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["NZ", "ITH", "N_AUX", "N_PR", "ModelArrays", "library_path", "rhs", "advance",
+__all__ = ["NZ", "ITH", "N_AUX", "N_PR", "ModelArrays", "SensIndex", "library_path", "rhs", "advance",
            "resistance_body", "rotation", "dipole_field", "dipole_force", "rodrigues",
            "left_jacobian", "skew", "cross"]
 
@@ -171,7 +171,7 @@ class _Scratch(threading.local):
         self.J = np.zeros((6, NZ))
         self.aux = np.zeros(N_AUX)
         self.mag = np.zeros(48)   # pos, vel, M0, Om (3 each), dpos, dvel, dM0, dOm (3 x 3 each)
-        self.S = np.zeros(54)       # S (6 x k, k <= 9), row-major
+        self.S = np.zeros(54)     # S (6 x k, row-major; grown when k > 9)
         base = self.u.ctypes.data
         self.px, self.ppm, self.pM, self.pOm = base, base + 48, base + 72, base + 96
         self.pg, self.pJ, self.paux = self.g.ctypes.data, self.J.ctypes.data, self.aux.ctypes.data
@@ -185,8 +185,12 @@ class _Scratch(threading.local):
 _SCR = _Scratch()
 
 
-def _size_error(name: str, value, n: int) -> ValueError:
-    return ValueError(f"{name} must have {n} elements, not shape {np.shape(value)}")
+def _size_error(items) -> ValueError | None:
+    """The error naming the first of ``items`` (name, value, size) whose size is wrong."""
+    for name, v, n in items:
+        if np.size(v) != n:
+            return ValueError(f"{name} must have {n} elements, not shape {np.shape(v)}")
+    return None
 
 
 def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux) -> int:
@@ -201,10 +205,8 @@ def rhs(x, pm, M, Om, ma, want_jac, want_aux, g, J, aux) -> int:
         u[9:12] = M
         u[12:15] = Om
     except ValueError:
-        for name, v, n in (("x", x, 6), ("pm", pm, 3), ("M", M, 3), ("Om", Om, 3)):
-            if np.size(v) != n:
-                raise _size_error(name, v, n) from None
-        raise
+        raise _size_error((("x", x, 6), ("pm", pm, 3), ("M", M, 3), ("Om", Om, 3))) or \
+            ValueError("rhs: x, pm, M, Om must be numeric") from None
     st = _LIB.hp_rhs(ma.ref, s.px, s.ppm, s.pM, s.pOm, bool(want_jac), bool(want_aux), s.pg, s.pJ,
                      s.paux)
     g[:] = s.g
@@ -219,23 +221,24 @@ def _ints(v) -> np.ndarray:
     return np.ascontiguousarray(v, dtype=np.int64)
 
 
-#: the C structs of the sensitivity index tuples seen (by identity, each kept alive with it)
-_SENS_CACHE: dict[int, tuple] = {}
+class SensIndex(tuple):
+    """The sensitivity columns (act_q, act_col, pl_zcol, pl_col) as int64 arrays, and the C
+    struct that points into them (build it once, e.g. per integrator, and pass it to
+    :func:`advance`)."""
 
-
-def _sens_struct(sens) -> tuple[_Sens, int]:
-    hit = _SENS_CACHE.get(id(sens))
-    if hit is not None and hit[0] is sens:
-        return hit[1], hit[3]
-    act_q, act_col, pl_zcol, pl_col = arrays = tuple(_ints(a) for a in sens)
-    if act_q.size != act_col.size or pl_zcol.size != pl_col.size:
-        raise ValueError("sens: the actuator and plant index arrays must pair up")
-    st = _Sens(act_q.ctypes.data_as(_ip), act_col.ctypes.data_as(_ip), pl_zcol.ctypes.data_as(_ip),
-               pl_col.ctypes.data_as(_ip), act_q.size, pl_zcol.size)
-    if len(_SENS_CACHE) > 256:
-        _SENS_CACHE.clear()
-    _SENS_CACHE[id(sens)] = (sens, st, arrays, ctypes.addressof(st))
-    return st, ctypes.addressof(st)
+    def __new__(cls, sens):
+        arrays = tuple(_ints(a) for a in sens)
+        if len(arrays) != 4:
+            raise ValueError("sens must be (act_q, act_col, pl_zcol, pl_col)")
+        act_q, act_col, pl_zcol, pl_col = arrays
+        if act_q.size != act_col.size or pl_zcol.size != pl_col.size:
+            raise ValueError("sens: the actuator and plant index arrays must pair up")
+        self = super().__new__(cls, arrays)
+        self.struct = _Sens(act_q.ctypes.data_as(_ip), act_col.ctypes.data_as(_ip),
+                            pl_zcol.ctypes.data_as(_ip), pl_col.ctypes.data_as(_ip), act_q.size,
+                            pl_zcol.size)
+        self.ref = ctypes.addressof(self.struct)
+        return self
 
 
 def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tuple[int, int]:
@@ -247,7 +250,7 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
         raise ValueError("S must be an array of shape (6, k)")
     k = S.shape[1]
     _out(S, 6 * k, "S")
-    _, pst = _sens_struct(sens)
+    pst = (sens if isinstance(sens, SensIndex) else SensIndex(sens)).ref
     s = _SCR
     mag = s.mag
     try:
@@ -260,19 +263,19 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
         mag[30:39] = np.ravel(dM0)
         mag[39:48] = np.ravel(dOm)
     except ValueError:
-        raise ValueError("advance: pos, vel, M0, Om must have 3 elements and dpos, dvel, dM0, "
-                         "dOm 9 (3 x 3)") from None
-    if k <= 9:  # the usual case: x and S through the scratch buffers
-        u = s.u
-        u[0:6] = x
-        Sc = s.S[: 6 * k].reshape(6, k)  # contiguous, at the buffer's start
-        Sc[...] = S
-        status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, pst, s.pdone)
-        x[:] = u[0:6]
-        S[...] = Sc
-    else:
-        status = _LIB.hp_advance(ma.ref, x.ctypes.data, S.ctypes.data, k, int(n), float(dt),
-                                 *s.pmag, pst, s.pdone)
+        raise _size_error((("pos", pos, 3), ("vel", vel, 3), ("M0", M0, 3), ("Om", Om, 3),
+                           ("dpos", dpos, 9), ("dvel", dvel, 9), ("dM0", dM0, 9), ("dOm", dOm, 9))) or \
+            ValueError("advance: the magnet state must be numeric") from None
+    if s.S.size < 6 * k:  # more columns than the scratch holds (a parameter listed twice)
+        s.S = np.zeros(6 * k)
+        s.pS = s.S.ctypes.data
+    u = s.u
+    u[0:6] = x
+    Sc = s.S[: 6 * k].reshape(6, k)  # contiguous, at the buffer's start
+    Sc[...] = S
+    status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, pst, s.pdone)
+    x[:] = u[0:6]
+    S[...] = Sc
     if status == ERR_ARGS:
         raise ValueError(f"advance: bad arguments (n = {n!r}, sensitivity indices {sens!r})")
     return status, s.done.value

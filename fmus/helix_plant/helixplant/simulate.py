@@ -133,8 +133,8 @@ class PlantIntegrator:
         self._plant_cols = [(i, ITH + PLANT_PARAMS.index(a)) for i, a in enumerate(self.active)
                             if a in PLANT_PARAMS]
         ints = lambda v: np.array(v, dtype=np.int64)  # noqa: E731
-        self._sens = (ints([q for _, q in self._act_cols]), ints([i for i, _ in self._act_cols]),
-                      ints([c for _, c in self._plant_cols]), ints([i for i, _ in self._plant_cols]))
+        self._sens = K.SensIndex((ints([q for _, q in self._act_cols]), ints([i for i, _ in self._act_cols]),
+                                  ints([c for _, c in self._plant_cols]), ints([i for i, _ in self._plant_cols])))
         self.n_rhs = 0
 
     def advance(self, h: float, mag: MagnetState, n: int | None = None) -> None:
