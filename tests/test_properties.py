@@ -513,3 +513,25 @@ def test_fuse_is_a_convex_combination(m1, m2, v1, v2):
     if v1 < v2:
         assert abs(y - m1) <= abs(y - m2) + 1e-15
     assert fuse(m1, v1, None, v2) == m1 and fuse(None, v1, m2, v2) == m2
+
+
+def test_advance_accepts_plain_index_tuples_like_a_sens_index():
+    """kernels.advance with a plain tuple of index arrays (converted for the call) gives the
+    same step as with the integrator's prebuilt SensIndex."""
+    import gc
+    from helixcosim.helixplant import radial_magnet
+    model = PlantModel(PlantParams(eta1=5.0, eta2=5.0))
+    mag = radial_magnet(3.0, 0.075, 18.89, sense=-1.0, offset_mode=True)
+    c = np.ascontiguousarray
+    args = (c(mag.pos), c(mag.vel), c(mag.moment), c(mag.spin), c(mag.d_pos), c(mag.d_vel),
+            c(mag.d_moment), c(mag.d_spin))
+    idx = ([0, 1], [0, 1], [15], [2])  # f, p and eta1 into columns 0, 1, 2
+    out = []
+    for sens in (K.SensIndex(idx), tuple(np.array(a, dtype=np.int64) for a in idx)):
+        x, S = np.zeros(6), np.zeros((6, 3))
+        gc.collect()
+        st, done = K.advance(x, S, 4, 2.5e-3, *args, sens, model.arrays)
+        assert (st, done) == (K.OK, 4)
+        out.append((x, S))
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    assert np.abs(out[0][1]).max() > 0

@@ -250,7 +250,7 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
         raise ValueError("S must be an array of shape (6, k)")
     k = S.shape[1]
     _out(S, 6 * k, "S")
-    pst = (sens if isinstance(sens, SensIndex) else SensIndex(sens)).ref
+    sens = sens if isinstance(sens, SensIndex) else SensIndex(sens)  # (kept alive for the call)
     s = _SCR
     mag = s.mag
     try:
@@ -273,7 +273,7 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
     u[0:6] = x
     Sc = s.S[: 6 * k].reshape(6, k)  # contiguous, at the buffer's start
     Sc[...] = S
-    status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, pst, s.pdone)
+    status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, sens.ref, s.pdone)
     x[:] = u[0:6]
     S[...] = Sc
     if status == ERR_ARGS:
