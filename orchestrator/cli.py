@@ -254,7 +254,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="built-in scenario name or .toml file (default fig5: eta = 5 Pa s, f = 3 Hz, p = 7.5 cm)")
     p.add_argument("--params", default="f,p", metavar="LIST",
                    help="comma-separated parameters among f, p, moment, eta1, eta2, eta_gel, E_gel, "
-                        "k_gel, m_head (default f,p)")
+                        "m_head (default f,p)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME-sensitivity)")
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes (default 2)")
     p.add_argument("--eps", type=float, default=1e-4,

@@ -127,7 +127,10 @@ PAPER: tuple[PaperValue, ...] = (
                tol=0.2, why="the maximum of a camera-tracked speed is set by the cameras' noise as much as by the robot"),
     PaperValue("fig7.speed_gel", "Fig. 7", "2 Hz: speed in gel", 0.5e-3, "m/s", "mm/s",
                "Fig. 7c: 'reaching 0.5 mm/s' in the viscoelastic medium",
-               tol=0.2, why="our oil speed is lower than the paper's, and the gel model keeps the gel/oil speed ratio at 1/k_gel"),
+               tol=0.2, why="our oil speed is lower than the paper's (fig7.speed_max_oil); the gel/oil ratio is the fitted one (fig7.speed_ratio_gel)"),
+    PaperValue("fig7.speed_ratio_gel", "Fig. 7", "2 Hz: gel / oil speed (calibration)", 0.2, "1", "ratio",
+               "Fig. 7c: 2.5 mm/s in the oil, 'reaching 0.5 mm/s' in the gel",
+               tol=0.2, why="the gel modulus E_gel is calibrated on this ratio, for the plant alone in steady swimming; the co-simulation adds the crossing and the cameras"),
     PaperValue("fig7.box_dy", "Fig. 7", "2 Hz: wobble box, delta y", 22.1e-3, "m", "mm",
                "Fig. 7b text: 'rectangular region with edge length delta y = 22.1 mm'",
                tol=0.25, why="the box includes the sideways drift, which the paper's hand-moved magnet sets and ours does not reproduce"),
@@ -142,7 +145,10 @@ PAPER: tuple[PaperValue, ...] = (
                tol=0.2, why="the maximum of a camera-tracked speed is set by the cameras' noise as much as by the robot"),
     PaperValue("fig8.speed_gel", "Fig. 8", "3 Hz: speed in gel", 0.75e-3, "m/s", "mm/s",
                "Fig. 8c caption: 'decreasing to 0.75 mm/s'",
-               tol=0.2, why='the gel model keeps the gel/oil speed ratio at 1/k_gel = 0.2 at every frequency, the paper measured 0.28 at 3 Hz'),
+               tol=0.2, why="our oil speed is lower than the paper's (fig8.speed_max_oil); the gel/oil ratio is predicted (fig8.speed_ratio_gel)"),
+    PaperValue("fig8.speed_ratio_gel", "Fig. 8", "3 Hz: gel / oil speed (prediction)", 0.75e-3 / 2.71e-3, "1",
+               "ratio", "Fig. 8: 2.71 mm/s in the oil, 'decreasing to 0.75 mm/s' in the gel",
+               tol=0.2, why="a prediction of the gel model calibrated at 2 Hz; it depends on the gel's viscosity at 3 Hz, which the paper does not give (we interpolate 3.32 Pa s)"),
     PaperValue("fig8.speed_min_gel", "Fig. 8", "3 Hz: minimum speed in gel", 0.2e-3, "m/s", "mm/s",
                "text: 'minimum speed of 0.2 mm/s is measured at t = 34 s'",
                tol=0.2, why="at gel speeds the extremes of the tracked speed are set by the cameras' noise (0.2 mm per frame)"),
@@ -658,10 +664,10 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
             + (" The paper calls 2.5 mm/s both the maximum and the 'average swimming speed' in the oil."
                if fig == "fig7" else "")
             if v1m is not None else f"Not measured{short}."), {"speed": sp, "speed_truth": tru})
-        fit = ("k_gel = 5 was calibrated on this very measurement (2.5 -> 0.5 mm/s, ratio 1/k_gel), so this "
-               "is a fit, not a prediction" if fig == "fig7" else
-               "k_gel = 5 was calibrated at 2 Hz, so this is a prediction: the paper's 2.71 -> 0.75 mm/s is a "
-               "ratio of 0.28, while our model keeps 1/k_gel = 0.2 below step-out at any f")
+        fit = ("the gel modulus E_gel = 950 Pa was calibrated on this very measurement (2.5 -> 0.5 mm/s, "
+               "ratio 0.20), so this is a fit, not a prediction" if fig == "fig7" else
+               "E_gel was calibrated at 2 Hz only, so this is a prediction: the paper's 2.71 -> 0.75 mm/s "
+               "is a ratio of 0.28")
         rows[f"{fig}.speed_gel"] = (v2, (
             f"Ours {_mms(v2)} (mean, tracked), {v2 / v1:.2f} of our mean oil speed: {fit}. The absolute gel "
             f"speed is lower than the paper's because our oil speed is lower too (mean {_mms(v1)})."
@@ -669,6 +675,21 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
                "runs away from the slowed robot." if ol_v2 is not None else "")
             if v2 is not None and v1 else f"Not measured: the robot did not settle in the gel{short}."),
             {"speed": sp, "openloop_gel_speed": ol_v2})
+        ratio = v2 / v1 if v2 is not None and v1 else None
+        rows[f"{fig}.speed_ratio_gel"] = (ratio, (
+            (f"Ours {ratio:.3f}: mean tracked gel speed / mean tracked oil speed. "
+             + ("The gel's modulus E_gel was calibrated to 0.20 on this experiment, with the plant alone "
+                "swimming steadily in each medium (helixplant.gel.calibrate_gel_modulus: 950 Pa, where the "
+                "paper measured 688 Pa); the co-simulation adds the crossing, the rise towards the magnet "
+                "and the cameras." if fig == "fig7" else
+                "A prediction: the gel model (viscous eta_gel for every motion, Kelvin-Voigt "
+                "sqrt(eta_gel^2 + (E/(3 w))^2) for the motion other than the spin, w the robot's own spin "
+                "rate) was calibrated at 2 Hz only. E/(3 w) falls as the frequency rises, so the ratio rises "
+                "(the former model, a factor on the translational resistance, kept 0.20 at every frequency). "
+                "It depends on the gel's viscosity at 3 Hz, which the paper does not give: with 3.32 Pa s "
+                "(interpolated, used here) the plant alone predicts 0.23, with the 2 Hz value 4.39 Pa s 0.29. "
+                "The gel's loss and storage moduli at 2-3 Hz and gel speeds at a third frequency would decide it."))
+            if ratio is not None else f"Not measured{short}."), {})
         if fig == "fig8":
             rows["fig8.speed_min_gel"] = (v2min, (
                 f"Ours {_mms(v2min)} (plant truth {_mms(t2min)}). {noise}. In the paper the minimum came "

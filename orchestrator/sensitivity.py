@@ -26,12 +26,11 @@ __all__ = ["PARAMETERS", "STATES", "SensitivityStudy", "local_sensitivity", "wri
 PARAMETERS: dict[str, tuple[str, str, float]] = {
     "f": ("actuator", "f", 1.0), "p": ("actuator", "p", 0.01), "moment": ("actuator", "moment", 1.0),
     "eta1": ("plant", "eta1", 1.0), "eta2": ("plant", "eta2", 1.0), "eta_gel": ("plant", "eta_gel", 1.0),
-    "E_gel": ("plant", "E_gel", 100.0), "k_gel": ("plant", "k_gel", 1.0),
-    "m_head": ("plant", "m_head", 1e-4),
+    "E_gel": ("plant", "E_gel", 100.0), "m_head": ("plant", "m_head", 1e-4),
 }
 STATES = ("x", "y", "z", "alpha", "beta", "gamma")
 UNITS = {"f": "Hz", "p": "m", "moment": "A m^2", "eta1": "Pa s", "eta2": "Pa s", "eta_gel": "Pa s",
-         "E_gel": "Pa", "k_gel": "1", "m_head": "A m^2"}
+         "E_gel": "Pa", "m_head": "A m^2"}
 
 
 @dataclass

@@ -1,13 +1,13 @@
 """The compiled C kernels against the numba kernels they replaced (issue 12).
 
-``tests/data/kernel_reference.npz`` holds, for eight configurations (both drag-coefficient
-models, an interface the robot straddles, the gel, the Kelvin-Voigt gel, a left-handed helix,
-the absolute magnet position with a moving magnet and Eq. 5 as printed, torque only with a
-sharp interface), 60 communication steps of the state x and the sensitivities S for all nine
-parameters, the right-hand side, its Jacobian J = dg/dz, the diagnostics and the body-frame
+``tests/data/kernel_reference.npz`` holds, for six configurations (both drag-coefficient
+models, an interface the robot straddles, a left-handed helix, the absolute magnet position
+with a moving magnet and Eq. 5 as printed, torque only with a sharp interface), 60
+communication steps of the state x and the sensitivities S for all eight parameters, the right-hand side, its Jacobian J = dg/dz, the diagnostics and the body-frame
 resistance matrix, recorded with the numba kernels before they were deleted
 (``tests/data/record_kernel_reference.py``).  The compiled kernels must equal them to 1e-12
-relative (each array against its largest entry).
+relative (each array against its largest entry).  The gel's configurations were dropped when
+issue 14 replaced the gel model (tests/test_gel.py and the Jacobian tests cover the new one).
 """
 from __future__ import annotations
 
@@ -28,13 +28,13 @@ def test_the_reference_covers_the_configurations_the_issue_names():
     configs = [str(c) for c in REF["configs"]]
     assert configs == list(REC.CONFIGS) and len(configs) >= 6
     for name in configs:
-        assert REF[f"{name}/S"].shape == (REC.STEPS + 1, 6, 9)
+        assert REF[f"{name}/S"].shape == (REC.STEPS + 1, 6, 8)
         assert np.abs(REF[f"{name}/S"][-1]).max() > 0  # sensitivities really were integrated
-    # the interface and gel runs exercise the unsaturated media path: the robot straddles the
+    # the interface runs exercise the unsaturated media path: the robot straddles the
     # plane, so the fraction of the tail in medium 2 is strictly between 0 and 1 throughout
     tail = 3 * 6  # after U, omega, B, F_m, tau_m, axis (3 each)
     assert REC.AUX_KEYS.index("tail_fraction") == 6
-    for name in ("interface", "gel", "gel_kelvin_voigt"):
+    for name in ("interface", "no_force_sharp"):
         frac = REF[f"{name}/aux"][:, tail]
         assert np.all((frac > 0.05) & (frac < 0.95)), name
 

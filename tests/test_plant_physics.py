@@ -97,7 +97,7 @@ def force_free_prediction(model: PlantModel, omega: float) -> float:
     """Axial speed of the force-free robot rotating at ω about its axis, from the full 6x6 matrix:
     zero force and zero transverse torque, ω_x prescribed."""
     p = model.params
-    M = model.T_tail + model.Q_tail + model.A_head + model.B_head
+    M = model.W_tail + model.W_head
     M = M * p.eta1
     free = [0, 1, 2, 4, 5]
     # M[free, free] v_free + M[free, 3] ω = 0
@@ -139,7 +139,7 @@ def test_swimming_speed_independent_of_viscosity():
 # ------------------------------------------------------------- 3. Adler
 def d_eff_full(model: PlantModel) -> float:
     """Effective rotational resistance about the axis, force- and transverse-torque-free."""
-    M = (model.T_tail + model.Q_tail + model.A_head + model.B_head) * model.params.eta1
+    M = (model.W_tail + model.W_head) * model.params.eta1
     return 1.0 / np.linalg.inv(M)[3, 3]
 
 
@@ -230,9 +230,15 @@ def test_field_magnitude_at_75mm_matches_the_dipole_formula():
 CASES = {
     "interface": (PlantParams(interface_point=(0.005, 0, 0)),
                   [0.0, 1e-3, -5e-4, 0.3, 0.2, -0.1], [0.0, 0.0, 0.075], 0),
-    "gel-kv-oblique": (PlantParams(medium2_model="gel", gel_kelvin_voigt=True,
-                                   interface_point=(0.004, 0, 0), interface_normal=(1, 0.2, 0.1)),
-                       [0.0, 1e-3, -5e-4, 0.3, 0.2, -0.1], [0.0, 0.0, 0.075], 0),
+    "gel-oblique": (PlantParams(medium2_model="gel", interface_point=(0.004, 0, 0),
+                                interface_normal=(1, 0.2, 0.1)),
+                    [0.0, 1e-3, -5e-4, 0.3, 0.2, -0.1], [0.0, 0.0, 0.075], 0),
+    # wholly in the gel: the spin rate's fixed point decides |eta*| (and its Jacobian)
+    "gel-inside": (PlantParams(medium2_model="gel", interface_point=(-1.0, 0, 0)),
+                   [0.0, 1e-3, -5e-4, 0.3, 0.2, -0.1], [0.0, 0.0, 0.075], 0),
+    # a weak magnet far away: the spin rate is below the Kelvin-Voigt floor
+    "gel-slow": (PlantParams(medium2_model="gel", interface_point=(-1.0, 0, 0)),
+                 [0.0, 1e-3, -5e-4, 0.3, 0.2, -0.1], [0.0, 0.0, 0.33], 0),
     "offset-printed-torque": (PlantParams(position_mode=1, buoyancy_torque_printed=True, rho2=1100,
                                           interface_point=(0.003, 0, 0)),
                               [0.0, 2e-3, 1e-3, 1.0, -0.4, 0.7], [1e-3, 2e-3, 0.075], 1),
@@ -289,9 +295,9 @@ def run_with(params: PlantParams, f: float, p: float, moment: float, active=(), 
 SENS_CASES = {
     "newtonian": (PlantParams(position_mode=1, interface_point=(0.0, 0, 0), interface_width=2e-3),
                   ("f", "p", "moment", "eta1", "eta2", "m_head")),
-    "gel": (PlantParams(position_mode=1, medium2_model="gel", gel_kelvin_voigt=True,
+    "gel": (PlantParams(position_mode=1, medium2_model="gel",
                         interface_point=(0.0, 0, 0), interface_width=2e-3),
-            ("eta_gel", "E_gel", "k_gel", "f")),
+            ("eta_gel", "E_gel", "f", "moment")),
 }
 
 

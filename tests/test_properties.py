@@ -100,8 +100,6 @@ def plant_cases(draw, gel=None, one_medium=False):
         eta_gel=draw(log_uniform(1e-3, 100.0)),
         E_gel=draw(st.sampled_from((0.0, 688.0))) if draw(st.booleans())
         else draw(st.floats(0.0, 5000.0)),
-        k_gel=draw(st.one_of(st.just(1.0), log_uniform(1.0, 20.0))),  # PlantParams: >= 1
-        gel_kelvin_voigt=draw(st.booleans()),
         interface_point=tuple(point.tolist()),
         interface_normal=tuple(normal.tolist()),
         interface_width=0.0 if draw(st.booleans()) else draw(log_uniform(1e-6, 3e-3)),
@@ -164,14 +162,22 @@ def check_spd(Mres: np.ndarray, d: np.ndarray) -> float:
     return float(lam[0])
 
 
+def own_spin(case) -> float:
+    """The robot's spin rate about its own axis in this case's balance [rad/s] (the gel's
+    resistance depends on it)."""
+    model, x, pm, M, Om = case
+    _, _, info = model.rhs(x, pm, M, Om, aux=True)
+    return float(info["omega"] @ info["axis"])
+
+
 # ------------------------------------------------------------ 1. resistance matrix is SPD
 @settings(max_examples=150, **COMMON)
 @given(plant_cases())
 def test_resistance_matrix_symmetric_positive_definite(case):
     model, x, pm, M, Om = case
     d = unit_scaling(model)
-    Mb = model.resistance_matrix(x, Om, frame="body")
-    Ml = model.resistance_matrix(x, Om, frame="lab")
+    Mb = model.resistance_matrix(x, own_spin(case), frame="body")
+    Ml = model.resistance_matrix(x, own_spin(case), frame="lab")
     check_spd(Mb, d)
     check_spd(Ml, d)
     # the lab matrix is a rotation of the body one: same spectrum (in consistent units)
@@ -181,21 +187,20 @@ def test_resistance_matrix_symmetric_positive_definite(case):
 
 
 @settings(max_examples=60, **COMMON)
-@given(plant_cases(gel=True))
-def test_gel_resistance_matrix_positive_definite(case):
-    """The gel scales the translational block by k_gel eta and the rest by eta; hypothesis
-    found indefinite matrices for k_gel < 1 (e.g. k_gel = 0.1, one-turn helix half in the gel),
-    which PlantParams now refuses.  At and above 1 the matrix stays positive definite."""
+@given(plant_cases(gel=True), st.floats(-200.0, 200.0))
+def test_gel_resistance_matrix_positive_definite(case, spin):
+    """The gel's eta_s W2 + (eta_r - eta_s) Qᵀ W2 Q is a sum of positive semi-definite terms
+    (eta_r >= eta_s): symmetric positive definite at every spin rate, also below the floor."""
     model, x, pm, M, Om = case
-    check_spd(model.resistance_matrix(x, Om, frame="body"), unit_scaling(model))
+    check_spd(model.resistance_matrix(x, spin, frame="body"), unit_scaling(model))
 
 
-@pytest.mark.parametrize("k_gel", [0.999, 0.5, 0.1, float("nan"), -1.0])
-def test_gel_factor_below_one_refused(k_gel):
-    problems = PlantParams(medium2_model="gel", k_gel=k_gel).problems()
-    assert any(p.startswith("k_gel") for p in problems), problems
-    with pytest.raises(ValueError, match="k_gel"):
-        PlantModel(PlantParams(medium2_model="gel", k_gel=k_gel))
+@pytest.mark.parametrize("E_gel", [-1.0, float("nan"), float("inf")])
+def test_bad_gel_modulus_refused(E_gel):
+    problems = PlantParams(medium2_model="gel", E_gel=E_gel).problems()
+    assert any(p.startswith("E_gel") for p in problems), problems
+    with pytest.raises(ValueError, match="E_gel"):
+        PlantModel(PlantParams(medium2_model="gel", E_gel=E_gel))
 
 
 # ------------------------------------------------------- 2. dissipation U^T R U >= 0, > 0
@@ -203,8 +208,8 @@ def test_gel_factor_below_one_refused(k_gel):
 @given(plant_cases(), st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 6), min_size=1, max_size=8))
 def test_dissipation_positive_for_random_twists(case, twists):
     model, x, pm, M, Om = case
-    Mb = model.resistance_matrix(x, Om, frame="body")
-    Ml = model.resistance_matrix(x, Om, frame="lab")
+    Mb = model.resistance_matrix(x, own_spin(case), frame="body")
+    Ml = model.resistance_matrix(x, own_spin(case), frame="lab")
     R = K.rotation(x[3], x[4], x[5], False)[0]
     T = np.zeros((6, 6))
     T[:3, :3] = T[3:, 3:] = R
@@ -273,7 +278,7 @@ def test_drag_power_non_negative_and_balances_load(case):
     model, x, pm, M, Om = case
     _, _, info = model.rhs(x, pm, M, Om, aux=True)
     v = np.concatenate([info["U"], info["omega"]])  # lab twist the right-hand side returns
-    Ml = model.resistance_matrix(x, Om, frame="lab")
+    Ml = model.resistance_matrix(x, own_spin(case), frame="lab")
     drag = -Ml @ v  # (F_drag, T_drag), the fluid's force and torque on the robot
     f = external_wrench(model, x, info)
     # the drag is what balances the load (Stokes: no inertia), checked in consistent units
@@ -304,8 +309,8 @@ def test_resistance_invariant_under_shift_along_interface(case, s1, s2):
     y[:3] += s1 * t1 + s2 * t2
     assume(model.width > 0)  # a sharp step may flip a segment lying on the plane by rounding
     d = unit_scaling(model)
-    A = d[:, None] * model.resistance_matrix(x, Om, frame="body") * d[None, :]
-    B = d[:, None] * model.resistance_matrix(y, Om, frame="body") * d[None, :]
+    A = d[:, None] * model.resistance_matrix(x, own_spin(case), frame="body") * d[None, :]
+    B = d[:, None] * model.resistance_matrix(y, own_spin(case), frame="body") * d[None, :]
     err = np.abs(A - B).max() / np.abs(A).max()
     # the signed distances change by rounding only: ~1e-17 m / w in each weight
     assert err <= 1e-12 + 1e-15 / model.width, err
@@ -317,8 +322,8 @@ def test_equal_media_make_interface_irrelevant(case):
     """With eta1 = eta2 the matrix is eta times the one-medium matrix, wherever the plane is."""
     model, x, pm, M, Om = case
     p = model.params
-    Mres = model.resistance_matrix(x, Om, frame="body")
-    one = p.eta1 * (model.T_tail + model.Q_tail + model.A_head + model.B_head)
+    Mres = model.resistance_matrix(x, own_spin(case), frame="body")
+    one = p.eta1 * (model.W_tail + model.W_head)
     d = unit_scaling(model)
     err = np.abs(d[:, None] * (Mres - one) * d[None, :]).max()
     assert err <= 1e-12 * np.abs(d[:, None] * one * d[None, :]).max()

@@ -27,7 +27,7 @@ rotation_zyx = physics.model.rotation_zyx
 
 Var = glue.Var
 SENS_UNITS = {"f": "Hz", "p": "m", "moment": "A.m2", "eta1": "Pa.s", "eta2": "Pa.s",
-              "eta_gel": "Pa.s", "E_gel": "Pa", "k_gel": "1", "m_head": "A.m2"}
+              "eta_gel": "Pa.s", "E_gel": "Pa", "m_head": "A.m2"}
 STATE_UNITS = {"x": "m", "y": "m", "z": "m", "alpha": "rad", "beta": "rad", "gamma": "rad"}
 MAGNET = (("magnet_x", "m", "actuator magnet position x (or offset from the robot CoM in position_mode 1)", 0.0),
           ("magnet_y", "m", "actuator magnet position y (or offset)", 0.0),
@@ -67,9 +67,11 @@ REALS = (("eta1", "Pa.s", "viscosity of medium 1", 5.0),
          ("eta2", "Pa.s", "viscosity of medium 2 (Newtonian model)", 10.0),
          ("rho1", "kg/m3", "density of medium 1", 971.0),
          ("rho2", "kg/m3", "density of medium 2", 971.0),
-         ("eta_gel", "Pa.s", "gel viscosity (medium2_model = 1)", 4.39),
-         ("E_gel", "Pa", "gel elastic modulus (Kelvin-Voigt term only)", 688.0),
-         ("k_gel", "1", "gel factor on translational resistance, >= 1 (calibrated: 2 Hz oil->gel slow-down)", 5.0),
+         ("eta_gel", "Pa.s", "gel viscosity (medium2_model = 1), resisting every motion (4.39 Pa.s measured at 2 Hz)", 4.39),
+         ("E_gel", "Pa", "gel elastic modulus (medium2_model = 1): Kelvin-Voigt resistance "
+                         "sqrt(eta_gel^2 + (E_gel/(3 w))^2) of the motion other than the spin, w the robot's "
+                         "spin rate; calibrated on the 2 Hz oil->gel slow-down (the paper measured 688 Pa)",
+          physics.model.E_GEL_CALIBRATED),
          ("interface_x", "m", "a point of the interface plane, x", 0.048),
          ("interface_y", "m", "a point of the interface plane, y", 0.0),
          ("interface_z", "m", "a point of the interface plane, z", 0.0),
@@ -91,7 +93,6 @@ INTS = (("handedness", "helix handedness: +1 right, -1 left", 1),
          20000))
 BOOLS = (("magnetic_force", "include the magnetic force (m.grad)B", True),
          ("gravity", "include gravity and buoyancy", True),
-         ("gel_kelvin_voigt", "gel viscosity |eta*| = sqrt(eta_gel^2 + (E/3w)^2)", False),
          ("buoyancy_torque_printed", "use Eq. 5 as printed instead of the physical buoyancy torque", False),
          ("internal_magnet", "ignore magnet inputs after initialisation and move the magnet uniformly "
                              "from its initial input state (standalone use)", False),
@@ -164,9 +165,9 @@ class HelixPlant(glue.TableSlave):
             interface_point=(v["interface_x"], v["interface_y"], v["interface_z"]),
             interface_normal=(v["interface_nx"], v["interface_ny"], v["interface_nz"]),
             position_mode=v["position_mode"],
-            **{n: v[n] for n in ("eta1", "eta2", "rho1", "rho2", "eta_gel", "E_gel", "k_gel",
+            **{n: v[n] for n in ("eta1", "eta2", "rho1", "rho2", "eta_gel", "E_gel",
                                  "interface_width", "m_head", "g", "max_step", "magnetic_force",
-                                 "gravity", "gel_kelvin_voigt", "buoyancy_torque_printed")})
+                                 "gravity", "buoyancy_torque_printed")})
 
     def check_parameters(self) -> list[str]:
         problems = []

@@ -2,7 +2,9 @@
 configurations of :data:`CONFIGS` into ``kernel_reference.npz`` (next to this file).
 
 The stored file was recorded with the numba kernels (the reference implementation of the port
-to C, issue 12) before they were deleted; ``tests/test_kernels_reference.py`` checks the
+to C, issue 12) before they were deleted.  Issue 14 replaced the gel model: its two gel
+configurations were dropped from the file, and so were the columns of the removed parameter
+k_gel (S[..., 7], J[..., 19]), which were exactly zero in every remaining configuration; ``tests/test_kernels_reference.py`` checks the
 compiled kernels against it to 1e-12 relative.  Rerunning this script records whatever kernels
 are installed, so only rerun it on purpose (a changed model), and say so in the commit.
 
@@ -40,13 +42,6 @@ def _params(name: str) -> tuple[PlantParams, dict]:
     if name == "interface":  # the robot straddles the plane for the whole run
         return P(eta1=5.0, eta2=20.0, rho2=1050.0, interface_point=(0.002, 0.0, 0.0),
                            interface_width=2e-4), {**radial, "f": 5.0}
-    if name == "gel":
-        return P(eta1=5.0, medium2_model="gel", interface_point=(0.001, 0.0, 0.0),
-                           k_gel=5.0, eta_gel=4.39), {**radial, "f": 2.0}
-    if name == "gel_kelvin_voigt":
-        return (P(eta1=5.0, medium2_model="gel", gel_kelvin_voigt=True,
-                            interface_point=(0.001, 0.0, 0.0), k_gel=3.0, E_gel=688.0),
-                {**radial, "f": 3.0})
     if name == "left_handed":
         geom = dataclasses.replace(OLD_GEOMETRY, handedness=-1)
         return P(geometry=geom, eta1=5.0, eta2=10.0), {**radial, "f": -4.0}
@@ -60,8 +55,8 @@ def _params(name: str) -> tuple[PlantParams, dict]:
     raise KeyError(name)
 
 
-CONFIGS = ("lighthill_oil", "gray_hancock_oil", "interface", "gel", "gel_kelvin_voigt",
-           "left_handed", "absolute_axial", "no_force_sharp")
+CONFIGS = ("lighthill_oil", "gray_hancock_oil", "interface", "left_handed", "absolute_axial",
+           "no_force_sharp")
 
 
 def magnet(spec: dict):

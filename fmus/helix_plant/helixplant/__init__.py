@@ -10,9 +10,11 @@ from .drag import local_coefficients, purcell_abd
 from .model import (ACTUATOR_PARAMS, PLANT_PARAMS, SENS_PARAMS, STATE_NAMES, EulerSingularityError,
                     PlantModel, PlantParams)
 from .simulate import MagnetState, PlantIntegrator, axial_magnet, radial_magnet, simulate
+from . import gel
 
 __all__ = [
     "HelixGeometry", "discretise", "local_coefficients", "purcell_abd", "ACTUATOR_PARAMS",
     "PLANT_PARAMS", "SENS_PARAMS", "STATE_NAMES", "EulerSingularityError", "PlantModel",
     "PlantParams", "MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate",
+    "gel",
 ]

@@ -8,7 +8,7 @@ milliseconds and nothing is compiled or cached at run time.  :class:`helixplant.
 packs its parameters into :class:`ModelArrays` and calls the functions below.
 
 The layout of z is (x [6], p_m [3], M [3], Ω [3], θ [6]) with
-θ = (eta1, eta2, eta_gel, E_gel, k_gel, m_head).  Every derivative is hand-derived (see the
+θ = (eta1, eta2, eta_gel, E_gel, m_head).  Every derivative is hand-derived (see the
 comments in the C file) and checked against central differences in the tests.
 """
 from __future__ import annotations
@@ -24,23 +24,23 @@ __all__ = ["NZ", "ITH", "N_AUX", "N_PR", "ModelArrays", "SensIndex", "library_pa
            "resistance_body", "rotation", "dipole_field", "dipole_force", "rodrigues",
            "left_jacobian", "skew", "cross"]
 
-NZ = 21
+NZ = 20
 ITH = 15
 K_MU = 1e-7  # mu0 / (4 pi) [T m / A]
-ABI_VERSION = 1
+ABI_VERSION = 2
 
-# integer flags
-FL_POSMODE, FL_FORCE, FL_PRINTED, FL_GEL, FL_KV, FL_SATCACHE = 0, 1, 2, 3, 4, 5
-N_FLAGS = 6
+# integer flags (FL_SATCACHE: bit k set = Minv_sat[k] holds the inverse wholly in medium k + 1)
+FL_POSMODE, FL_FORCE, FL_PRINTED, FL_GEL, FL_SATCACHE = 0, 1, 2, 3, 4
+N_FLAGS = 5
 # scalar parameters
 PR_WIDTH, PR_C, PR_MASS, PR_VOL, PR_RHO1, PR_RHO2, PR_SAT, PR_MIND2, PR_OMFLOOR = range(9)
 N_PR = 9
 # aux layout
 AUX_U, AUX_W, AUX_B, AUX_FM, AUX_TM, AUX_AXIS = 0, 3, 6, 9, 12, 15
-AUX_TAIL, AUX_HEADSIG, AUX_DBDD, AUX_DBDM, AUX_HEADV = 18, 19, 20, 29, 38
-N_AUX = 41
+AUX_TAIL, AUX_HEADSIG, AUX_DBDD, AUX_DBDM, AUX_HEADV, AUX_ETAR = 18, 19, 20, 29, 38, 41
+N_AUX = 42
 # status codes
-OK, ERR_EULER, ERR_MAGNET, ERR_NONFINITE, ERR_SINGULAR, ERR_NOMEM, ERR_ARGS = range(7)
+OK, ERR_EULER, ERR_MAGNET, ERR_NONFINITE, ERR_SINGULAR, ERR_NOMEM, ERR_ARGS, ERR_GEL = range(8)
 
 LIBRARY_STEM = "_libhelixplant"
 
@@ -64,8 +64,8 @@ _ip = ctypes.POINTER(ctypes.c_int64)
 
 class _Model(ctypes.Structure):
     _fields_ = [(n, _dp) for n in ("theta",)] + [("flags", _ip)] + [
-        (n, _dp) for n in ("pr", "points", "Gflat", "Ttail", "Qtail", "Ahead", "Bhead", "head",
-                           "cov", "e_m", "n_if", "gvec", "Minv_sat")] + [("n_pts", ctypes.c_int64)]
+        (n, _dp) for n in ("pr", "points", "Gflat", "Wtail", "Whead", "head", "cov", "e_m",
+                           "axis", "n_if", "gvec", "Minv_sat")] + [("n_pts", ctypes.c_int64)]
 
 
 class _Sens(ctypes.Structure):
@@ -86,7 +86,7 @@ def _load() -> ctypes.CDLL:
     lib.hp_advance.restype = ci
     lib.hp_advance.argtypes = [vp, vp, vp, i64, i64, cd] + [vp] * 8 + [vp, vp]
     lib.hp_resistance_body.restype = ci
-    lib.hp_resistance_body.argtypes = [vp, vp, vp, vp]
+    lib.hp_resistance_body.argtypes = [vp, vp, cd, vp]
     lib.hp_rotation.restype = None
     lib.hp_rotation.argtypes = [cd, cd, cd, ci, vp, vp]
     lib.hp_dipole_field.restype = None
@@ -124,23 +124,23 @@ def _out(a: np.ndarray, n: int, name: str) -> np.ndarray:
 
 
 class ModelArrays(tuple):
-    """The model's arrays (theta, flags, pr, points, Gflat, Ttail, Qtail, Ahead, Bhead, head,
-    cov, e_m, n_if, gvec, Minv_sat), each C-contiguous, and the C struct that points into them.
+    """The model's arrays (theta, flags, pr, points, Gflat, Wtail, Whead, head, cov, e_m, axis,
+    n_if, gvec, Minv_sat), each C-contiguous, and the C struct that points into them.
     The arrays are borrowed by the struct: they must not be replaced (changing their values in
     place, as :class:`~helixplant.model.PlantModel` does for ``Minv_sat``, is seen)."""
 
     def __new__(cls, arrays):
         c = np.ascontiguousarray
-        (theta, flags, pr, points, Gflat, Ttail, Qtail, Ahead, Bhead, head, cov, e_m, n_if, gvec,
+        (theta, flags, pr, points, Gflat, Wtail, Whead, head, cov, e_m, axis, n_if, gvec,
          Minv_sat) = arrays
         f64 = lambda a: c(a, dtype=np.float64)  # noqa: E731
         items = (f64(theta), c(flags, dtype=np.int64), f64(pr), f64(points), f64(Gflat),
-                 f64(Ttail), f64(Qtail), f64(Ahead), f64(Bhead), f64(head), f64(cov), f64(e_m),
+                 f64(Wtail), f64(Whead), f64(head), f64(cov), f64(e_m), f64(axis),
                  f64(n_if), f64(gvec), f64(Minv_sat))
         n_pts = items[3].shape[0]
-        sizes = (6, N_FLAGS, N_PR, 3 * n_pts, 36 * n_pts, 36, 36, 36, 36, 3, 3, 3, 3, 3, 72)
-        names = ("theta", "flags", "pr", "points", "Gflat", "Ttail", "Qtail", "Ahead", "Bhead",
-                 "head", "cov", "e_m", "n_if", "gvec", "Minv_sat")
+        sizes = (NZ - ITH, N_FLAGS, N_PR, 3 * n_pts, 36 * n_pts, 36, 36, 3, 3, 3, 3, 3, 3, 72)
+        names = ("theta", "flags", "pr", "points", "Gflat", "Wtail", "Whead", "head", "cov", "e_m",
+                 "axis", "n_if", "gvec", "Minv_sat")
         for a, n, name in zip(items, sizes, names):
             if a.size != n:
                 raise ValueError(f"model array {name} has {a.size} elements, not {n}")
@@ -171,7 +171,7 @@ class _Scratch(threading.local):
         self.J = np.zeros((6, NZ))
         self.aux = np.zeros(N_AUX)
         self.mag = np.zeros(48)   # pos, vel, M0, Om (3 each), dpos, dvel, dM0, dOm (3 x 3 each)
-        self.S = np.zeros(54)     # S (6 x k, row-major; grown when k > 9)
+        self.S = np.zeros(48)     # S (6 x k, row-major; grown when k > 8)
         base = self.u.ctypes.data
         self.px, self.ppm, self.pM, self.pOm = base, base + 48, base + 72, base + 96
         self.pg, self.pJ, self.paux = self.g.ctypes.data, self.J.ctypes.data, self.aux.ctypes.data
@@ -281,11 +281,12 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
     return status, s.done.value
 
 
-def resistance_body(x, Om, ma) -> np.ndarray:
-    """The body-frame 6x6 resistance matrix about the CoM at state ``x``."""
+def resistance_body(x, spin, ma) -> np.ndarray:
+    """The body-frame 6x6 resistance matrix about the reference point (the CoM) at state ``x``,
+    the robot spinning about its axis at ``spin`` [rad/s] (only the gel depends on it)."""
     ma = _model(ma)
     out = np.empty((6, 6))
-    st = _LIB.hp_resistance_body(ma.ref, _ptr(_vec(x, 6, "x")), _ptr(_vec(Om, 3, "Om")), _ptr(out))
+    st = _LIB.hp_resistance_body(ma.ref, _ptr(_vec(x, 6, "x")), float(spin), _ptr(out))
     if st != OK:
         raise MemoryError("hp_resistance_body: out of memory")
     return out

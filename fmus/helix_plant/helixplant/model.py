@@ -12,7 +12,7 @@ resistance matrix of Eqs. 6–8 (tail segments weighted by the medium they are
 in, head switching with its centre), then ẋ = (R_Lab U_b, E(α, β)⁻¹ ω_b).
 
 :meth:`PlantModel.rhs` returns g and, on request, the exact Jacobian
-J = ∂g/∂z with z = (x [6], p_m [3], M [3], Ω [3], θ [6]), θ the plant
+J = ∂g/∂z with z = (x [6], p_m [3], M [3], Ω [3], θ [5]), θ the plant
 parameters of :data:`PLANT_PARAMS`, by forward propagation of hand-derived
 partial derivatives (no finite differences).
 """
@@ -34,15 +34,19 @@ __all__ = [
 
 STATE_NAMES = ("x", "y", "z", "alpha", "beta", "gamma")
 #: plant parameters whose sensitivities the plant can compute directly
-PLANT_PARAMS = ("eta1", "eta2", "eta_gel", "E_gel", "k_gel", "m_head")
+PLANT_PARAMS = ("eta1", "eta2", "eta_gel", "E_gel", "m_head")
 #: actuator parameters, through the chain rule on the magnet-state inputs
 ACTUATOR_PARAMS = ("f", "p", "moment")
 SENS_PARAMS = ACTUATOR_PARAMS + PLANT_PARAMS
-#: layout of z: x (0-5), p_m (6-8), M (9-11), Omega (12-14), theta (15-20); defined by the kernels
+#: layout of z: x (0-5), p_m (6-8), M (9-11), Omega (12-14), theta (15-19); defined by the kernels
 ITH, NZ = K.ITH, K.NZ
 if NZ != 15 + len(PLANT_PARAMS):  # pragma: no cover - the kernels and this table must agree
     raise ImportError(f"kernels.NZ = {NZ} does not match 15 + {len(PLANT_PARAMS)} plant parameters")
-OMEGA_FLOOR = 2 * np.pi * 0.1  # rad/s, lower bound of the field rate in the Kelvin-Voigt term
+OMEGA_FLOOR = 2 * np.pi * 0.1  # rad/s, lower bound of the robot's spin rate in the gel's Kelvin-Voigt term
+#: the gel's elastic modulus calibrated on the 2 Hz oil -> gel slow-down of the paper's Fig. 7
+#: (2.5 -> 0.5 mm/s: ratio 0.20 at f = 2 Hz, p = 82 mm; helixplant.gel.calibrate_gel_modulus
+#: gives 950.3 Pa); the paper measured 688 Pa
+E_GEL_CALIBRATED = 950.0
 
 
 class EulerSingularityError(ArithmeticError):
@@ -68,16 +72,12 @@ class PlantParams:
     eta_gel : float
         Gel viscosity [Pa s] (measured 0.77-4.39 Pa s over 2-25 Hz; 4.39 at 2 Hz).
     E_gel : float
-        Gel elastic modulus [Pa] (688 Pa); enters only with ``gel_kelvin_voigt``.
-    k_gel : float
-        Factor on the translational resistance in the gel [-], >= 1; calibrated to
-        the measured fivefold slow-down oil -> gel at 2 Hz (2.5 -> 0.5 mm/s, Fig. 7).  In the gel
-        the matrix is η (k P + Q), P its translational block: k >= 1 keeps it
-        positive definite for every geometry (the paper's robot wholly in the gel
-        gets an indefinite matrix, i.e. negative dissipation, below k = 0.65).
-    gel_kelvin_voigt : bool
-        If true the gel's viscosity is |η*| = sqrt(η_gel² + (E/(3ω))²), ω the
-        field's rotation rate (Kelvin-Voigt, G = E/3).
+        Gel elastic modulus [Pa] (Kelvin-Voigt, shear modulus E/3).  The gel resists every
+        motion of each segment viscously (η_gel), and the motion that is not the spin about
+        the robot's own axis (translation, tilt: the body displacing fresh gel) also with
+        |η*| = sqrt(η_gel² + (E/(3ω))²), ω the robot's own spin rate (see the C kernels).
+        Default: :data:`E_GEL_CALIBRATED`, calibrated on the 2 Hz slow-down (the paper
+        measured 688 Pa); E = 0 makes the gel a Newtonian fluid of viscosity η_gel.
     interface_point, interface_normal : tuple
         The plane separating the media; medium 2 is where n·(q − q0) > 0 [m], [-].
     interface_width : float
@@ -110,9 +110,7 @@ class PlantParams:
     rho2: float = 971.0
     medium2_model: str = "newtonian"
     eta_gel: float = 4.39
-    E_gel: float = 688.0
-    k_gel: float = 5.0
-    gel_kelvin_voigt: bool = False
+    E_gel: float = E_GEL_CALIBRATED
     interface_point: tuple[float, float, float] = (0.048, 0.0, 0.0)
     interface_normal: tuple[float, float, float] = (1.0, 0.0, 0.0)
     interface_width: float = 1e-4
@@ -132,11 +130,6 @@ class PlantParams:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 out.append(f"{name} = {v!r} must be a positive finite number")
-        if not (isinstance(self.k_gel, (int, float)) and math.isfinite(self.k_gel)
-                and self.k_gel >= 1):
-            # k < 1 can make the resistance matrix indefinite (negative dissipation)
-            out.append(f"k_gel = {self.k_gel!r} must be a finite number >= 1 (the gel resists "
-                       "translation at least as much as a fluid of its viscosity)")
         for name in ("E_gel", "g", "interface_width"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -179,13 +172,6 @@ def rotation_zyx(a: float, b: float, c: float, derivatives: bool = True
 cross = K.cross
 
 
-def _upper_left(W: np.ndarray) -> np.ndarray:
-    """The translational (U-U) block of a (6, 6, ...) array, zero elsewhere."""
-    P = np.zeros_like(W)
-    P[:3, :3] = W[:3, :3]
-    return P
-
-
 class PlantModel:
     """The right-hand side g(x, u, λ) of Eq. 10 for one parameter set.
 
@@ -205,16 +191,14 @@ class PlantModel:
         self.ct, self.cn = ct, cn
         self.G = segment_matrices(disc, ct, cn)               # (N, 6, 6), per unit viscosity
         self.G_flat = self.G.reshape(len(self.G), 36)
-        Gsum = self.G.sum(axis=0)
-        self.T_tail = _upper_left(Gsum)
-        self.Q_tail = Gsum - self.T_tail
-        H0 = head_matrices(disc, geom.head_radius)
-        self.A_head = _upper_left(H0)
-        self.B_head = H0 - self.A_head
+        self.W_tail = self.G.sum(axis=0)                      # the whole tail, per unit viscosity
+        self.W_head = head_matrices(disc, geom.head_radius)
         self.points = disc.points
         self.head = disc.head
         self.cov = disc.cov
         self.e_m = disc.moment_direction
+        # the helix axis (y = z = 0 in the geometric frame) passes through this point
+        self.axis_point = np.array([0.0, -disc.com_geometric[1], -disc.com_geometric[2]])
         n = np.asarray(params.interface_normal, float)
         self.n_if = n / np.linalg.norm(n)
         self.c_if = float(self.n_if @ np.asarray(params.interface_point, float))
@@ -230,32 +214,34 @@ class PlantModel:
         pr[[K.PR_WIDTH, K.PR_C, K.PR_MASS, K.PR_VOL, K.PR_RHO1, K.PR_RHO2, K.PR_SAT, K.PR_MIND2,
             K.PR_OMFLOOR]] = [self.width, self.c_if, self.mass, self.volume, params.rho1,
                               params.rho2, saturation, (2 * geom.head_radius) ** 2, OMEGA_FLOOR]
-        flags = np.zeros(6, dtype=np.int64)
+        flags = np.zeros(K.N_FLAGS, dtype=np.int64)
         flags[K.FL_POSMODE] = params.position_mode
         flags[K.FL_FORCE] = int(params.magnetic_force)
         flags[K.FL_PRINTED] = int(params.buoyancy_torque_printed)
-        flags[K.FL_GEL] = int(params.medium2_model == "gel")
-        flags[K.FL_KV] = int(params.medium2_model == "gel" and params.gel_kelvin_voigt)
-        # the one-medium resistance inverses do not change unless the gel's |eta*| follows the field
-        flags[K.FL_SATCACHE] = int(not flags[K.FL_KV])
-        self.arrays = K.ModelArrays((self.theta, flags, pr, self.points, self.G_flat, self.T_tail,
-                                     self.Q_tail, self.A_head, self.B_head, self.head, self.cov,
-                                     self.e_m, self.n_if, self.gvec, np.zeros((2, 6, 6))))
-        if flags[K.FL_SATCACHE]:
-            for side in (0, 1):
-                x = np.zeros(6)
-                x[:3] = self.n_if * (self.c_if + (1 if side else -1) * 2 * saturation)
-                self.arrays[-1][side] = np.linalg.inv(K.resistance_body(x, np.zeros(3), self.arrays))
+        gel = params.medium2_model == "gel"
+        flags[K.FL_GEL] = int(gel)
+        # the inverse resistance wholly in one medium is a constant, except in the gel, whose
+        # |eta*| follows the robot's spin rate
+        sides = (0,) if gel else (0, 1)
+        flags[K.FL_SATCACHE] = sum(1 << side for side in sides)
+        self.arrays = K.ModelArrays((self.theta, flags, pr, self.points, self.G_flat, self.W_tail,
+                                     self.W_head, self.head, self.cov, self.e_m, self.axis_point,
+                                     self.n_if, self.gvec, np.zeros((2, 6, 6))))
+        for side in sides:
+            x = np.zeros(6)
+            x[:3] = self.n_if * (self.c_if + (1 if side else -1) * 2 * saturation)
+            self.arrays[-1][side] = np.linalg.inv(K.resistance_body(x, 0.0, self.arrays))
 
-    def resistance_matrix(self, x: np.ndarray, Om: np.ndarray | None = None,
+    def resistance_matrix(self, x: np.ndarray, spin: float = 0.0,
                           frame: str = "lab") -> np.ndarray:
         """The 6x6 resistance matrix about the CoM at state ``x`` (Eqs. 6-8).
 
         Parameters
         ----------
         x : ndarray, shape (6,)
-        Om : ndarray, shape (3,), optional
-            Field rotation vector [rad/s] (only the Kelvin-Voigt gel uses it).
+        spin : float
+            The robot's spin rate about its own axis, ω_b · e1 [rad/s] (only the gel uses it;
+            its Kelvin-Voigt term is floored at 2π 0.1 rad/s).
         frame : {"lab", "body"}
             "lab" returns blockdiag(R, R) M_body blockdiag(R, R)ᵀ.
 
@@ -264,8 +250,7 @@ class PlantModel:
         ndarray, shape (6, 6) [N s/m, N s, N m s]
         """
         x = np.ascontiguousarray(x, dtype=float)
-        Om = np.zeros(3) if Om is None else np.ascontiguousarray(Om, dtype=float)
-        M = K.resistance_body(x, Om, self.arrays)
+        M = K.resistance_body(x, float(spin), self.arrays)
         R, _ = rotation_zyx(x[3], x[4], x[5], False)
         if frame == "body":
             return M
@@ -317,6 +302,7 @@ class PlantModel:
                     "dB_dd": a[K.AUX_DBDD:K.AUX_DBDD + 9].reshape(3, 3),
                     "dB_dM": a[K.AUX_DBDM:K.AUX_DBDM + 9].reshape(3, 3),
                     "head_velocity": a[K.AUX_HEADV:K.AUX_HEADV + 3],
+                    "eta_r": float(a[K.AUX_ETAR]),
                     "R": rotation_zyx(x[3], x[4], x[5], False)[0]}
         return g, (J if jac else None), info
 
@@ -333,4 +319,11 @@ class PlantModel:
             dist = float(np.linalg.norm(head - pabs))
             raise ValueError(f"actuator magnet at {pabs.tolist()} m is at the robot's head "
                              f"({head.tolist()} m): distance {dist!r} m")
+        if status == K.ERR_GEL:
+            raise ArithmeticError(
+                f"the gel's balance at x = {x.tolist()} has no spin rate consistent with its "
+                f"Kelvin-Voigt resistance (E_gel = {self.params.E_gel!r} Pa, eta_gel = "
+                f"{self.params.eta_gel!r} Pa s): Newton on the spin rate did not converge")
+        if status == K.ERR_SINGULAR:
+            raise ArithmeticError(f"the resistance matrix at x = {x.tolist()} is singular")
         raise FloatingPointError(f"the state became non-finite: x = {x.tolist()}")

@@ -218,47 +218,82 @@ static void smooth_step(double d, double width, double *s, double *ds)
     *ds = 0.5 * (1.0 - th * th) / width;
 }
 
-/* (a1, b1, a2, b2) [Pa s]: the translational and other scales of the two media, and D = d/dz
- * (4 x NZ) if want_jac. */
-static void medium_coefficients(const double *theta, const double *Om, const int64_t *flags,
-                                double om_floor, int want_jac, double *ab, double *D)
+/* The gel (flags[HP_FL_GEL]): a Rayleigh dissipation per segment and for the head,
+ *   R_i = 1/2 [eta_s u_iᵀ K_i u_i + (eta_r - eta_s) ũ_iᵀ K_i ũ_i],
+ * u_i the segment's velocity, ũ_i its velocity in the same motion less the spin about the
+ * robot's own axis (the line through ma->axis along e1): every motion is resisted viscously
+ * (eta_s = eta_gel), and the motion that displaces the body into fresh gel - translation and
+ * tilt, not the spin in place - also elastically, through the Kelvin-Voigt magnitude
+ * eta_r = sqrt(eta_gel^2 + (E/(3 w))^2) at the robot's own spin rate w = |omega_b . e1|
+ * (floored at pr[HP_PR_OMFLOOR]).  Summed over the body, with p = (c x e1, e1) the twist of a
+ * unit spin about the axis (c = ma->axis) and Q = I - p e3ᵀ (e3: the omega_1 slot), the
+ * medium-2 resistance is eta_s W2 + (eta_r - eta_s) Qᵀ W2 Q: symmetric, positive definite
+ * whenever W2 is and eta_r >= eta_s, and independent of the reference point (p is the
+ * twist of a line of the body, so a change of reference point maps M to Tᵀ M T).  A
+ * Newtonian medium 2 is eta_s = eta_r = eta2.
+ *
+ * es, er and their partials D_es, D_er (NZ each) at fixed spin rate s, *der_ds = d er / d s. */
+static void medium2(const double *theta, const int64_t *flags, double om_floor, double s,
+                    double *es, double *er, double *D_es, double *D_er, double *der_ds)
 {
-    double eta1 = theta[0];
-    memset(D, 0, sizeof(double) * 4 * NZ);
-    ab[0] = eta1;
-    ab[1] = eta1;
-    if (want_jac) {
-        D[0 * NZ + ITH] = 1.0;
-        D[1 * NZ + ITH] = 1.0;
-    }
+    memset(D_es, 0, sizeof(double) * NZ);
+    memset(D_er, 0, sizeof(double) * NZ);
+    *der_ds = 0.0;
     if (flags[HP_FL_GEL] == 0) {
-        ab[2] = theta[1];
-        ab[3] = theta[1];
-        if (want_jac) {
-            D[2 * NZ + ITH + 1] = 1.0;
-            D[3 * NZ + ITH + 1] = 1.0;
-        }
+        *es = theta[1];
+        *er = theta[1];
+        D_es[ITH + 1] = 1.0;
+        D_er[ITH + 1] = 1.0;
         return;
     }
-    double eta_gel = theta[2], E = theta[3], kg = theta[4];
-    double he = eta_gel, el = 0.0, wn = 0.0, w = 1.0;
-    if (flags[HP_FL_KV] != 0) { /* |eta*| = sqrt(eta_gel^2 + (E/(3 w))^2) */
-        wn = sqrt(Om[0] * Om[0] + Om[1] * Om[1] + Om[2] * Om[2]);
-        w = wn > om_floor ? wn : om_floor;
-        el = E / (3.0 * w);
-        he = sqrt(eta_gel * eta_gel + el * el);
+    double eg = theta[2], E = theta[3];
+    double w = fabs(s);
+    int above = w > om_floor;
+    if (!above) w = om_floor;
+    double el = E / (3.0 * w);
+    double h = sqrt(eg * eg + el * el);
+    *es = eg;
+    *er = h;
+    D_es[ITH + 2] = 1.0;
+    D_er[ITH + 2] = eg / h;
+    D_er[ITH + 3] = el / (3.0 * w * h);
+    if (above) *der_ds = -(el * el) / (h * w) * (s > 0.0 ? 1.0 : -1.0);
+}
+
+/* M = eta1 W1 + er W2 + (es - er)(q e3ᵀ + e3 qᵀ - beta e3 e3ᵀ), q = W2 p, beta = pᵀ q. */
+static void form_M(double eta1, double es, double er, const double *W1, const double *W2,
+                   const double *q, double beta, double *M)
+{
+    double d = es - er;
+    for (int p = 0; p < 36; p++) M[p] = eta1 * W1[p] + er * W2[p];
+    for (int i = 0; i < 6; i++) {
+        M[i * 6 + 3] += d * q[i];
+        M[3 * 6 + i] += d * q[i];
     }
-    ab[3] = he;
-    ab[2] = kg * he;
-    if (!want_jac) return;
-    D[3 * NZ + ITH + 2] = eta_gel / he;
-    if (flags[HP_FL_KV] != 0) {
-        D[3 * NZ + ITH + 3] = el / (3.0 * w) / he;
-        if (wn > om_floor)
-            for (int i = 0; i < 3; i++) D[3 * NZ + 12 + i] = -el * el / he * Om[i] / (wn * wn);
-    }
-    for (int c = 0; c < NZ; c++) D[2 * NZ + c] = kg * D[3 * NZ + c];
-    D[2 * NZ + ITH + 4] += he;
+    M[3 * 6 + 3] -= d * beta;
+}
+
+/* y = (d/d er) M v = Qᵀ W2 Q v = W2 v - q v3 - e3 (q.v) + beta v3 e3. */
+static void dM_der_v(const double *W2, const double *q, double beta, const double *v, double *y)
+{
+    mv(6, 6, W2, 6, v, y);
+    double qv = 0.0;
+    for (int i = 0; i < 6; i++) { y[i] -= q[i] * v[3]; qv += q[i] * v[i]; }
+    y[3] += beta * v[3] - qv;
+}
+
+/* p = (c x e1, e1): the twist about the reference point of a unit spin about the axis. */
+static void spin_twist(const hp_model *ma, double *p)
+{
+    const double *c = ma->axis;
+    p[0] = 0.0; p[1] = c[2]; p[2] = -c[1]; p[3] = 1.0; p[4] = 0.0; p[5] = 0.0;
+}
+
+static void twist_weights(const double *W, const double *p, double *q, double *beta)
+{
+    mv(6, 6, W, 6, p, q);
+    *beta = 0.0;
+    for (int i = 0; i < 6; i++) *beta += p[i] * q[i];
 }
 
 /* Medium-2 weights sig of the segments and sh of the head, their derivatives with respect to
@@ -287,42 +322,35 @@ static int media(const hp_model *ma, const double *r, const double *R, const dou
     return 0;
 }
 
-/* (Xa1, Xa2, Xb1, Xb2) with M_body = a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2 (Eq. 8): the tail segments
- * weighted by their medium, the translational (U-U) block scaled by a, the rest by b.  When
- * every weight is saturated (all equal to sh) the sum is sh times the whole tail. */
+/* W1, W2: the per-unit-viscosity resistance of what is in medium 1 and in medium 2 (the tail
+ * segments weighted by their medium, and the head).  When every weight is saturated (all
+ * equal to sh) W2 is sh times the whole robot. */
 static void assemble(const hp_model *ma, const double *sig, double sh, int saturated,
-                     double *Xa1, double *Xa2, double *Xb1, double *Xb2)
+                     double *W1, double *W2)
 {
-    double W[36], PW[36];
     if (saturated) {
-        for (int p = 0; p < 36; p++) W[p] = sh * (ma->Ttail[p] + ma->Qtail[p]);
+        for (int p = 0; p < 36; p++) W2[p] = sh * (ma->Wtail[p] + ma->Whead[p]);
     } else {
-        vm((int)ma->n_pts, 36, sig, ma->Gflat, 36, W);
+        vm((int)ma->n_pts, 36, sig, ma->Gflat, 36, W2);
+        for (int p = 0; p < 36; p++) W2[p] += sh * ma->Whead[p];
     }
-    memset(PW, 0, sizeof PW);
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) PW[i * 6 + j] = W[i * 6 + j];
-    for (int p = 0; p < 36; p++) {
-        Xa1[p] = ma->Ttail[p] - PW[p] + (1.0 - sh) * ma->Ahead[p];
-        Xa2[p] = PW[p] + sh * ma->Ahead[p];
-        Xb1[p] = ma->Qtail[p] - (W[p] - PW[p]) + (1.0 - sh) * ma->Bhead[p];
-        Xb2[p] = (W[p] - PW[p]) + sh * ma->Bhead[p];
-    }
+    for (int p = 0; p < 36; p++) W1[p] = ma->Wtail[p] + ma->Whead[p] - W2[p];
 }
 
-int hp_resistance_body(const hp_model *ma, const double *x, const double *Om, double *out)
+int hp_resistance_body(const hp_model *ma, const double *x, double spin, double *out)
 {
-    double R[9], hl[3], ab[4], Xa1[36], Xa2[36], Xb1[36], Xb2[36], sh, dsh;
-    double *D = malloc(sizeof(double) * 4 * NZ);
+    double R[9], hl[3], W1[36], W2[36], pt[6], q[6], beta, es, er, der, sh, dsh;
+    double D[2 * NZ];
     double *sig = malloc(sizeof(double) * (size_t)(2 * ma->n_pts + 1));
-    if (!D || !sig) { free(D); free(sig); return HP_ERR_NOMEM; }
+    if (!sig) return HP_ERR_NOMEM;
     hp_rotation(x[3], x[4], x[5], 0, R, NULL);
     mv(3, 3, R, 3, ma->head, hl);
     media(ma, x, R, hl, sig, sig + ma->n_pts, &sh, &dsh);
-    medium_coefficients(ma->theta, Om, ma->flags, ma->pr[HP_PR_OMFLOOR], 0, ab, D);
-    assemble(ma, sig, sh, 0, Xa1, Xa2, Xb1, Xb2);
-    for (int p = 0; p < 36; p++) out[p] = ab[0] * Xa1[p] + ab[2] * Xa2[p] + ab[1] * Xb1[p] + ab[3] * Xb2[p];
-    free(D);
+    assemble(ma, sig, sh, 0, W1, W2);
+    medium2(ma->theta, ma->flags, ma->pr[HP_PR_OMFLOOR], spin, &es, &er, D, D + NZ, &der);
+    spin_twist(ma, pt);
+    twist_weights(W2, pt, q, &beta);
+    form_M(ma->theta[0], es, er, W1, W2, q, beta, out);
     free(sig);
     return HP_OK;
 }
@@ -343,7 +371,7 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
     double R[9], dR[27];
     hp_rotation(alpha, beta, gamma, want_jac, R, dR);
     const double r[3] = {x[0], x[1], x[2]};
-    double m_mag = theta[5];
+    double m_mag = theta[4];
     double hl[3], em_l[3], m[3], pabs[3], d[3];
     mv(3, 3, R, 3, ma->head, hl);
     mv(3, 3, R, 3, ma->e_m, em_l);
@@ -364,9 +392,6 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
     /* media: weights of the segments and of the head (saturated far from the plane) */
     double *sig = work, *dsig = work + np, sh, dsh;
     int saturated = media(ma, r, R, hl, sig, dsig, &sh, &dsh);
-    double ab[4], Dab[4 * NZ];
-    medium_coefficients(theta, Om, flags, pr[HP_PR_OMFLOOR], want_jac, ab, Dab);
-    double a1 = ab[0], b1 = ab[1], a2 = ab[2], b2 = ab[3];
 
     /* gravity at the CoM, buoyancy at the CoV (or Eq. 5 as printed) */
     double rho_f = pr[HP_PR_RHO1] + (pr[HP_PR_RHO2] - pr[HP_PR_RHO1]) * sh;
@@ -384,21 +409,50 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
         F[i] = F_m[i] + F_g[i];
     }
 
-    /* resistance matrix M = a1 Xa1 + a2 Xa2 + b1 Xb1 + b2 Xb2 (body frame) */
-    int cached = saturated && flags[HP_FL_SATCACHE] != 0;
-    double Xa1[36], Xa2[36], Xb1[36], Xb2[36], Minv[36];
-    if (want_jac || !cached) assemble(ma, sig, sh, saturated, Xa1, Xa2, Xb1, Xb2);
-    if (cached) {
-        memcpy(Minv, ma->Minv_sat + 36 * (int)sh, sizeof Minv);
-    } else {
-        double Mb[36];
-        for (int p = 0; p < 36; p++) Mb[p] = a1 * Xa1[p] + a2 * Xa2[p] + b1 * Xb1[p] + b2 * Xb2[p];
-        if (!inv6(Mb, Minv)) return HP_ERR_SINGULAR;
-    }
+    /* resistance matrix M(s) = eta1 W1 + er W2 + (es - er)(q e3ᵀ + e3 qᵀ - bq e3 e3ᵀ) (body
+     * frame); in the gel er depends on the robot's own spin rate s = v[3], which the balance
+     * M(s) v = f gives: Newton on h(s) = v3(s) - s, dv/ds = -M⁻¹ (dM/der) v der/ds */
     double f6[6], v[6], Ub[3], wb[3], U[3];
     vm(3, 3, F, R, 3, f6);       /* Rᵀ F */
     vm(3, 3, tau, R, 3, f6 + 3); /* Rᵀ tau */
-    mv(6, 6, Minv, 6, f6, v);
+    double eta1 = theta[0], es, er, der = 0.0, D_es[NZ], D_er[NZ];
+    double W1[36], W2[36], Minv[36], pt[6], q[6] = {0}, bq = 0.0, Nv[6], wv[6];
+    int cached = saturated && ((flags[HP_FL_SATCACHE] >> (int)sh) & 1) != 0;
+    int iterate = flags[HP_FL_GEL] != 0 && !(saturated && sh == 0.0);
+    if (want_jac || !cached) {
+        assemble(ma, sig, sh, saturated, W1, W2);
+        spin_twist(ma, pt);
+        twist_weights(W2, pt, q, &bq);
+    }
+    double spin = 0.0;
+    if (iterate) spin = Om[0] * R[0] + Om[1] * R[3] + Om[2] * R[6]; /* guess: in step with the field */
+    /* converged: |h| at round-off (1e-14 relative), or no longer shrinking once below 1e-8
+     * relative (an ill-conditioned M limits how well v3 is known) */
+    int converged = 0;
+    double res_prev = INFINITY;
+    for (int it = 0; it < 60; it++) {
+        medium2(theta, flags, pr[HP_PR_OMFLOOR], spin, &es, &er, D_es, D_er, &der);
+        if (cached) {
+            memcpy(Minv, ma->Minv_sat + 36 * (int)sh, sizeof Minv);
+        } else {
+            double Mb[36];
+            form_M(eta1, es, er, W1, W2, q, bq, Mb);
+            if (!inv6(Mb, Minv)) return HP_ERR_SINGULAR;
+        }
+        mv(6, 6, Minv, 6, f6, v);
+        if (!iterate) { converged = 1; break; }
+        double res = v[3] - spin;
+        double scale = fabs(spin) + pr[HP_PR_OMFLOOR];
+        if (fabs(res) <= 1e-14 * scale
+            || (fabs(res) <= 1e-8 * scale && fabs(res) >= 0.5 * res_prev)) { converged = 1; break; }
+        res_prev = fabs(res);
+        dM_der_v(W2, q, bq, v, Nv);
+        mv(6, 6, Minv, 6, Nv, wv);
+        double dh = -wv[3] * der - 1.0;
+        spin = spin - res / dh;
+        if (!isfinite(spin)) break;
+    }
+    if (!converged) return HP_ERR_GEL;
     for (int i = 0; i < 3; i++) { Ub[i] = v[i]; wb[i] = v[3 + i]; }
     mv(3, 3, R, 3, Ub, U);
     double sa = sin(alpha), ca = cos(alpha), tb = tan(beta);
@@ -424,6 +478,7 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
         for (int64_t i = 0; i < np; i++) s += sig[i];
         aux[HP_AUX_TAIL] = s / (double)np;
         aux[HP_AUX_HEADSIG] = sh;
+        aux[HP_AUX_ETAR] = er;
         for (int p = 0; p < 9; p++) {
             aux[HP_AUX_DBDD + p] = dB_dd[p];
             aux[HP_AUX_DBDM + p] = dB_dM[p];
@@ -446,7 +501,7 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
             Jcvl[i * NZ + 3 + k] = c3[i];
         }
     }
-    for (int i = 0; i < 3; i++) Jm[i * NZ + ITH + 5] = em_l[i];
+    for (int i = 0; i < 3; i++) Jm[i * NZ + ITH + 4] = em_l[i];
     memcpy(Jd, Jhl, sizeof Jd);
     for (int i = 0; i < 3; i++) {
         if (flags[HP_FL_POSMODE] == 0) Jd[i * NZ + i] += 1.0;
@@ -504,50 +559,61 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
             Jf6[(3 + i) * NZ + 3 + k] += c2[i];
         }
     }
-    /* (dM/dz) v without forming dM/dz */
-    double xa1[6], xb1[6], xa2[6], xb2[6], DMv[6 * NZ];
-    mv(6, 6, Xa1, 6, v, xa1);
-    mv(6, 6, Xb1, 6, v, xb1);
-    mv(6, 6, Xa2, 6, v, xa2);
-    mv(6, 6, Xb2, 6, v, xb2);
+    /* (dM/dz) v at fixed spin rate, without forming dM/dz */
+    double w1v[6], DMv[6 * NZ], yes[6];
+    mv(6, 6, W1, 6, v, w1v);
+    dM_der_v(W2, q, bq, v, Nv);
+    mv(6, 6, W2, 6, v, yes);
+    for (int i = 0; i < 6; i++) yes[i] -= Nv[i]; /* (dM/des) v = (W2 - Qᵀ W2 Q) v */
     for (int i = 0; i < 6; i++)
         for (int c = 0; c < NZ; c++)
-            DMv[i * NZ + c] = xa1[i] * Dab[0 * NZ + c] + xb1[i] * Dab[1 * NZ + c]
-                              + xa2[i] * Dab[2 * NZ + c] + xb2[i] * Dab[3 * NZ + c];
+            DMv[i * NZ + c] = yes[i] * D_es[c] + Nv[i] * D_er[c];
+    for (int i = 0; i < 6; i++) DMv[i * NZ + ITH] += w1v[i];
     if (!saturated) {
-        /* positional part: sum_i dsig_i/dz [(a2-a1) P(G_i) + (b2-b1) Q(G_i)] v + head term */
+        /* positional part: sum_i dsig_i/dz (dM/dsig_i) v + the head's; dM/dsig_i v =
+         * (er - eta1) G_i v + (es - er)(q_i v3 + e3 (q_i.v - beta_i v3)), q_i = G_i p */
         double nR_d[9]; /* n.(dR_k s) = (dR_kᵀ n).s */
         for (int k = 0; k < 3; k++) vm(3, 3, n_if, dR + 9 * k, 3, nR_d + 3 * k);
-        for (int64_t i = 0; i < np; i++) {
-            if (dsig[i] == 0.0) continue;
-            const double *Gi = ma->Gflat + 36 * i;
-            const double *pi = pts + 3 * i;
-            double Ds[6], Gv[6], pv[6] = {0};
+        for (int64_t i = 0; i < np + 1; i++) {
+            double Ds[6], Gv[6], qi[6], bi, val[6];
+            const double *Gi;
+            if (i < np) {
+                if (dsig[i] == 0.0) continue;
+                Gi = ma->Gflat + 36 * i;
+                const double *pi = pts + 3 * i;
+                for (int j = 0; j < 3; j++) {
+                    Ds[j] = dsig[i] * n_if[j];
+                    Ds[3 + j] = dsig[i] * (nR_d[3 * j] * pi[0] + nR_d[3 * j + 1] * pi[1]
+                                           + nR_d[3 * j + 2] * pi[2]);
+                }
+            } else {
+                if (dsh == 0.0) continue;
+                Gi = ma->Whead;
+                for (int j = 0; j < 6; j++) Ds[j] = Jsh[j];
+            }
             mv(6, 6, Gi, 6, v, Gv);
-            for (int j = 0; j < 3; j++) {
-                Ds[j] = dsig[i] * n_if[j];
-                Ds[3 + j] = dsig[i] * (nR_d[3 * j] * pi[0] + nR_d[3 * j + 1] * pi[1]
-                                       + nR_d[3 * j + 2] * pi[2]);
-            }
-            for (int a = 0; a < 3; a++) { /* P(G_i) v: the translational block */
-                double s = 0.0;
-                for (int b = 0; b < 3; b++) s += Gi[6 * a + b] * v[b];
-                pv[a] = s;
-            }
-            for (int a = 0; a < 6; a++) {
-                double val = (a2 - a1) * pv[a] + (b2 - b1) * (Gv[a] - pv[a]);
-                for (int c = 0; c < 6; c++) DMv[a * NZ + c] += val * Ds[c];
-            }
+            twist_weights(Gi, pt, qi, &bi);
+            double qv = 0.0;
+            for (int a = 0; a < 6; a++) qv += qi[a] * v[a];
+            for (int a = 0; a < 6; a++) val[a] = (er - eta1) * Gv[a] + (es - er) * qi[a] * v[3];
+            val[3] += (es - er) * (qv - bi * v[3]);
+            for (int a = 0; a < 6; a++)
+                for (int c = 0; c < 6; c++) DMv[a * NZ + c] += val[a] * Ds[c];
         }
-        double Hm[36], hv[6];
-        for (int p = 0; p < 36; p++) Hm[p] = (a2 - a1) * ma->Ahead[p] + (b2 - b1) * ma->Bhead[p];
-        mv(6, 6, Hm, 6, v, hv);
-        for (int a = 0; a < 6; a++)
-            for (int c = 0; c < 6; c++) DMv[a * NZ + c] += hv[a] * Jsh[c];
     }
     double Jv[6 * NZ], JU[3 * NZ];
     for (int p = 0; p < 6 * NZ; p++) Jf6[p] = Jf6[p] - DMv[p];
     mm(6, 6, NZ, Minv, 6, Jf6, NZ, Jv);
+    if (iterate && der != 0.0) {
+        /* the spin rate's own dependence: dv = d0 - wv der dv3, dv3 = d0_3 / (1 + der wv_3) */
+        mv(6, 6, Minv, 6, Nv, wv);
+        double den = 1.0 + der * wv[3];
+        if (!(fabs(den) > 1e-12)) return HP_ERR_GEL;
+        for (int c = 0; c < NZ; c++) {
+            double dv3 = Jv[3 * NZ + c] / den;
+            for (int a = 0; a < 6; a++) Jv[a * NZ + c] -= wv[a] * der * dv3;
+        }
+    }
     mm(3, 3, NZ, R, 3, Jv, NZ, JU);
     for (int k = 0; k < 3; k++) {
         double c1[3];

@@ -5,8 +5,8 @@
  * The only implementation of the plant's dynamics: the Python package binds it with ctypes
  * (helixplant/kernels.py), and it is the core of a plant FMU that needs no Python at all.
  *
- * Layout of z: x (0-5), p_m (6-8), M (9-11), Omega (12-14), theta (15-20) with
- * theta = (eta1, eta2, eta_gel, E_gel, k_gel, m_head).  Every matrix is row-major double.
+ * Layout of z: x (0-5), p_m (6-8), M (9-11), Omega (12-14), theta (15-19) with
+ * theta = (eta1, eta2, eta_gel, E_gel, m_head).  Every matrix is row-major double.
  * Units are SI throughout (m, rad, s, A m^2, T, N, Pa s, kg/m^3).
  */
 #ifndef HELIXPLANT_KERNELS_H
@@ -18,40 +18,40 @@
 extern "C" {
 #endif
 
-#define HP_NZ 21
+#define HP_NZ 20
 #define HP_ITH 15
 #define HP_N_PR 9
-#define HP_N_FLAGS 6
-#define HP_N_AUX 41
-#define HP_ABI_VERSION 1
+#define HP_N_FLAGS 5
+#define HP_N_AUX 42
+#define HP_ABI_VERSION 2
 
 /* integer flags */
-enum { HP_FL_POSMODE, HP_FL_FORCE, HP_FL_PRINTED, HP_FL_GEL, HP_FL_KV, HP_FL_SATCACHE };
+/* HP_FL_SATCACHE: bit k set = Minv_sat[k] holds the inverse resistance wholly in medium k + 1 */
+enum { HP_FL_POSMODE, HP_FL_FORCE, HP_FL_PRINTED, HP_FL_GEL, HP_FL_SATCACHE };
 /* scalar parameters */
 enum { HP_PR_WIDTH, HP_PR_C, HP_PR_MASS, HP_PR_VOL, HP_PR_RHO1, HP_PR_RHO2, HP_PR_SAT,
        HP_PR_MIND2, HP_PR_OMFLOOR };
 /* offsets in aux */
 enum { HP_AUX_U = 0, HP_AUX_W = 3, HP_AUX_B = 6, HP_AUX_FM = 9, HP_AUX_TM = 12, HP_AUX_AXIS = 15,
        HP_AUX_TAIL = 18, HP_AUX_HEADSIG = 19, HP_AUX_DBDD = 20, HP_AUX_DBDM = 29,
-       HP_AUX_HEADV = 38 };
+       HP_AUX_HEADV = 38, HP_AUX_ETAR = 41 };
 /* status codes */
 enum { HP_OK = 0, HP_ERR_EULER = 1, HP_ERR_MAGNET = 2, HP_ERR_NONFINITE = 3,
-       HP_ERR_SINGULAR = 4, HP_ERR_NOMEM = 5, HP_ERR_ARGS = 6 };
+       HP_ERR_SINGULAR = 4, HP_ERR_NOMEM = 5, HP_ERR_ARGS = 6, HP_ERR_GEL = 7 };
 
 /* One parameter set of the plant (every pointer is borrowed; nothing is copied). */
 typedef struct {
-    const double *theta;    /* [6] plant parameters (eta1, eta2, eta_gel, E_gel, k_gel, m_head) */
+    const double *theta;    /* [5] plant parameters (eta1, eta2, eta_gel, E_gel, m_head) */
     const int64_t *flags;   /* [HP_N_FLAGS] */
     const double *pr;       /* [HP_N_PR] */
     const double *points;   /* [n_pts][3] segment midpoints, body frame about the CoM [m] */
     const double *Gflat;    /* [n_pts][36] per-segment 6x6 resistance per unit viscosity */
-    const double *Ttail;    /* [36] translational block of the whole tail */
-    const double *Qtail;    /* [36] the rest of the whole tail */
-    const double *Ahead;    /* [36] translational block of the head */
-    const double *Bhead;    /* [36] the rest of the head */
+    const double *Wtail;    /* [36] the whole tail's resistance per unit viscosity */
+    const double *Whead;    /* [36] the head's resistance per unit viscosity */
     const double *head;     /* [3] head centre, body frame [m] */
     const double *cov;      /* [3] centre of volume, body frame [m] */
     const double *e_m;      /* [3] direction of the head's moment, body frame */
+    const double *axis;     /* [3] a point of the helix axis (direction e1), body frame [m] */
     const double *n_if;     /* [3] unit normal of the interface */
     const double *gvec;     /* [3] gravity [m/s^2] */
     const double *Minv_sat; /* [2][36] inverse resistance wholly in medium 1 / medium 2 */
@@ -78,8 +78,9 @@ int hp_advance(const hp_model *ma, double *x, double *S, int64_t k, int64_t n, d
                const double *dpos, const double *dvel, const double *dM0, const double *dOm,
                const hp_sens *sens, int64_t *done);
 
-/* The body-frame 6 x 6 resistance matrix about the CoM at state x. */
-int hp_resistance_body(const hp_model *ma, const double *x, const double *Om, double *out);
+/* The body-frame 6 x 6 resistance matrix about the reference point (the CoM) at state x, for
+ * the robot spinning about its axis at spin [rad/s] (only the gel depends on it). */
+int hp_resistance_body(const hp_model *ma, const double *x, double spin, double *out);
 
 /* R = Rz(c) Ry(b) Rx(a) (3 x 3) and, if want_d, dR/d(a, b, c) (3 x 3 x 3). */
 void hp_rotation(double a, double b, double c, int want_d, double *R, double *dR);
