@@ -122,3 +122,29 @@ def test_gel_predicts_the_3hz_slowdown():
     assert abs(pred["ratio"] / 0.28 - 1) <= 0.2, pred
     same_eta = gel_speed_ratio(PlantParams(eta1=5.0, eta_gel=4.39), 3.0, 0.075)
     assert same_eta["ratio"] > 0.2 * 1.2  # frequency alone raises it
+
+
+def test_gel_spin_fixed_point_where_the_spin_feeds_back_on_itself():
+    """Found by reproduce (fig8's open-loop check, the robot pulled to 17 mm of the magnet):
+    here v3(s) ~ s over 0.7-15.8 rad/s (dh/ds ~ 0.002), so Newton from the field's rate
+    wandered; the bracketed search finds the root, and the balance is self-consistent."""
+    x = np.array([0.066655029045434841, 0.014390446440230881, 0.083436878947277929,
+                  561.94857979283074, 0.71154994483726186, 5.1572086199075136])
+    pm = np.array([0.061784897846027628, 0.0, 0.074999999999999997])
+    M = np.array([0.0, -8.0485930708516484, -17.089536259941021])
+    Om = np.array([-18.849555921538759, 0.0, 0.0])
+    model = PlantModel(PlantParams(eta1=5.0, medium2_model="gel", eta_gel=3.32,
+                                   interface_point=(0.048, 0.0, 0.0), position_mode=0))
+    g, J, info = model.rhs(x, pm, M, Om, jac=True, aux=True)
+    spin = float(info["omega"] @ info["axis"])
+    free = PlantModel(replace(model.params, E_gel=0.0))  # the same load, read back
+    _, _, load = free.rhs(x, pm, M, Om, aux=True)
+    R = info["R"]
+    w = np.linalg.solve(model.resistance_matrix(x, spin, frame="lab"),
+                        np.concatenate([load["F_m"] + (model.mass - model.params.rho2 * model.volume)
+                                        * np.array([0, 0, -model.params.g]),
+                                        load["tau_m"] + np.cross(R @ model.head, load["F_m"])
+                                        + np.cross(R @ model.cov, -model.params.rho2 * model.volume
+                                                   * np.array([0, 0, -model.params.g]))]))
+    assert w[3:] @ R[:, 0] == pytest.approx(spin, rel=1e-8)
+    assert np.all(np.isfinite(J))

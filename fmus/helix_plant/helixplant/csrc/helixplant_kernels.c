@@ -426,11 +426,17 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
     }
     double spin = 0.0;
     if (iterate) spin = Om[0] * R[0] + Om[1] * R[3] + Om[2] * R[6]; /* guess: in step with the field */
-    /* converged: |h| at round-off (1e-14 relative), or no longer shrinking once below 1e-8
-     * relative (an ill-conditioned M limits how well v3 is known) */
+    /* h(s) = v3(s) - s is continuous and v3 bounded, so h has a root; Newton, kept inside the
+     * bracket [lo, hi] (h(lo) > 0 > h(hi)) the iterates have found, bisecting when a Newton
+     * step leaves it, and stepping towards the root's side (s + 2^k h, the first one the
+     * fixed-point step s = v3) while one side is still open.  Converged: |h| at round-off
+     * (1e-14 relative), a Newton step below 1e-13 relative, |h| no longer shrinking once
+     * below 1e-8 relative, or a
+     * bracket narrower than 1e-12 relative (an ill-conditioned M limits how well v3 is known,
+     * and where the spin feeds back on itself strongly dh/ds is small). */
     int converged = 0;
-    double res_prev = INFINITY;
-    for (int it = 0; it < 60; it++) {
+    double res_prev = INFINITY, lo = -INFINITY, hi = INFINITY, grow = 1.0;
+    for (int it = 0; it < 100; it++) {
         medium2(theta, flags, pr[HP_PR_OMFLOOR], spin, &es, &er, D_es, D_er, &der);
         if (cached) {
             memcpy(Minv, ma->Minv_sat + 36 * (int)sh, sizeof Minv);
@@ -443,14 +449,29 @@ static int rhs_impl(const hp_model *ma, const double *x, const double *pm, const
         if (!iterate) { converged = 1; break; }
         double res = v[3] - spin;
         double scale = fabs(spin) + pr[HP_PR_OMFLOOR];
-        if (fabs(res) <= 1e-14 * scale
-            || (fabs(res) <= 1e-8 * scale && fabs(res) >= 0.5 * res_prev)) { converged = 1; break; }
-        res_prev = fabs(res);
         dM_der_v(W2, q, bq, v, Nv);
         mv(6, 6, Minv, 6, Nv, wv);
-        double dh = -wv[3] * der - 1.0;
-        spin = spin - res / dh;
-        if (!isfinite(spin)) break;
+        double dh = -wv[3] * der - 1.0; /* dh/ds (near 0 when the spin feeds back strongly) */
+        double step = dh != 0.0 ? -res / dh : NAN;
+        if (fabs(res) <= 1e-14 * scale || fabs(step) <= 1e-13 * scale
+            || (fabs(res) <= 1e-8 * scale && fabs(res) >= 0.5 * res_prev)) { converged = 1; break; }
+        res_prev = fabs(res);
+        if (res > 0.0) lo = spin; else hi = spin;
+        double next = spin + step;
+        if (!(next > lo && next < hi)) { /* outside the bracket, or NaN */
+            if (isfinite(lo) && isfinite(hi)) {
+                next = 0.5 * (lo + hi);
+            } else { /* towards the open side, in growing steps: h < 0 beyond max |v3| */
+                next = spin + grow * res;
+                grow *= 2.0;
+            }
+        }
+        if (isfinite(lo) && isfinite(hi) && hi - lo <= 1e-12 * scale) {
+            converged = 1; /* the root is bracketed as tightly as v3 is known */
+            break;
+        }
+        if (next == spin) break;
+        spin = next;
     }
     if (!converged) return HP_ERR_GEL;
     for (int i = 0; i < 3; i++) { Ub[i] = v[i]; wb[i] = v[3 + i]; }
