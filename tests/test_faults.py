@@ -339,7 +339,7 @@ def test_study_kills_a_stalled_worker_and_goes_on(fmus):
     err = results[1].error
     assert err.startswith("fault: do_step failed at t = 0.05 s: the run overstayed its wall-clock timeout "
                           "of 2.0 s"), err
-    assert "worker process was killed" in err
+    assert "worker process was killed and restarted" in err
     assert_rows_until(results[1], 0.05)  # streamed from the worker as they were recorded
 
 
@@ -347,7 +347,9 @@ def test_study_survives_a_worker_that_dies(fmus):
     sc = scenario(sweep={"fault.kind": [CRASH, OK]})
     results = run_many(sc.runs(), jobs=2, fmu_dir=fmus, timeout=60.0)
     assert [r.complete for r in results] == [False, True]
-    assert results[0].error.startswith("fault: do_step failed at t = 0.05 s: the worker process died (exit code 3)")
+    # the engine's worker died: named from the files the run kept in the engine's scratch folder
+    assert results[0].error.startswith("fault: do_step failed at t = 0.05 s: the worker process died "
+                                       "during this call; the rows recorded until then are kept")
     assert_rows_until(results[0], 0.05)
 
 
