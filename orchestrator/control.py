@@ -1,5 +1,11 @@
-"""Closed-loop control of the helical microrobot: controller units, linearisation, built-in
-controllers and path-following metrics.
+"""Controller units: a python-control system run as a co-simulation unit, and the built-in ones.
+
+:class:`ControllerUnit` and the built-in :class:`PidUnit`, :class:`LqrUnit`, :class:`UserUnit`
+and :class:`OpenLoopUnit`.  The rest of closed-loop control lives beside it and is re-exported
+here, so ``helixcosim.control`` stays the one import for all of it: the designs
+(:mod:`helixcosim.controldesign`), the linearisation (:mod:`helixcosim.linearise`), the
+reference path and :class:`ControllerError` (:mod:`helixcosim.refpath`) and the path metrics
+(:mod:`helixcosim.pathmetrics`).
 
 The loop (actuator mode 0, ``axis_from_field = true``, ``cmd_kind = 0``)::
 
@@ -36,12 +42,17 @@ from __future__ import annotations
 import importlib
 import math
 import os
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+# the other control modules: used here, and re-exported (the old import paths keep working)
+from .controldesign import heading_decoupler, lqr_controller, pid_controller
+from .linearise import _field_axis, _plant_model, _spin_axis  # noqa: F401 (re-exported)
+from .linearise import ActuatorSettings, linearise, steady_state
+from .pathmetrics import path_metrics
+from .refpath import ControllerError, reference
 from .units import VarInfo
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "UserUnit", "OpenLoopUnit",
@@ -63,43 +74,6 @@ COMMANDS = {
     "pitch": "field-axis elevation theta, positive up [rad]",
     "vel_y": "extra magnet velocity y [m/s]", "vel_z": "extra magnet velocity z [m/s]",
 }
-
-
-class ControllerError(ValueError):
-    """A controller that cannot be used; the message names the controller and the value."""
-
-
-# ------------------------------------------------------------------ reference path
-def reference(x: np.ndarray | float, kind: int = 0, y0: float = 0.0, z_ref: float = 0.0,
-              amplitude: float = 0.0, wavelength: float = 0.05, x_start: float = 0.0):
-    """The reference path y_ref(x), z_ref and its heading.
-
-    Parameters
-    ----------
-    x : float or ndarray, shape (n,)
-        Position along the path [m].
-    kind : int
-        0 straight line y = y0; 1 sine y = y0 + A sin(2π (x - x_start) / Λ).
-    y0, z_ref, amplitude, wavelength, x_start : float
-        [m].
-
-    Returns
-    -------
-    y_ref, z_ref, heading : float or ndarray, shape (n,)
-        [m], [m], yaw of the path atan(dy_ref/dx) [rad].
-    """
-    x = np.asarray(x, float)
-    if kind == 0:
-        y = np.full_like(x, y0)
-        slope = np.zeros_like(x)
-    elif kind == 1:
-        k = 2 * np.pi / wavelength
-        y = y0 + amplitude * np.sin(k * (x - x_start))
-        slope = amplitude * k * np.cos(k * (x - x_start))
-    else:
-        raise ControllerError(f"ref_kind = {kind!r} must be 0 (line) or 1 (sine)")
-    out = (y, np.full_like(x, z_ref), np.arctan(slope))
-    return tuple(float(v) for v in out) if out[0].ndim == 0 else out
 
 
 # ------------------------------------------------------------------ the unit
@@ -384,49 +358,7 @@ class ControllerUnit:
                            y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
 
 
-# ------------------------------------------------------------------ built-ins
-def pid_controller(kp: float = 60.0, ki: float = 2.0, kd: float = 0.0, tf: float = 1.0,
-                   kh: float = 2.0, decoupler: np.ndarray | None = None):
-    """Cascaded PID: cross-track and depth (outer) over heading (inner), to the field-axis angles.
-
-    Outer loop, per channel: the wanted headings γ* = −C(s) e_y (a robot off the path to +y
-    turns towards −y) and β* = +C(s) e_z (a robot above the path pitches nose down), with
-    C(s) = kp + ki/s + kd s/(tf s + 1) [rad/m] (derivative filtered by ``tf`` [s] against the
-    tracker's 0.2 mm noise).  Inner loop: the heading command h = h* + kh (h* − h_meas) [rad]
-    with h_meas = (β, γ_err) from the tracked axis.  The headings become field-axis commands
-    through ``decoupler`` (2 x 2; default yaw = γ, pitch = −β), the inverse of the static map
-    from (yaw, pitch) to the steady heading of the linearised model (:func:`heading_decoupler`).
-
-    Returns
-    -------
-    control.StateSpace
-        4 inputs (e_y, e_z, beta, gamma_err), 2 outputs (yaw, pitch).
-    """
-    import control as ct
-    s = ct.tf("s")
-    c = kp + ki / s + (kd * s / (tf * s + 1) if kd else 0)
-    pi = ct.append(ct.ss(c), ct.ss(c))  # (C e_y, C e_z)
-    to_heading = np.array([[0.0, 1.0], [-1.0, 0.0]])  # (beta*, gamma*) = (C e_z, -C e_y)
-    D = np.array([[0.0, 1.0], [-1.0, 0.0]]) if decoupler is None else np.asarray(decoupler, float)
-    Tout = (1.0 + kh) * D @ to_heading
-    A, B = np.asarray(pi.A), np.hstack([np.asarray(pi.B), np.zeros((pi.nstates, 2))])
-    C = Tout @ np.asarray(pi.C)
-    Dm = np.hstack([Tout @ np.asarray(pi.D), -kh * D])
-    return ct.ss(A, B, C, Dm, inputs=["e_y", "e_z", "beta", "gamma_err"], outputs=["yaw", "pitch"],
-                 name="pid")
-
-
-def heading_decoupler(plant=None, **lin) -> np.ndarray:
-    """M with (yaw, pitch) = M (β*, γ*): the inverse of the static gain from the field-axis angles
-    to the steady heading (β, γ) of the linearised model (its heading rows and actuator-lag
-    columns, :func:`linearise`)."""
-    G = plant if plant is not None else linearise(**lin)
-    A = np.asarray(G.A)
-    Ahh, Ahu = A[2:4, 2:4], A[2:4, 4:6]
-    gain = -np.linalg.solve(Ahh, Ahu)  # steady (beta, gamma) per (psi_a, theta_a)
-    return np.linalg.inv(gain)
-
-
+# ------------------------------------------------------------------ built-in units
 @lru_cache(maxsize=8)
 def _cached_decoupler(eta1: float, f: float, p: float) -> np.ndarray:
     return heading_decoupler(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
@@ -454,162 +386,6 @@ class PidUnit(ControllerUnit):
              if bool(values["decouple"]) else None)
         return pid_controller(values["kp"], values["ki"], values["kd"], values["tf"], values["kh"],
                               decoupler=D)
-
-
-@dataclass(frozen=True)
-class ActuatorSettings:
-    """Actuator settings for the linearisation: f [Hz], p [m], moment [A m^2], axis_tau [s]."""
-
-    f: float = 2.0
-    p: float = 0.082
-    moment: float = 18.89
-    axis_tau: float = 0.1
-
-
-def _plant_model(eta1: float):
-    from helixcosim.helixplant import PlantModel, PlantParams
-    return PlantModel(PlantParams(eta1=eta1, position_mode=1))
-
-
-@lru_cache(maxsize=8)
-def steady_state(eta1: float = 5.0, f: float = 2.0, p: float = 0.082, moment: float = 18.89,
-                 t_settle: float = 15.0, h: float = 0.01) -> tuple[np.ndarray, float]:
-    """Steady swimming under ideal radial control (offset p above, field turning about +x).
-
-    Returns
-    -------
-    x : ndarray, shape (6,)
-        Plant state after ``t_settle`` [s] from rest at the origin.
-    phase_time : float
-        Time [s] of that state (the magnet's phase is 2π f t).
-    """
-    from helixcosim.helixplant import radial_magnet
-    from helixcosim.helixplant import PlantIntegrator
-    model = _plant_model(eta1)
-    mag0 = radial_magnet(f, p, moment, sense=-1.0, offset_mode=True)
-    integ = PlantIntegrator(model, np.zeros(6))
-    n = int(round(t_settle / h))
-    for k in range(n):
-        integ.advance(h, mag0.advanced(k * h, derivatives=False))
-    return integ.x.copy(), n * h
-
-
-def _field_axis(yaw: float, pitch: float) -> np.ndarray:
-    return np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
-
-
-def _spin_axis(yaw: float, pitch: float, p: float) -> np.ndarray:
-    """Eq. 3: the magnet's spin axis for a wanted field axis, magnet at +p z above the robot."""
-    r = np.array([0.0, 0.0, -1.0])  # from the magnet to the robot
-    H = 3 * np.outer(r, r) - np.eye(3)
-    a = H @ _field_axis(yaw, pitch)
-    return a / np.linalg.norm(a)
-
-
-def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings(), n_samples: int = 48,
-              t_settle: float = 15.0, include_actuator: bool = True):
-    """Period-averaged linear model of plant + actuator about steady swimming along +x.
-
-    The plant's exact Jacobian J = ∂g/∂z (``PlantModel.rhs(jac=True)``, position_mode 1, the
-    magnet ``p`` above the robot) is sampled at ``n_samples`` instants over one field rotation
-    (1/f) along the steady trajectory (:func:`steady_state`) and averaged.  The inputs are the
-    field-axis angles: a change (δψ, δθ) turns the magnet's spin axis â (Eq. 3) rigidly with
-    its moment, so the chain rule uses dΩ = δe × Ω and dM = δe × M with δe = â × dâ.
-    The actuator's axis lag is added as ψ̇_a = (ψ_cmd - ψ_a)/τ (same for θ).
-
-    Parameters
-    ----------
-    eta1 : float
-        Viscosity [Pa s].
-    actuator : ActuatorSettings
-    n_samples : int
-        Samples over the period.
-    t_settle : float
-        Time of steady swimming before the averaging period [s].
-    include_actuator : bool
-        Append the two actuator lag states.
-
-    Returns
-    -------
-    control.StateSpace
-        Continuous.  States (y [m], z [m], beta [rad], gamma [rad][, psi_a, theta_a [rad]]),
-        inputs (yaw, pitch) [rad] of the commanded field axis, outputs (y, z, beta, gamma): what
-        the tracker measures (positions y, z and the axis's pitch and yaw).
-    """
-    import control as ct
-    a0 = actuator
-    x_ss, t0 = steady_state(eta1, a0.f, a0.p, a0.moment, t_settle)
-    from helixcosim.helixplant import radial_magnet
-    model = _plant_model(eta1)
-    mag0 = radial_magnet(a0.f, a0.p, a0.moment, sense=-1.0, offset_mode=True)
-    T = 1.0 / abs(a0.f)
-    # d(spin axis)/d(yaw, pitch) at (0, 0) from Eq. 3 (a closed-form map: central differences)
-    eps = 1e-6
-    da = np.column_stack([(_spin_axis(eps, 0, a0.p) - _spin_axis(-eps, 0, a0.p)) / (2 * eps),
-                          (_spin_axis(0, eps, a0.p) - _spin_axis(0, -eps, a0.p)) / (2 * eps)])
-    ahat = _spin_axis(0.0, 0.0, a0.p)
-    de = np.cross(ahat[:, None].T, da.T).T  # rotation vector per unit input, shape (3, 2)
-    idx = [1, 2, 4, 5]
-    A = np.zeros((4, 4))
-    B = np.zeros((4, 2))
-    from helixcosim.helixplant import PlantIntegrator
-    integ = PlantIntegrator(model, x_ss)
-    h = T / n_samples
-    for k in range(n_samples):
-        mag = mag0.advanced(t0 + k * h, derivatives=False)
-        _, J, _ = model.rhs(integ.x, mag.pos, mag.moment, mag.spin, jac=True)
-        dM = np.cross(de.T, mag.moment).T
-        dW = np.cross(de.T, mag.spin).T
-        Bk = J[:, 9:12] @ dM + J[:, 12:15] @ dW
-        A += J[np.ix_(idx, idx)] / n_samples
-        B += Bk[idx] / n_samples
-        integ.advance(h, mag)
-    names = ["y", "z", "beta", "gamma"]
-    if include_actuator:
-        tau = a0.axis_tau
-        Af = np.block([[A, B], [np.zeros((2, 4)), -np.eye(2) / tau]])
-        Bf = np.vstack([np.zeros((4, 2)), np.eye(2) / tau])
-        Cf = np.hstack([np.eye(4), np.zeros((4, 2))])
-        return ct.ss(Af, Bf, Cf, np.zeros((4, 2)), inputs=["yaw", "pitch"], outputs=names,
-                     states=names + ["psi_a", "theta_a"], name="helix_linear")
-    return ct.ss(A, B, np.eye(4), np.zeros((4, 2)), inputs=["yaw", "pitch"], outputs=names,
-                 states=names, name="helix_linear")
-
-
-def lqr_controller(plant=None, q_pos: float = 1.0 / 0.0005 ** 2, q_int: float = 0.02 / 0.0005 ** 2,
-                   q_ang: float = 1.0 / 0.2 ** 2, r: float = 1.0 / 0.1 ** 2, **lin):
-    """LQR servo on the linearised model, with integral action on the position errors.
-
-    Augmented state (y, z, beta, gamma, psi_a, theta_a, ∫e_y, ∫e_z); ``control.lqr`` with
-    Q = diag(q_pos, q_pos, q_ang, q_ang, 0, 0, q_int, q_int) [1/m², 1/rad², 1/(m² s²)] and
-    R = r I [1/rad²].  The controller uses the measurements (e_y, e_z, beta, gamma_err) for the
-    first four states, its own replica of the actuator lag for psi_a, theta_a, and integrators:
-
-    Returns
-    -------
-    control.StateSpace
-        Continuous, 4 states (∫e_y, ∫e_z, psi_a, theta_a), inputs (e_y, e_z, beta, gamma_err),
-        outputs (yaw, pitch) [rad]; the unit discretises it (ZOH) at the camera rate.
-    """
-    import control as ct
-    G = plant if plant is not None else linearise(**lin)
-    A, B = np.asarray(G.A), np.asarray(G.B)
-    n = A.shape[0]
-    Cp = np.zeros((2, n))
-    Cp[0, 0] = Cp[1, 1] = 1.0
-    Aa = np.block([[A, np.zeros((n, 2))], [Cp, np.zeros((2, 2))]])
-    Ba = np.vstack([B, np.zeros((2, 2))])
-    Q = np.diag([q_pos, q_pos, q_ang, q_ang] + [0.0] * (n - 4) + [q_int, q_int])
-    K, _, _ = ct.lqr(Aa, Ba, Q, r * np.eye(2))
-    Km, Ka, Ki = K[:, :4], K[:, 4:n], K[:, n:]
-    tau = ActuatorSettings().axis_tau if "actuator" not in lin else lin["actuator"].axis_tau
-    # controller states c = (xi (2), a (2)); u = -Km m - Ka a - Ki xi
-    Ac = np.block([[np.zeros((2, 2)), np.zeros((2, 2))], [-Ki / tau, -(np.eye(2) + Ka) / tau]])
-    Bc = np.vstack([np.hstack([np.eye(2), np.zeros((2, 2))]), -Km / tau])
-    Cc = np.hstack([-Ki, -Ka])
-    Dc = -Km
-    return ct.ss(Ac, Bc, Cc, Dc, inputs=["e_y", "e_z", "beta", "gamma_err"], outputs=["yaw", "pitch"],
-                 name="lqr")
 
 
 class LqrUnit(ControllerUnit):
@@ -674,64 +450,3 @@ class OpenLoopUnit(PidUnit):
 
     model = "OpenLoopUnit"
     defaults = {"closed_loop": False}
-
-
-# ------------------------------------------------------------------ metrics
-def path_metrics(columns: Mapping[str, np.ndarray], ref: Mapping[str, float] | None = None,
-                 band: float = 1e-3, t_from: float = 0.0, unit: str = "controller",
-                 arm_v_max: float = 0.25, max_angle: float = 0.5) -> dict[str, Any]:
-    """Path-following metrics of a run.
-
-    Parameters
-    ----------
-    columns : mapping
-        Run columns with ``time``, ``plant.x/y/z`` and ``<unit>.u_yaw/u_pitch/vel_cmd_*``,
-        ``<unit>.sat_angle``, ``<unit>.sat_vel``, ``<unit>.n_steps``.
-    ref : mapping
-        Reference path keywords of :func:`reference` (kind, y0, z_ref, amplitude, wavelength,
-        x_start).
-    band : float
-        Settling band on the cross-track distance [m].
-    t_from : float
-        Errors before this time [s] are left out of the RMS/max.
-
-    Returns
-    -------
-    dict
-        ``rms_error``, ``max_error`` [m] (distance to the path in y-z, true positions),
-        ``rms_error_y``, ``rms_error_z`` [m], ``settling_time`` [s] (after which the error
-        stays within ``band``; None if never), ``wobble_box`` [m] (y, z extent), effort
-        (``rms_yaw``, ``max_yaw``, ``rms_pitch``, ``max_pitch`` [rad] about the path heading;
-        ``rms_vel``, ``max_vel`` [m/s]), ``saturation_fraction`` (clipped commands / steps).
-    """
-    ref = dict(ref or {})
-    t = np.asarray(columns["time"], float)
-    x, y, z = (np.asarray(columns[f"plant.{c}"], float) for c in "xyz")
-    yr, zr, head = reference(x, **ref)
-    ey, ez = y - yr, z - zr
-    d = np.hypot(ey * np.cos(head), ez)
-    sel = t >= t_from
-    out: dict[str, Any] = {
-        "rms_error": float(np.sqrt(np.mean(d[sel] ** 2))), "max_error": float(np.max(d[sel])),
-        "rms_error_y": float(np.sqrt(np.mean((ey * np.cos(head))[sel] ** 2))),
-        "rms_error_z": float(np.sqrt(np.mean(ez[sel] ** 2))),
-        "final_error": float(d[-1]), "band": band,
-        "wobble_box": [float(np.ptp(y)), float(np.ptp(z))],
-        "distance_x": float(x[-1] - x[0]),
-    }
-    outside = np.nonzero(d > band)[0]
-    out["settling_time"] = (float(t[0]) if outside.size == 0 else
-                            None if outside[-1] == len(t) - 1 else float(t[outside[-1] + 1]))
-    u = f"{unit}."
-    if f"{u}u_yaw" in columns:
-        dyaw = np.asarray(columns[f"{u}u_yaw"], float) - head
-        pitch = np.asarray(columns[f"{u}u_pitch"], float)
-        vel = np.column_stack([np.asarray(columns[f"{u}vel_cmd_{c}"], float) for c in "xyz"])
-        out.update(rms_yaw=float(np.sqrt(np.mean(dyaw ** 2))), max_yaw=float(np.max(np.abs(dyaw))),
-                   rms_pitch=float(np.sqrt(np.mean(pitch ** 2))), max_pitch=float(np.max(np.abs(pitch))),
-                   rms_vel=float(np.sqrt(np.mean(vel ** 2))), max_vel=float(np.max(np.abs(vel))))
-        n = float(np.asarray(columns[f"{u}n_steps"])[-1])
-        sat = float(np.asarray(columns[f"{u}sat_angle"])[-1] + np.asarray(columns[f"{u}sat_vel"])[-1])
-        out["saturations"] = int(sat)
-        out["saturation_fraction"] = sat / max(1.0, 5.0 * n)  # of the 5 clipped command channels
-    return out
