@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from helixcosim.build import FMUS, build_fmu
-from helixcosim.master import write_json
+from helixcosim.fileio import write_json
 
 _COLD = textwrap.dedent("""
     import sys, tempfile, time

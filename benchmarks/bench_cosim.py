@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from helixcosim.master import fmu_file, run_scenario, write_json
+from helixcosim.fileio import write_json
+from helixcosim.master import fmu_file, run_scenario
 from helixcosim.scenario import load_scenario
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from helixcosim import gsa
-from helixcosim.master import write_json
+from helixcosim.fileio import write_json
 from helixcosim.scenario import load_scenario
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from helixcosim.helixplant import PlantModel, PlantParams, radial_magnet
 from helixcosim.helixplant import kernels as C
-from helixcosim.master import write_json
+from helixcosim.fileio import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 

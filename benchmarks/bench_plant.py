@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from helixcosim.helixplant import PlantModel, PlantParams, radial_magnet, simulate
-from helixcosim.master import write_json
+from helixcosim.fileio import write_json
 
 
 def run(active: tuple[str, ...], t_end: float, h: float) -> tuple[float, int]:

@@ -392,7 +392,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{r.rss_last_quarter_mib:.1f} MiB: growth {r.growth_mib:+.2f} MiB")
         out["long_run"] = asdict(r)
     if args.json:
-        from helixcosim.master import write_json
+        from helixcosim.fileio import write_json
         write_json(args.json, out)
     return out
 

@@ -10,7 +10,8 @@ import argparse
 import time
 from dataclasses import replace
 
-from helixcosim.master import fmu_file, run_scenario, write_json
+from helixcosim.fileio import write_json
+from helixcosim.master import fmu_file, run_scenario
 from helixcosim.scenario import load_scenario
 from helixcosim.sensitivity import PARAMETERS, _difference_step, _with_param
 

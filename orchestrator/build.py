@@ -18,6 +18,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from .fileio import write_atomic
+
 __all__ = ["FmuSpec", "FMUS", "FMUS3", "FMI_VERSIONS", "BuildError", "build_fmu", "build_fmus", "build_all",
            "stale", "default_fmu_dir", "fmu_stamp", "up_to_date", "STAMP_FILE"]
 
@@ -286,12 +288,11 @@ def up_to_date(spec: FmuSpec, path: Path, fmi: int = 2) -> bool:
 
 
 def _install(built: Path, final: Path, spec: FmuSpec | None = None) -> None:
-    """Copy ``built`` to ``final`` atomically (:func:`helixcosim.master.write_atomic`: a unique
+    """Copy ``built`` to ``final`` atomically (:func:`helixcosim.fileio.write_atomic`: a unique
     temporary sibling, renamed when complete), so processes building the same FMU into one folder
     at once never see or remove each other's half-written copy.  An FMU whose physics carries a
     compiled library (the plant's kernels) keeps only the binaries of this machine's platform:
     pythonfmu adds a win64 wrapper, but the kernels in it are built for this machine."""
-    from .master import write_atomic  # master imports this module
     keep = platform_folders() if spec is not None and spec.compiled else None
 
     def write(tmp: Path) -> None:

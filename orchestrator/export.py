@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .master import _check_names, _link_position_mode, _used_connections, fmu_file, write_atomic
+from .fileio import write_atomic
+from .master import _check_names, _link_position_mode, _used_connections, fmu_file
 from .scenario import Connection, Scenario, ScenarioError
 from .units import PYTHON_PREFIX
 

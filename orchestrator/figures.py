@@ -3,8 +3,8 @@
 Each function draws one figure from recorded columns (the data contract of
 :mod:`helixcosim.analysis`: ``cols["time"]`` [s] and ``cols["<component>.<variable>"]``),
 writes it as a PNG at 150 dpi and returns the path.  The file is written to a
-temporary name in the same folder and then renamed (:func:`os.replace`), so a
-reader never sees a half-written figure.  The pixel size is exactly
+temporary name in the same folder and then renamed (:func:`helixcosim.fileio.write_atomic`),
+so a reader never sees a half-written figure.  The pixel size is exactly
 ``figsize × 150`` (no tight bounding box).
 
 matplotlib is imported lazily inside the functions, and only its object-oriented
@@ -18,8 +18,6 @@ frequencies in Hz; the data stay in SI.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -27,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from . import analysis as an
+from .fileio import write_atomic
 
 __all__ = ["DPI", "fig2_trajectory", "fig3_rates", "fig4_rmse_grid", "fig5_sensitivities",
            "fig78_experiment"]
@@ -57,21 +56,11 @@ def _figure(figsize: tuple[float, float]):
 
 
 def _save(fig, out: Path) -> Path:
-    """Write ``fig`` to ``out`` (PNG) atomically and return the path."""
+    """Write ``fig`` to ``out`` (PNG) atomically (:func:`helixcosim.fileio.write_atomic`) and
+    return the path."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".png.tmp", dir=out.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", dpi=DPI)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the PNG ordinary permissions
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    return write_atomic(out, lambda tmp: fig.savefig(tmp, format="png", dpi=DPI))
 
 
 def _stride(n: int) -> int:

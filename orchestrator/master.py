@@ -16,15 +16,14 @@ status or an exception of any call on a unit, a NaN or infinite value in an outp
 (checked where the run reads it, before it reaches a connected input or a row), or the run's wall-clock
 timeout (a call still running then is interrupted when it runs Python code, see
 :class:`_Alarm`; :func:`helixcosim.study.run_many` also kills a worker whose call never
-returns).  Result files are written as one set, never half (:func:`write_atomic_set`).
+returns).  Result files are written as one set, never half
+(:func:`helixcosim.fileio.write_atomic_set`).
 """
 from __future__ import annotations
 
 import json
 import math
-import os
 import signal
-import tempfile
 import threading
 import time as _time
 from dataclasses import dataclass, field
@@ -34,9 +33,12 @@ from typing import Any, Callable
 import numpy as np
 
 from .build import FMUS, build_fmus, default_fmu_dir, stale, up_to_date
+from .fileio import jsonable, write_atomic, write_atomic_set, write_json
 from .scenario import Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
+# write_atomic, write_atomic_set and write_json live in helixcosim.fileio; re-exported here, where
+# they used to be, so that ``from helixcosim.master import write_atomic`` keeps working
 __all__ = ["RunResult", "run_scenario", "fmu_file", "write_atomic", "write_atomic_set", "write_json", "RunTimeout",
            "INCOMPLETE_MARKER", "CALLS"]
 
@@ -66,59 +68,6 @@ def fmu_file(model_or_path: str, fmu_dir: Path | None = None) -> Path:
         raise ScenarioError(f"fmu: {model_or_path!r} is neither a built-in model "
                             f"({', '.join(FMUS)}) nor an existing .fmu file")
     return path
-
-
-def _temp_sibling(path: Path) -> Path:
-    """A new, unique hidden file ``.NAME.<random>.partial`` next to ``path`` (ordinary permissions)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600
-    return Path(tmp)
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_atomic_set(files: list[tuple[Path, Callable[[Path], None]]]) -> list[Path]:
-    """Write files that belong together: each through a unique temporary sibling, flushed to disk;
-    only when every one is written are they renamed, in the given order (put the file that says
-    the set is done last).  On any failure nothing is renamed and the temporary files are removed,
-    so a reader never sees a half-written file nor half of a new set."""
-    tmps: list[Path] = []
-    try:
-        for path, write in files:
-            tmp = _temp_sibling(Path(path))
-            tmps.append(tmp)
-            write(tmp)
-            _fsync(tmp)
-        for (path, _), tmp in zip(files, tmps):
-            os.replace(tmp, path)
-    finally:
-        for tmp in tmps:
-            if tmp.exists():
-                tmp.unlink()
-    return [Path(p) for p, _ in files]
-
-
-def write_atomic(path: Path, write: Callable[[Path], None]) -> Path:
-    """Write ``path`` through a unique temporary sibling (``.NAME.*.partial``: concurrent writers
-    never share one), flushed to disk, and rename it on success (never half-written)."""
-    return write_atomic_set([(Path(path), write)])[0]
-
-
-def write_json(path: Path, doc: Any, default: Callable[[Any], Any] | None = None) -> Path:
-    """Write ``doc`` as indented JSON to ``path`` atomically (:func:`write_atomic`), numpy types
-    made plain and non-finite numbers null (:func:`helixcosim.analysis.jsonable`)."""
-    from .analysis import jsonable
-    text = json.dumps(jsonable(doc, default), indent=2, allow_nan=False)
-    return write_atomic(Path(path), lambda p: p.write_text(text))
 
 
 @dataclass
@@ -161,7 +110,6 @@ class RunResult:
                 summary = _summary(self.columns)
             except Exception as exc:  # noqa: BLE001 - a summary must never lose the results
                 summary = {"error": f"summary not computed: {type(exc).__name__}: {exc}"}
-        from .analysis import jsonable
         text = json.dumps(jsonable({**meta, "summary": summary}, default=str), indent=2, allow_nan=False)
         files = [(out / "results.csv", csv), (out / "results.npz", npz)]
         marker = out / INCOMPLETE_MARKER

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+from .build import FMUS
+
 __all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class",
            "PYTHON_PREFIX", "load_python_unit"]
 
@@ -300,7 +302,6 @@ _SLAVES: dict[str, type] = {}
 def load_slave_class(model: str) -> type:
     """The pythonfmu slave class of a built-in FMU, imported from its script (cached)."""
     if model not in _SLAVES:
-        from .build import FMUS
         if model not in FMUS:
             raise KeyError(f"{model!r} is not a built-in FMU ({', '.join(FMUS)})")
         script = FMUS[model].script

@@ -17,8 +17,8 @@ from fmpy.validation import validate_fmu
 
 from helixcosim import camtracker
 from helixcosim.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker,
-                        axis_from_views, fuse, helix_axis, projected_axis, quantise,
-                        rotation_matrix)
+                        axis_from_views, fuse, helix_axis, projected_axis, quantise)
+from helixcosim.helixplant.model import rotation_zyx
 
 README = Path(camtracker.__file__).resolve().parent.parent / "README.md"
 
@@ -149,7 +149,8 @@ def frames_shown(T: float, fps: float, latency: float, tol: float = 1e-9) -> int
 @pytest.mark.parametrize("angles", [(0.0, 0.0, 0.0), (0.3, -0.7, 2.1), (-1.2, 1.4, -0.4),
                                     (2.0, math.pi / 2, 0.5)])
 def test_helix_axis_is_first_column_of_rotation(angles):
-    np.testing.assert_allclose(helix_axis(*angles), rotation_matrix(*angles)[:, 0], atol=1e-15)
+    """The tracker's axis is the first column of the plant's orientation matrix."""
+    np.testing.assert_allclose(helix_axis(*angles), rotation_zyx(*angles, False)[0][:, 0], atol=1e-15)
     assert np.linalg.norm(helix_axis(*angles)) == pytest.approx(1.0, abs=1e-15)
 
 

@@ -19,7 +19,6 @@ except ImportError:  # in process (helixcosim's InProcessUnit): the installed pa
     from helixcosim import helixplant as physics
 
 K = physics.kernels
-rotation_zyx = physics.model.rotation_zyx
 (ACTUATOR_PARAMS, SENS_PARAMS, STATE_NAMES, HelixGeometry, MagnetState, PlantIntegrator, PlantModel,
  PlantParams) = (physics.ACTUATOR_PARAMS, physics.SENS_PARAMS, physics.STATE_NAMES,
                  physics.HelixGeometry, physics.MagnetState, physics.PlantIntegrator,
@@ -276,10 +275,7 @@ class HelixPlant(glue.TableSlave):
                          f"this step (|lambda| dt <= {RK4_REFINED}) to stay stable; for accuracy set "
                          f"max_step <= {0.2 / rate:.3g} s (reported once)", Fmi2Status.warning)
             return need
-        R, _ = rotation_zyx(x[3], x[4], x[5], False)
-        head = x[:3] + R @ model.head
-        pabs = mag.pos + x[:3] if model.params.position_mode == 1 else mag.pos
-        dist = float(np.linalg.norm(head - pabs))
+        pabs, _, dist = model.magnet_and_head(x, mag.pos)
         raise glue.FmuInputError(
             f"the integrator cannot follow the dynamics: their fastest rate is |lambda| = "
             f"{rate:.4g} 1/s (time constant {1.0 / rate:.3g} s), which needs {need} RK4 substeps "

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import Discretisation, HelixGeometry
+from .kernels import skew  # re-exported: [v]x, the package's one implementation
 
 __all__ = [
     "COEFFICIENT_MODELS", "local_coefficients", "skew", "segment_matrices",
@@ -42,20 +43,6 @@ def local_coefficients(geom: HelixGeometry, model: str = "lighthill", eta: float
         raise ValueError(f"drag coefficients C_t = {ct!r}, C_n = {cn!r} are not positive for "
                          f"this geometry (filament too thick for RFT: a = {a!r} m)")
     return float(ct), float(cn)
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrix [v]x with [v]x w = v x w; v of shape (..., 3)."""
-    v = np.asarray(v)
-    if v.ndim == 1:
-        a, b, c = v.tolist()
-        return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
-    z = np.zeros(v.shape[:-1])
-    return np.stack([
-        np.stack([z, -v[..., 2], v[..., 1]], -1),
-        np.stack([v[..., 2], z, -v[..., 0]], -1),
-        np.stack([-v[..., 1], v[..., 0], z], -1),
-    ], -2)
 
 
 def segment_matrices(disc: Discretisation, ct: float, cn: float,

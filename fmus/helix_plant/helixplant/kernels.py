@@ -330,8 +330,18 @@ def left_jacobian(phi) -> np.ndarray:
 
 
 def skew(v) -> np.ndarray:
-    """[v]x, the cross-product matrix."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]], dtype=float)
+    """Cross-product matrix [v]x with [v]x w = v x w; v of shape (..., 3) (the package's one
+    implementation: :mod:`helixplant.drag` and :mod:`helixplant.simulate` use it)."""
+    v = np.asarray(v, dtype=float)
+    if v.ndim == 1:
+        a, b, c = v.tolist()
+        return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
+    z = np.zeros(v.shape[:-1])
+    return np.stack([
+        np.stack([z, -v[..., 2], v[..., 1]], -1),
+        np.stack([v[..., 2], z, -v[..., 0]], -1),
+        np.stack([-v[..., 1], v[..., 0], z], -1),
+    ], -2)
 
 
 def cross(a, b) -> np.ndarray:

@@ -306,6 +306,18 @@ class PlantModel:
                     "R": rotation_zyx(x[3], x[4], x[5], False)[0]}
         return g, (J if jac else None), info
 
+    def magnet_and_head(self, x: np.ndarray, pm: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Where the actuator magnet and the robot's head are at state ``x`` with the magnet input
+        ``pm`` (absolute, or the offset from the CoM in position_mode 1): the magnet's absolute
+        position, the head's position (lab frame) [m] and their distance [m] (for the messages
+        that name them)."""
+        x = np.asarray(x, dtype=float)
+        pm = np.asarray(pm, dtype=float)
+        R, _ = rotation_zyx(x[3], x[4], x[5], False)
+        head = x[:3] + R @ self.head
+        pabs = pm + x[:3] if self.params.position_mode == 1 else pm
+        return pabs, head, float(np.linalg.norm(head - pabs))
+
     def raise_status(self, status: int, x: np.ndarray, pm: np.ndarray) -> None:
         """Turn a kernel status into the error it stands for, naming the values."""
         if status == K.ERR_EULER:
@@ -313,10 +325,7 @@ class PlantModel:
                 f"beta = {x[4]!r} rad reached the Euler-angle singularity (|cos beta| < 1e-6); "
                 "the orientation cannot be represented by (alpha, beta, gamma) there")
         if status == K.ERR_MAGNET:
-            R, _ = rotation_zyx(x[3], x[4], x[5], False)
-            head = x[:3] + R @ self.head
-            pabs = pm + x[:3] if self.params.position_mode == 1 else pm
-            dist = float(np.linalg.norm(head - pabs))
+            pabs, head, dist = self.magnet_and_head(x, pm)
             raise ValueError(f"actuator magnet at {pabs.tolist()} m is at the robot's head "
                              f"({head.tolist()} m): distance {dist!r} m")
         if status == K.ERR_GEL:

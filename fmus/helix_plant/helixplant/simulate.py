@@ -53,6 +53,9 @@ class MagnetState:
     d_moment: np.ndarray = field(default_factory=lambda: np.zeros((3, NQ)))
     d_spin: np.ndarray = field(default_factory=lambda: np.zeros((3, NQ)))
 
+    # kept in Python: the C kernel applies the same law within a step (magnet_at in
+    # csrc/helixplant_kernels.c), but that function is internal to hp_advance, not exported; the
+    # rotation and its Jacobian are the kernel's own (hp_rodrigues, hp_left_jacobian)
     def advanced(self, tau: float, derivatives: bool = True) -> "MagnetState":
         """The magnet after moving and spinning uniformly for ``tau`` seconds (with
         ``derivatives=False`` the derivative fields are left at zero)."""

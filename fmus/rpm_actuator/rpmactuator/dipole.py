@@ -44,6 +44,9 @@ MU0: float = 1.25663706212e-6
 _TINY = 1e-300
 
 
+# kept: the RpmActuator FMU bundles only rpmactuator, so norm3, cross3 and rodrigues cannot use the
+# plant's helixplant.kernels (cross, and rodrigues, the C hp_rodrigues, a matrix rather than a
+# rotated vector); see helixcosim.build.FMUS
 def norm3(a: NDArray[np.float64]) -> float:
     """``float(np.linalg.norm(a))`` of a 1-D float array, without its overhead.
 
@@ -189,6 +192,7 @@ def field_axis_for_spin_axis(r: ArrayLike, spin_axis: ArrayLike) -> NDArray[np.f
     return unit(h_inverse(r) @ s, "H^-1 @ spin_axis")
 
 
+# kept: the RpmActuator FMU bundles only rpmactuator (the plant's Rodrigues is its C kernel)
 def rodrigues(v: ArrayLike, rotvec: ArrayLike) -> NDArray[np.float64]:
     """Rotate ``v`` about ``rotvec`` by the angle ``‖rotvec‖`` (right-hand rule).
 

@@ -14,14 +14,14 @@ from __future__ import annotations
 
 from .camera import TIME_TOLERANCE, Camera, CameraConfig, Frame
 from .geometry import (CAM1_AXES, CAM2_AXES, axis_from_views, helix_axis, project,
-                       projected_axis, quantise, rotation_matrix)
+                       projected_axis, quantise)
 from .tracker import (CAMERA_FIELDS, INPUTS, LOCALS, OUTPUTS, PARAMETERS, Signal, StereoTracker,
                       check_parameters, default_parameters, fuse)
 
 __all__ = [
     "TIME_TOLERANCE", "Camera", "CameraConfig", "Frame",
     "CAM1_AXES", "CAM2_AXES", "axis_from_views", "helix_axis", "project", "projected_axis",
-    "quantise", "rotation_matrix",
+    "quantise",
     "CAMERA_FIELDS", "INPUTS", "LOCALS", "OUTPUTS", "PARAMETERS", "Signal", "StereoTracker",
     "check_parameters", "default_parameters", "fuse",
 ]

@@ -17,7 +17,6 @@ __all__ = [
     "CAM1_AXES",
     "CAM2_AXES",
     "helix_axis",
-    "rotation_matrix",
     "project",
     "quantise",
     "projected_axis",
@@ -30,30 +29,10 @@ CAM1_AXES: tuple[int, int] = (0, 1)
 CAM2_AXES: tuple[int, int] = (1, 2)
 
 
-def rotation_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
-    """Body-to-lab rotation ``R = Rz(gamma) @ Ry(beta) @ Rx(alpha)``.
-
-    Parameters
-    ----------
-    alpha, beta, gamma : float
-        Roll about x, pitch about y, yaw about z [rad].
-
-    Returns
-    -------
-    R : ndarray, shape (3, 3)
-        Rotation matrix; column ``i`` is body axis ``e_{i+1}`` in lab coordinates.
-    """
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    cb, sb = math.cos(beta), math.sin(beta)
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    rz = np.array([[cg, -sg, 0.0], [sg, cg, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
-    return rz @ ry @ rx
-
-
 def helix_axis(alpha: float, beta: float, gamma: float) -> np.ndarray:
-    """Helix axis (body ``e1``) in the lab frame, ``R[:, 0]``.
+    """Helix axis (body ``e1``) in the lab frame, ``R[:, 0]`` of the plant's orientation
+    ``R = Rz(gamma) Ry(beta) Rx(alpha)`` (the tracker needs only this column; the matrix itself
+    is :func:`helixplant.model.rotation_zyx`, which the Tracker FMU does not bundle).
 
     ``R[:, 0] = (cos(beta) cos(gamma), cos(beta) sin(gamma), -sin(beta))``; it does
     not depend on the roll ``alpha`` (rotation about the helix axis itself).
