@@ -33,23 +33,16 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 class Progress:
-    """A one-line progress display on stderr (refreshed at most every 0.2 s)."""
+    """A one-line progress display on stderr (refreshed at most every 0.2 s): a run's steps, or
+    a study's runs (then with its rate and ETA, :class:`helixcosim.engine.Progress`)."""
 
     def __init__(self, label: str, quiet: bool = False):
-        self.label, self.quiet, self._last = label, quiet, 0.0
+        from .engine import Progress as _EngineProgress
+        self._inner = _EngineProgress(label, quiet)
+        self.label, self.quiet = label, quiet
 
-    def __call__(self, k: int, n: int) -> None:
-        import time
-        now = time.monotonic()
-        if self.quiet or (now - self._last < 0.2 and k < n):
-            return
-        self._last = now
-        width = 30
-        done = int(width * k / n)
-        sys.stderr.write(f"\r{self.label} [{'#' * done}{'.' * (width - done)}] {100 * k / n:5.1f} %")
-        if k >= n:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+    def __call__(self, k: int, n: int, failed: int = 0) -> None:
+        self._inner(k, n, failed)
 
 
 def _first_line(text: str | None) -> str:
@@ -78,6 +71,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import contextlib
     import tempfile
     stack = contextlib.ExitStack()
+    engine_kw = _engine_kw(args)  # checked before anything is written
     try:
         if args.scenario is not None and str(args.scenario).lower().endswith(".ssp"):
             from .export import load_ssp  # the FMUs are extracted for the run's duration
@@ -92,7 +86,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         kw = dict(inprocess=args.inprocess, step=args.step,
                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
         if sc.sweep:
-            results = run_sweep(sc, jobs=args.jobs, progress=Progress(f"{sc.name} runs", args.quiet), **kw)
+            results = run_sweep(sc, progress=Progress(f"{sc.name} runs", args.quiet), **engine_kw, **kw)
             write_sweep(results, out)
             failed = [r for r in results if not r.complete]
             for r in failed:
@@ -100,7 +94,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if not args.quiet:
                 print(f"{len(results) - len(failed)}/{len(results)} runs complete; results in {out}")
             return 1 if failed else 0
-        res = run_scenario(sc, progress=Progress(sc.name, args.quiet), **kw)
+        res = run_scenario(sc, progress=Progress(sc.name, args.quiet), timeout=engine_kw["timeout"], **kw)
         paths = res.write(out)
     except ScenarioError as exc:
         print(f"helixcosim run: scenario error: {exc}", file=sys.stderr)
@@ -122,7 +116,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .scenario import ScenarioError
     out = Path(args.out)
     try:
-        doc = reproduce(out, jobs=args.jobs, quick=args.quick,
+        doc = reproduce(out, quick=args.quick, **_engine_kw(args),
                         progress=lambda label: Progress(label, args.quiet),
                         fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
     except ScenarioError as exc:
@@ -147,7 +141,7 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
         sc = load_scenario(args.scenario)
         params = [q.strip() for q in args.params.split(",") if q.strip()]
         out = Path(args.out) if args.out else Path("results") / f"{sc.name}-sensitivity"
-        study = local_sensitivity(sc, params, jobs=args.jobs, eps=(args.eps, args.eps / 10),
+        study = local_sensitivity(sc, params, **_engine_kw(args), eps=(args.eps, args.eps / 10),
                                   tol=args.tol, inprocess=args.inprocess,
                                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None,
                                   progress=Progress(f"{sc.name} sensitivity runs", args.quiet))
@@ -185,6 +179,32 @@ def _cmd_export(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{sc.name}: wrote {path}")
     return 0
+
+
+def _engine_options(p: argparse.ArgumentParser, runs: str = "runs") -> None:
+    """--workers, --scheduler and --timeout: where a multi-run command's runs go (the study
+    engine, :mod:`helixcosim.engine`), the same for every such command."""
+    p.add_argument("--workers", "--jobs", dest="workers", type=int, default=None, metavar="N",
+                   help=f"local worker processes for the {runs} (default: the usable CPUs; 1: one "
+                        "after the other in this process); --jobs is the same option")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help=f"run the {runs} on an existing Dask cluster, e.g. tcp://host:8786 (started "
+                        "with `dask scheduler` and `dask worker`; see the README)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="per-run wall-clock limit [s] (default: the scenario's experiment.timeout): "
+                        "a run still going after it (+10 %% and 2 s) is failed and its worker restarted")
+
+
+def _engine_kw(args: argparse.Namespace) -> dict:
+    from .engine import check_scheduler, check_workers
+    if args.workers is not None:
+        check_workers(args.workers)
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    if args.timeout is not None and not (args.timeout > 0 and args.timeout != float("inf")):
+        from .engine import EngineError
+        raise EngineError(f"--timeout {args.timeout!r} must be a positive number of seconds")
+    return {"workers": args.workers, "scheduler": args.scheduler, "timeout": args.timeout}
 
 
 def _common_options(p: argparse.ArgumentParser) -> None:
@@ -227,7 +247,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run the same physics in this process, without the FMI layer")
     p.add_argument("--step", type=float, default=None, metavar="H",
                    help="override the communication step [s]")
-    p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes for sweeps (default 2)")
+    _engine_options(p, "runs of a sweep")
     _common_options(p)
     p.set_defaults(func=_cmd_run)
 
@@ -238,8 +258,7 @@ def make_parser() -> argparse.ArgumentParser:
                                    "run's results under DIR/runs.")
     p.add_argument("--out", default=str(Path("results") / "reproduce"), metavar="DIR",
                    help="output folder (default results/reproduce)")
-    p.add_argument("--jobs", type=int, default=2, metavar="N",
-                   help="worker processes for the sweeps (default 2)")
+    _engine_options(p, "runs of the grids")
     p.add_argument("--quick", action="store_true",
                    help="short runs and a 2 x 2 x 2 grid (tests the machinery; not the reproduction)")
     _common_options(p)
@@ -256,7 +275,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="comma-separated parameters among f, p, moment, eta1, eta2, eta_gel, E_gel, "
                         "m_head (default f,p)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME-sensitivity)")
-    p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes (default 2)")
+    _engine_options(p, "perturbed runs")
     p.add_argument("--eps", type=float, default=1e-4,
                    help="relative difference step; a second estimate uses eps/10 (default 1e-4)")
     p.add_argument("--tol", type=float, default=1e-5,
@@ -288,11 +307,78 @@ def make_parser() -> argparse.ArgumentParser:
     _common_options(p)
     p.set_defaults(func=_cmd_export, kind="ssp")
 
-    from .gsa import add_parser as add_gsa_parser
-    add_gsa_parser(sub)
-    from .closedloop import add_parser as add_cl_parser
-    add_cl_parser(sub)
+    _add_gsa(sub)
+    _add_closed_loop(sub)
     return parser
+
+
+def _add_gsa(subparsers) -> argparse.ArgumentParser:
+    """The ``gsa`` subcommand (run by :func:`helixcosim.gsa.main_gsa`)."""
+    from .analysis import T_SKIP
+    from .designs import METHODS
+    from .evaluators import QUANTITIES
+    p = subparsers.add_parser(
+        "gsa", help="global sensitivity analysis (Sobol', Morris) of a scenario output on Dask",
+        description="Sample scenario parameters with SALib, run the scenario once per sample on a "
+                    "Dask cluster (checkpointed; --resume continues), and write indices.json, "
+                    "indices.png and samples.npz.",
+        epilog="Outputs: mean_speed = mean speed along x in medium 1 [m/s]; rmse = Eq. 12 "
+               "rotation-rate RMSE about x [rad/s]; lateral_drift = |(dy/dx, dz/dx)| of the path "
+               "[m/m]; or a key path into the run summary, e.g. speed.medium1.speed_x. "
+               "Example: helixcosim gsa fig2 --stop 2 --params actuator.f=3:7,plant.eta1=3:8 "
+               "--n 32 --output mean_speed")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="built-in scenario name or path to a .toml file (default fig2)")
+    p.add_argument("--method", choices=METHODS, default="sobol", help="design and analysis (default sobol)")
+    p.add_argument("--params", required=True, action="append", metavar="NAME=LOW:HIGH,...",
+                   help="varied parameters, uniform on [LOW, HIGH], e.g. plant.eta1=3:8,actuator.f=3:7")
+    p.add_argument("--n", type=int, default=64, metavar="N",
+                   help="sobol: base sample size, a power of two (N(D+2) runs); morris: trajectories "
+                        "(N(D+1) runs) (default 64)")
+    p.add_argument("--output", default="mean_speed", metavar="QUANTITY",
+                   help=f"{', '.join(QUANTITIES)} or a summary key path (default mean_speed)")
+    p.add_argument("--second-order", action="store_true", help="sobol: also estimate S2 (N(2D+2) runs)")
+    p.add_argument("--levels", type=int, default=4, metavar="L", help="morris: grid levels (default 4)")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="seed of the sampling and the confidence intervals (default 0)")
+    p.add_argument("--stop", type=float, default=None, metavar="T",
+                   help="override the scenario's stop time [s] (shorter runs for studies)")
+    p.add_argument("--t-skip", type=float, default=T_SKIP, metavar="T",
+                   help=f"initial transient left out of the output [s] (default {T_SKIP:g})")
+    _engine_options(p)
+    p.add_argument("--batch", type=int, default=None, metavar="B",
+                   help="runs kept in flight on the cluster (default 4 per worker)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default results/gsa-NAME-METHOD)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the study checkpointed in DIR (skips completed runs)")
+    p.add_argument("--retry-failed", action="store_true", help="with --resume: run failed runs again")
+    p.add_argument("--inprocess", action="store_true",
+                   help="run the physics in the workers without the FMI layer")
+    p.add_argument("--fmu-dir", default=None, metavar="DIR",
+                   help="where built-in FMUs are found or built (default $HELIXCOSIM_FMU_DIR, else helixcosim/fmus in the user's cache folder)")
+    p.add_argument("--quiet", action="store_true", help="no progress display or table")
+    from .gsa import main_gsa
+    p.set_defaults(func=main_gsa)
+    return p
+
+
+
+
+def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
+    """The ``closed-loop`` subcommand (run by :func:`helixcosim.closedloop.main_closed_loop`)."""
+    from . import closedloop
+    p = subparsers.add_parser("closed-loop", help="path following: closed loop vs open loop",
+                              description=closedloop.__doc__.split("\n\n")[0])
+    p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve) or .toml (default line)")
+    p.add_argument("--controller", default=None, metavar="pid|lqr|module:attr",
+                   help="controller (default: the scenario's, PidUnit in line/curve)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
+    p.add_argument("--stop", type=float, default=None, help="override the stop time [s]")
+    p.add_argument("--cosim", action="store_true", help="run through the FMUs (default: in-process)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=closedloop.main_closed_loop)
+    return p
 
 
 class _Parser(argparse.ArgumentParser):
@@ -304,6 +390,7 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv: list[str] | None = None) -> int:
     import os
+    from .engine import EngineError
     parser = make_parser()
     args = parser.parse_args(argv)
     try:
@@ -311,6 +398,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"helixcosim {args.command}: interrupted", file=sys.stderr)
         return 130
+    except EngineError as exc:  # --workers, --scheduler, --timeout: usage errors
+        print(f"helixcosim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback (HELIXCOSIM_TRACEBACK=1 for it)
         if os.environ.get("HELIXCOSIM_TRACEBACK", "0") == "1":
             raise

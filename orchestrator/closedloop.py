@@ -20,7 +20,7 @@ from .control import ENV_CONTROLLER, path_metrics
 from .master import RunResult, run_scenario, write_atomic
 from .scenario import _raw_builtin, parse_scenario
 
-__all__ = ["controller_fmu", "closed_and_open", "add_parser", "main_closed_loop", "plot_study"]
+__all__ = ["controller_fmu", "closed_and_open", "main_closed_loop", "plot_study"]
 
 _BUILTIN = {"pid": "python:helixcosim.control:PidUnit", "lqr": "python:helixcosim.control:LqrUnit"}
 
@@ -161,21 +161,6 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.legend(fontsize=8)
     save(fig, "commands.png")
     return paths
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Register ``closed-loop`` on ``subparsers`` (``ArgumentParser.add_subparsers()``)."""
-    p = subparsers.add_parser("closed-loop", help="path following: closed loop vs open loop",
-                              description=__doc__.split("\n\n")[0])
-    p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve) or .toml (default line)")
-    p.add_argument("--controller", default=None, metavar="pid|lqr|module:attr",
-                   help="controller (default: the scenario's, PidUnit in line/curve)")
-    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
-    p.add_argument("--stop", type=float, default=None, help="override the stop time [s]")
-    p.add_argument("--cosim", action="store_true", help="run through the FMUs (default: in-process)")
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    p.set_defaults(func=main_closed_loop)
-    return p
 
 
 def main_closed_loop(args: argparse.Namespace) -> int:

@@ -231,7 +231,7 @@ class WorkerPlugin(_DaskWorkerPlugin):  # type: ignore[misc,valid-type]
 
 # ------------------------------------------------------------------ progress
 class Progress:
-    """One line on stderr: ``label [####....] done/total runs, rate, ETA`` (and failures),
+    """One line on stderr: ``label [####....] done/total, rate /s, ETA`` (and failures),
     refreshed at most every 0.2 s; the final call ends the line."""
 
     def __init__(self, label: str, quiet: bool = False, stream=None):
@@ -250,8 +250,8 @@ class Progress:
         k = int(width * done / total) if total else width
         rate = (done - self._k0) / (now - self._t0) if now > self._t0 else 0.0
         eta = f", ETA {(total - done) / rate:.0f} s" if rate > 0 and done < total else ""
-        self.stream.write(f"\r{self.label} [{'#' * k}{'.' * (width - k)}] {done}/{total} runs"
-                          + (f", {rate:.2f} runs/s" if rate > 0 else "") + eta
+        self.stream.write(f"\r{self.label} [{'#' * k}{'.' * (width - k)}] {done}/{total}"
+                          + (f", {rate:.3g}/s" if rate > 0 else "") + eta
                           + (f", {failed} failed" if failed else "") + "   ")
         if done >= total:
             self.stream.write("\n")

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from . import study
+from .engine import Engine
 from .master import RunResult, fmu_file, run_scenario
 # PaperValue, SYNC_THRESHOLD, VERDICTS and verdict_counts are re-exported (the public names of
 # helixcosim.reproduce before the split)
@@ -78,18 +79,23 @@ class _PidProbe:
             self.inner(k, n)
 
 
-def reproduce(out: Path, jobs: int = 2, quick: bool = False,
+def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
               progress: Callable[[str], Callable[[int, int], None]] | None = None,
-              fmu_dir: Path | None = None) -> dict[str, Any]:
+              fmu_dir: Path | None = None, *, workers: int | None = None,
+              scheduler: str | None = None, timeout: float | None = None) -> dict[str, Any]:
     """Run fig2, fig3, fig4, fig7 and fig8 and write the comparison with the paper into ``out``.
 
     Parameters
     ----------
     out : Path
         Folder for ``report.md``, ``report.json``, the PNG figures and ``runs/``.
-    jobs : int
-        Worker processes for the sweeps (fig3 and the fig4 grid, via
-        :func:`helixcosim.study.run_sweep`).
+    jobs, workers : int, optional
+        Local worker processes of the study engine for the sweeps (fig3 and the fig4 grid, via
+        :func:`helixcosim.study.run_sweep`); the same option (default: the usable CPUs).
+    scheduler : str, optional
+        Run the sweeps on this Dask cluster instead.
+    timeout : float, optional
+        Per-run wall-clock limit of the sweeps' runs [s].
     quick : bool
         Shorten every run and shrink the Fig. 4 grid to 2 x 2 x 2 (for tests); the report says so.
     progress : callable(label) -> callable(k, n), optional
@@ -107,7 +113,10 @@ def reproduce(out: Path, jobs: int = 2, quick: bool = False,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_dir = out / "runs"
-    jobs = max(1, int(jobs))
+    if jobs is not None and workers is not None and jobs != workers:
+        raise ValueError(f"jobs = {jobs!r} and workers = {workers!r} are the same option")
+    engine = Engine(workers=workers if workers is not None else jobs, scheduler=scheduler)
+    jobs = engine.workers
     errors: list[str] = []
 
     def prog(label: str):
@@ -151,21 +160,24 @@ def reproduce(out: Path, jobs: int = 2, quick: bool = False,
                       "complete": sum(r.complete for r in res), "errors": errs,
                       "wall_time_s": wall, "changed": changed.get(name)}
 
-    for name in SCENARIOS:
-        sc = scen[name]
-        t0 = time.perf_counter()
-        if sc.sweep:
-            probe = _PidProbe(prog(f"{name} runs"))
-            res = study.run_sweep(sc, jobs=jobs, progress=probe, **kw)
-            study.write_sweep(res, runs_dir / name)
-            if name == "fig4":
-                info["_fig4"] = {"jobs": jobs, "n_runs": len(res), "worker_pids": sorted(probe.pids),
-                                 "parent_pid": os.getpid(),
-                                 "sum_run_wall_time_s": float(sum(r.wall_time for r in res))}
-        else:
-            res = [run_scenario(sc, progress=prog(name), **kw)]
-            res[0].write(runs_dir / name)
-        record(name, res, time.perf_counter() - t0)
+    try:
+        for name in SCENARIOS:
+            sc = scen[name]
+            t0 = time.perf_counter()
+            if sc.sweep:
+                probe = _PidProbe(prog(f"{name} runs"))
+                res = study.run_sweep(sc, jobs=jobs, progress=probe, engine=engine, timeout=timeout, **kw)
+                study.write_sweep(res, runs_dir / name)
+                if name == "fig4":
+                    info["_fig4"] = {"jobs": jobs, "n_runs": len(res), "worker_pids": sorted(probe.pids),
+                                     "parent_pid": os.getpid(),
+                                     "sum_run_wall_time_s": float(sum(r.wall_time for r in res))}
+            else:
+                res = [run_scenario(sc, progress=prog(name), **kw)]
+                res[0].write(runs_dir / name)
+            record(name, res, time.perf_counter() - t0)
+    finally:
+        engine.close()
     fig4_par = info.pop("_fig4")
     fig4_par["wall_time_s"] = info["fig4"]["wall_time_s"]
 

@@ -78,10 +78,12 @@ def _states(res: RunResult) -> np.ndarray:
     return np.column_stack([res.columns[f"plant.{s}"] for s in STATES])
 
 
-def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int = 2,
+def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | None = None,
                       eps: tuple[float, float] = (1e-4, 1e-5), tol: float = 1e-5,
                       inprocess: bool = False, fmu_dir: Path | None = None,
-                      progress: Callable[[int, int], None] | None = None) -> SensitivityStudy:
+                      progress: Callable[[int, int], None] | None = None,
+                      workers: int | None = None, scheduler: str | None = None,
+                      timeout: float | None = None, engine=None) -> SensitivityStudy:
     """Analytic sensitivities of the plant's states to ``params`` and their central-difference
     check (see the module docstring).
 
@@ -95,6 +97,8 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int = 
         The two relative difference steps.
     tol : float
         Largest allowed max_t |S_an − S_fd| / max_t |S_fd| per state and parameter.
+    jobs, workers, scheduler, timeout, engine
+        Where the runs go: the study engine's options (see :func:`helixcosim.study.run_many`).
 
     Returns
     -------
@@ -140,7 +144,8 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int = 
             for sign in (+1, -1):
                 runs.append(({"run": "fd", "eps": e, "param": q, "sign": sign},
                              _with_param(scenario, unit, var, nominal[q] + sign * d)))
-    results = run_many(runs, jobs=jobs, progress=progress, inprocess=inprocess, fmu_dir=fmu_dir)
+    results = run_many(runs, jobs=jobs, progress=progress, inprocess=inprocess, fmu_dir=fmu_dir,
+                       workers=workers, scheduler=scheduler, timeout=timeout, engine=engine)
     failures = [f"{r.point}: {r.error}" for r in results if not r.complete]
     base = results[0]
     if not base.complete:

@@ -370,9 +370,8 @@ def test_bad_study_refused(kwargs, fragment):
 
 
 def _cli(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="helixcosim")
-    gsa.add_parser(parser.add_subparsers(dest="command"))
-    return parser.parse_args(argv)
+    from helixcosim.cli import make_parser
+    return make_parser().parse_args(argv)
 
 
 @pytest.mark.parametrize("params, output, fragment", [

@@ -174,7 +174,7 @@ def test_builtin_scenarios_as_specified():
 
 def test_cli_has_reproduce():
     args = make_parser().parse_args(["reproduce", "--quick", "--jobs", "3", "--quiet"])
-    assert args.quick and args.jobs == 3 and args.quiet
+    assert args.quick and args.workers == 3 and args.quiet
     assert Path(args.out) == Path("results") / "reproduce"
     with pytest.raises(SystemExit) as exc:
         make_parser().parse_args(["reproduce", "--help"])
