@@ -11,10 +11,7 @@ import json
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .evaluators import Evaluator
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -196,7 +193,7 @@ class Study:
             return self.n * (d + 1)
         return self.n * (2 * d + 2 if self.second_order else d + 2)
 
-    def definition(self, evaluator: "Evaluator | None" = None) -> dict[str, Any]:
+    def definition(self, evaluator: Any = None) -> dict[str, Any]:
         """A JSON-able description: the study's fields, ``n_runs`` and the evaluator's own."""
         d = {"method": self.method, "params": [[p.name, p.low, p.high] for p in self.params],
              "n": int(self.n), "n_runs": self.n_runs, "output": self.output, "seed": int(self.seed),
