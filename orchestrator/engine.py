@@ -9,7 +9,7 @@ Sweeps (``run`` with a ``[sweep]``), the finite-difference runs of ``sensitivity
   dask-jobqueue).  One worker, no scheduler: the runs go one after the other in this process
   (no cluster to start; the run's own wall-clock alarm works there).  Every pythonfmu FMU in a
   process shares one interpreter, so a worker has one thread; each worker keeps its pool of
-  FMU instances for its lifetime (:func:`helixcosim.gsa.worker_pool`), freed by
+  FMU instances for its lifetime (:func:`helixcosim.pools.worker_pool`), freed by
   :class:`WorkerPlugin` when it closes;
 - **stalls and deaths**: a run still going ``limit`` x 1.1 + :data:`KILL_GRACE` s after it
   started (the per-run ``timeout``; a call that never returns, e.g. in compiled code) is
@@ -225,7 +225,7 @@ class WorkerPlugin(_DaskWorkerPlugin):  # type: ignore[misc,valid-type]
         pc.start()
 
     def teardown(self, worker) -> None:  # noqa: D401 - Dask hook
-        from .gsa import close_pools
+        from .pools import close_pools
         close_pools()
 
 

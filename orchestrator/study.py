@@ -50,11 +50,12 @@ class _ScenarioFailure:
 def _scenario_task(payload, monitor) -> RunResult | _ScenarioFailure:
     """One run on an engine worker: its units from the worker's pool."""
     point, scenario, kwargs, paths = payload
-    from .gsa import worker_pool
+    from .pools import _STATS, worker_pool
     pool = None
     if paths is not None:
         pool = worker_pool(paths, bool(kwargs.get("inprocess")),
                            str(kwargs["fmu_dir"]) if kwargs.get("fmu_dir") else None)
+        _STATS["runs"] += 1
     try:
         return run_scenario(scenario, point=point, pool=pool, monitor=monitor, **kwargs)
     except ScenarioError as exc:

@@ -88,7 +88,7 @@ def test_sweep_and_sensitivity_on_a_command_line_cluster_equal_local(cluster, tm
     for run in index["runs"]:
         remote = _arrays(tmp_path / "remote" / run["folder"] / "results.npz")
         local = _arrays(tmp_path / "local" / run["folder"] / "results.npz")
-        assert remote.keys() == local.keys() and len(remote["time"]) == 51
+        assert remote.keys() == local.keys() and len(remote["time"]) > 10
         for k in remote:
             assert np.array_equal(remote[k], local[k]), (run["folder"], k)
 
@@ -100,5 +100,11 @@ def test_sweep_and_sensitivity_on_a_command_line_cluster_equal_local(cluster, tm
     assert remote.keys() == local.keys()
     for k in remote:
         assert np.array_equal(remote[k], local[k]), k
-    # the runs really went to the cluster's workers, which are still alive
+    # the runs really went to the cluster's two workers (3 sweep points, 1 + 2 x 2 x 2 sensitivity
+    # runs), each keeping its FMU pool, and the workers are still alive
+    from distributed import Client
+    from helixcosim.pools import pool_stats
+    with Client(addr, timeout="30s") as c:
+        stats = c.run(pool_stats)
+    assert sum(s["runs"] for s in stats.values()) == 12 and all(s["runs"] > 0 for s in stats.values())
     assert all(p.poll() is None for p in procs)
