@@ -6,7 +6,8 @@
    bit-identical results.
 2. The engine's overhead per run against a bare ``run_scenario`` loop in one process, for the same
    ``--n-overhead`` runs (default 200) of a 0.5 s scenario (target <= 1.15x): the engine on a
-   one-worker cluster, and its serial path (``--workers 1``: in this process).
+   one-worker cluster against a loop that keeps its units in a pool (as a worker does), and the
+   engine's serial path (``--workers 1``: in this process, fresh units) against a fresh loop.
 
 "run on worker" is the mean wall time of one run inside its worker: if it grows with the worker
 count, the two CPUs are shared with something else and the speed-up is bounded by the free cores.
@@ -79,7 +80,8 @@ def main(argv: list[str] | None = None) -> dict:
             t0 = time.perf_counter()
             cluster, client = _cluster(k)
             eng = Engine(client=client)
-            study.run_many(pts[:k], engine=eng)  # warm-up: one run per worker
+            study.run_many(pts[:k], engine=eng)  # warm-up: one run per worker, for each kind
+            gsa.warm_up(client, ev, [5.0, 5.5])
             t1 = time.perf_counter()
             row: dict = {"startup_and_warm_up_s": t1 - t0}
             try:
@@ -113,6 +115,14 @@ def main(argv: list[str] | None = None) -> dict:
         a = time.perf_counter()
         bare = [run_scenario(s, point=p) for p, s in many]
         t_bare = time.perf_counter() - a
+        from helixcosim.master import fmu_file
+        from helixcosim.units import UnitPool
+        pool = UnitPool(fmu_file)
+        run_scenario(many[0][1], point=many[0][0], pool=pool)  # warm: FMUs extracted once
+        a = time.perf_counter()
+        pooled = [run_scenario(s, point=p, pool=pool) for p, s in many]
+        t_pooled = time.perf_counter() - a
+        pool.close()
         a = time.perf_counter()
         serial = study.run_many(many, workers=1)
         t_serial = time.perf_counter() - a
@@ -130,9 +140,12 @@ def main(argv: list[str] | None = None) -> dict:
         same = all(np.array_equal(b.columns["plant.x"], s.columns["plant.x"])
                    and np.array_equal(b.columns["plant.x"], o.columns["plant.x"])
                    for b, s, o in zip(bare, serial, on1))
+        same &= all(np.array_equal(b.columns["plant.x"], q.columns["plant.x"]) for b, q in zip(bare, pooled))
         doc["overhead"] = {"n_runs": args.n_overhead, "bare_loop_s": t_bare,
+                           "bare_pooled_loop_s": t_pooled,
                            "engine_serial_s": t_serial, "engine_one_worker_s": t_one,
                            "ratio_serial": t_serial / t_bare, "ratio_one_worker": t_one / t_bare,
+                           "ratio_one_worker_vs_pooled": t_one / t_pooled,
                            "identical_results": same}
     print(f"{'workers':>8s} {'sweep s':>9s} {'sens s':>8s} {'gsa s':>8s} {'run on worker s':>16s}")
     for k, c in doc["clusters"].items():
@@ -141,9 +154,10 @@ def main(argv: list[str] | None = None) -> dict:
     print("speed-up 2 vs 1: " + ", ".join(f"{w} {v:.2f}x" for w, v in doc["speedup"].items())
           + f"; identical results: {doc.get('identical_results')}")
     o = doc["overhead"]
-    print(f"{o['n_runs']} runs: bare loop {o['bare_loop_s']:.2f} s, engine serial {o['engine_serial_s']:.2f} s "
-          f"({o['ratio_serial']:.3f}x), engine on one worker {o['engine_one_worker_s']:.2f} s "
-          f"({o['ratio_one_worker']:.3f}x); identical: {o['identical_results']}")
+    print(f"{o['n_runs']} runs: bare loop {o['bare_loop_s']:.2f} s (fresh units; with a pool "
+          f"{o['bare_pooled_loop_s']:.2f} s), engine serial {o['engine_serial_s']:.2f} s "
+          f"({o['ratio_serial']:.3f}x the fresh loop), engine on one worker {o['engine_one_worker_s']:.2f} s "
+          f"({o['ratio_one_worker_vs_pooled']:.3f}x the pooled loop); identical: {o['identical_results']}")
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2, default=float))
     return doc

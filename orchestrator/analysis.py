@@ -40,10 +40,11 @@ otherwise.
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+
+from .fileio import jsonable  # noqa: F401 - re-exported: an.jsonable
 
 # the topic modules' names, public and private, all reachable as helixcosim.analysis.<name>
 from .analysis_columns import (_AXES, FRAC_TOL, SMOOTH, T_SKIP, Cols, _axis_index, _f,  # noqa: F401
@@ -109,33 +110,6 @@ def normalised_sensitivity(S: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # summary.json
 # ---------------------------------------------------------------------------
-def jsonable(obj: Any, default: Callable[[Any], Any] | None = None) -> Any:
-    """``obj`` with numpy types turned into plain Python ones and non-finite floats into None.
-
-    Mappings become dicts with str keys, sequences and arrays become lists,
-    numpy scalars become int/float/bool; NaN and ±inf become None, so
-    ``json.dumps(jsonable(obj), allow_nan=False)`` succeeds.  Any other object is passed to
-    ``default`` (e.g. ``str``), or refused with a TypeError without one.
-    """
-    if obj is None or isinstance(obj, (bool, str)):
-        return obj
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return _f(obj)
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v, default) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        return [jsonable(v, default) for v in obj.tolist()]
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v, default) for v in obj]
-    if default is not None:
-        return default(obj)
-    raise TypeError(f"cannot make {type(obj).__name__} JSON-serialisable")
-
-
 def summary(cols: Cols, prefix: str = "plant", *, t_skip: float = T_SKIP,
             spectral_window: tuple[float, float] | None = None, threshold: float = 0.95,
             frac_tol: float = FRAC_TOL, smooth: float = SMOOTH, strict: bool = False,

@@ -39,8 +39,9 @@ class Checkpoint:
         self.path, self.records, self._fh = path, records, fh
 
     @classmethod
-    def open(cls, out: Path, definition: Mapping[str, Any], X: np.ndarray, *,
-             resume: bool = False) -> "Checkpoint":
+    def open(cls, out: Path, definition: Mapping[str, Any], X: np.ndarray | None = None, *,
+             resume: bool = False, kind: str = "helixcosim-gsa-checkpoint",
+             n_runs: int | None = None, check=None) -> "Checkpoint":
         """Create the checkpoint in ``out``, or with ``resume`` read and continue an existing one.
 
         Parameters
@@ -49,10 +50,15 @@ class Checkpoint:
             The study's output folder.
         definition : mapping
             :meth:`Study.definition` with the evaluator's description.
-        X : ndarray, shape (n_runs, D)
-            The design, to check recorded parameters against.
+        X : ndarray, shape (n_runs, D), optional
+            A GSA design, to check recorded parameters against.
         resume : bool
             Continue an existing checkpoint (start a new one if there is none).
+        kind : str
+            The header's kind (a sweep's checkpoint is not a GSA's).
+        n_runs, check : int, callable(record) -> str or None, optional
+            Without ``X``: the number of runs, and the check of a record (the reason it is not
+            one of this study's, or None).
 
         Raises
         ------
@@ -67,21 +73,22 @@ class Checkpoint:
             if not resume:
                 raise GsaError(f"{path} already exists; pass --resume (resume=True) to continue "
                                "that study, or choose another --out")
-            records, good_size = cls._read(path, definition, dig, X)
+            records, good_size = cls._read(path, definition, dig, X, kind, n_runs, check)
             fh = open(path, "r+b")
             fh.truncate(good_size)  # drop a torn last line
             fh.seek(0, os.SEEK_END)
         else:
             Path(out).mkdir(parents=True, exist_ok=True)
             fh = open(path, "xb")
-            header = {"kind": "helixcosim-gsa-checkpoint", "format": _FORMAT, "digest": dig,
+            header = {"kind": kind, "format": _FORMAT, "digest": dig,
                       "study": definition, "salib": _version("SALib"),
                       "created": _time.strftime("%Y-%m-%dT%H:%M:%S%z")}
             cls._write(fh, [header])
         return cls(path, records, fh)
 
     @staticmethod
-    def _read(path: Path, definition: Mapping[str, Any], dig: str, X: np.ndarray
+    def _read(path: Path, definition: Mapping[str, Any], dig: str, X: np.ndarray | None,
+              kind: str = "helixcosim-gsa-checkpoint", n_runs: int | None = None, check=None
               ) -> tuple[dict[int, dict[str, Any]], int]:
         data = path.read_bytes()
         lines = data.split(b"\n")
@@ -90,8 +97,8 @@ class Checkpoint:
             header = json.loads(body[0]) if body else None
         except json.JSONDecodeError:
             header = None
-        if not isinstance(header, dict) or header.get("kind") != "helixcosim-gsa-checkpoint":
-            raise GsaError(f"{path}: line 1 is not a helixcosim GSA checkpoint header")
+        if not isinstance(header, dict) or header.get("kind") != kind:
+            raise GsaError(f"{path}: line 1 is not a {kind} header")
         if header.get("digest") != dig:
             old = header.get("study", {})
             diff = sorted(k for k in set(old) | set(definition) if old.get(k) != definition.get(k))
@@ -101,7 +108,7 @@ class Checkpoint:
                            "or delete the checkpoint")
         records: dict[int, dict[str, Any]] = {}
         good = len(body[0]) + 1
-        n, d = X.shape
+        n = X.shape[0] if X is not None else int(n_runs or 0)
         for k, line in enumerate(body[1:], start=2):
             try:
                 rec = json.loads(line)
@@ -109,7 +116,16 @@ class Checkpoint:
                 raise GsaError(f"{path}: line {k} is not valid JSON ({exc}); the checkpoint is "
                                "corrupt") from None
             i = rec.get("i") if isinstance(rec, dict) else None
-            if not _is_int(i) or not 0 <= i < n or ("y" in rec) == ("error" in rec):
+            if not _is_int(i) or not 0 <= i < n:
+                raise GsaError(f"{path}: line {k}: {line[:120]!r} is not a run record of this study")
+            if X is None:
+                why = check(rec) if check is not None else None
+                if why:
+                    raise GsaError(f"{path}: line {k}: {why}")
+                records[i] = rec
+                good += len(line) + 1
+                continue
+            if ("y" in rec) == ("error" in rec):
                 raise GsaError(f"{path}: line {k}: {line[:120]!r} is not a run record of this study")
             if rec.get("x") != X[i].tolist():
                 raise GsaError(f"{path}: line {k}: run {i} has parameters {rec.get('x')!r} but the "

@@ -65,6 +65,7 @@ def _unusable_folder(out: Path) -> str | None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .designs import GsaError
     from .master import run_scenario
     from .scenario import ScenarioError, load_scenario
     from .study import run_sweep, write_sweep
@@ -86,8 +87,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         kw = dict(inprocess=args.inprocess, step=args.step,
                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
         if sc.sweep:
-            results = run_sweep(sc, progress=Progress(f"{sc.name} runs", args.quiet), **engine_kw, **kw)
-            write_sweep(results, out)
+            results = run_sweep(sc, progress=Progress(f"{sc.name} runs", args.quiet), **engine_kw,
+                                out=out, resume=args.resume, **kw)
+            write_sweep(results, out, written=True)
             failed = [r for r in results if not r.complete]
             for r in failed:
                 print(f"helixcosim run: {sc.name} {r.point}: {_first_line(r.error)}", file=sys.stderr)
@@ -98,6 +100,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         paths = res.write(out)
     except ScenarioError as exc:
         print(f"helixcosim run: scenario error: {exc}", file=sys.stderr)
+        return 2
+    except GsaError as exc:  # --resume with another run list's checkpoint
+        print(f"helixcosim run: {exc}", file=sys.stderr)
         return 2
     finally:
         stack.close()
@@ -135,13 +140,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_sensitivity(args: argparse.Namespace) -> int:
+    from .designs import GsaError
     from .scenario import ScenarioError, load_scenario
     from .sensitivity import local_sensitivity, write_study
     try:
         sc = load_scenario(args.scenario)
         params = [q.strip() for q in args.params.split(",") if q.strip()]
         out = Path(args.out) if args.out else Path("results") / f"{sc.name}-sensitivity"
-        study = local_sensitivity(sc, params, **_engine_kw(args), eps=(args.eps, args.eps / 10),
+        study = local_sensitivity(sc, params, **_engine_kw(args), out=out, resume=args.resume,
+                                  eps=(args.eps, args.eps / 10),
                                   tol=args.tol, inprocess=args.inprocess,
                                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None,
                                   progress=Progress(f"{sc.name} sensitivity runs", args.quiet))
@@ -152,6 +159,9 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
     except RuntimeError as exc:
         print(f"helixcosim sensitivity: {exc}", file=sys.stderr)
         return 1
+    except GsaError as exc:  # --resume with another study's checkpoint
+        print(f"helixcosim sensitivity: {exc}", file=sys.stderr)
+        return 2
     verdicts = [r["verdict"] for r in study.comparison]
     if not args.quiet:
         worst = max((r.get("max_rel_diff") or 0.0 for r in study.comparison), default=0.0)
@@ -248,6 +258,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, default=None, metavar="H",
                    help="override the communication step [s]")
     _engine_options(p, "runs of a sweep")
+    p.add_argument("--resume", action="store_true",
+                   help="a sweep: continue the one checkpointed in --out (runs already recorded "
+                        "are read back, not run again)")
     _common_options(p)
     p.set_defaults(func=_cmd_run)
 
@@ -276,6 +289,8 @@ def make_parser() -> argparse.ArgumentParser:
                         "m_head (default f,p)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME-sensitivity)")
     _engine_options(p, "perturbed runs")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the study checkpointed in --out/runs (recorded runs are read back)")
     p.add_argument("--eps", type=float, default=1e-4,
                    help="relative difference step; a second estimate uses eps/10 (default 1e-4)")
     p.add_argument("--tol", type=float, default=1e-5,

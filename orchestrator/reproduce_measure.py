@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from .fileio import finite_or_none
+
 from . import analysis as an
 from . import study
 from .master import RunResult, run_scenario
@@ -31,11 +33,7 @@ _EST = ("est_x", "est_y", "est_z")
 # ---------------------------------------------------------------------------
 # small helpers
 # ---------------------------------------------------------------------------
-def _fin(x: Any) -> float | None:
-    if x is None or isinstance(x, bool):
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+_fin = finite_or_none  # the one cleaner (helixcosim.fileio)
 
 
 def _shorten(sc: Scenario, stop: float | None = None, sweep: Mapping | None = None,

@@ -19,8 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from . import analysis as an
-from .master import write_atomic
+from .fileio import jsonable, write_atomic
 from .paperdata import PAPER, PaperValue
 from .reproduce_measure import SYNC_THRESHOLD, _fin, _phase, _ratio
 
@@ -54,15 +53,6 @@ def _mms(v: float | None) -> str:
 
 def _mm(v: float | None) -> str:
     return _fmt(v, "mm")
-
-
-def _clean(obj: Any) -> Any:
-    """Detail dicts without numpy arrays too big for a report."""
-    if isinstance(obj, Mapping):
-        return {k: _clean(v) for k, v in obj.items() if not isinstance(v, np.ndarray) or v.size <= 16}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
 
 
 # ---------------------------------------------------------------------------
@@ -425,7 +415,7 @@ def _rows(ctx: dict[str, Any], quick: bool) -> list[dict[str, Any]]:
         out.append({"key": pv.key, "figure": pv.figure, "quantity": pv.quantity, "unit": pv.unit,
                     "show": pv.show, "source": pv.source, "paper": pv.paper, "ours": ours,
                     "ratio": _fin(ratio), "verdict": verdict, "verdict_reason": reason,
-                    "tolerance": pv.tol, "explanation": txt, "detail": an.jsonable(_clean(detail))})
+                    "tolerance": pv.tol, "explanation": txt, "detail": jsonable(detail, max_array=16)})
     return out
 
 
@@ -563,7 +553,7 @@ def write_report(out: Path, doc: dict[str, Any], t_wall: float) -> dict[str, Any
     ``doc`` is made JSON-safe (:func:`helixcosim.analysis.jsonable`, large arrays dropped) and its
     ``wall_time_s`` set to the time since ``t_wall`` (:func:`time.perf_counter`); returns that
     document (the content of ``report.json``)."""
-    doc = an.jsonable(_clean(doc))
+    doc = jsonable(doc, max_array=16)
     doc["wall_time_s"] = time.perf_counter() - t_wall
     text = json.dumps(doc, indent=2, allow_nan=False)
     write_atomic(out / "report.json", lambda p: p.write_text(text))

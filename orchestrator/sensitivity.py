@@ -83,7 +83,8 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
                       inprocess: bool = False, fmu_dir: Path | None = None,
                       progress: Callable[[int, int], None] | None = None,
                       workers: int | None = None, scheduler: str | None = None,
-                      timeout: float | None = None, engine=None) -> SensitivityStudy:
+                      timeout: float | None = None, engine=None, out: Path | None = None,
+                      resume: bool = False) -> SensitivityStudy:
     """Analytic sensitivities of the plant's states to ``params`` and their central-difference
     check (see the module docstring).
 
@@ -99,6 +100,9 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         Largest allowed max_t |S_an − S_fd| / max_t |S_fd| per state and parameter.
     jobs, workers, scheduler, timeout, engine
         Where the runs go: the study engine's options (see :func:`helixcosim.study.run_many`).
+    out, resume : Path, bool, optional
+        Checkpoint the runs in ``out/runs/`` (each run's results and ``checkpoint.jsonl``);
+        ``resume`` continues an interrupted study there.
 
     Returns
     -------
@@ -145,7 +149,8 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
                 runs.append(({"run": "fd", "eps": e, "param": q, "sign": sign},
                              _with_param(scenario, unit, var, nominal[q] + sign * d)))
     results = run_many(runs, jobs=jobs, progress=progress, inprocess=inprocess, fmu_dir=fmu_dir,
-                       workers=workers, scheduler=scheduler, timeout=timeout, engine=engine)
+                       workers=workers, scheduler=scheduler, timeout=timeout, engine=engine,
+                       out=None if out is None else Path(out) / "runs", resume=resume)
     failures = [f"{r.point}: {r.error}" for r in results if not r.complete]
     base = results[0]
     if not base.complete:

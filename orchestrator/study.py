@@ -22,21 +22,80 @@ from .master import RunResult, call_name, fmu_file, run_scenario, write_json
 from .scenario import Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError
 
-__all__ = ["run_sweep", "run_many", "point_label", "write_sweep", "KILL_GRACE"]
+__all__ = ["run_sweep", "run_many", "point_label", "write_sweep", "read_run", "KILL_GRACE"]
 
 
 def point_label(point: dict[str, Any]) -> str:
     """A folder-safe label of a sweep point, e.g. ``actuator.f=3_plant.eta2=9``."""
     if not point:
         return "run"
-    return re.sub(r"[^A-Za-z0-9_.=-]", "_", "_".join(f"{k}={v:g}" for k, v in point.items()))
+
+    def fmt(v: Any) -> str:
+        return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+    return re.sub(r"[^A-Za-z0-9_.=-]", "_", "_".join(f"{k}={fmt(v)}" for k, v in point.items()))
+
+
+def _labels(points) -> list[str]:
+    """One folder name per run: its point's label, made unique with the run's index if need be."""
+    labels = [point_label(pt) for pt, _ in points]
+    if len(set(labels)) < len(labels):
+        labels = [f"{lab}_{i}" for i, lab in enumerate(labels)]
+    return labels
+
+
+def read_run(folder: Path, scenario: Scenario, point: dict[str, Any]) -> RunResult:
+    """A run written by :meth:`RunResult.write` (``results.npz`` and ``summary.json``), read back."""
+    import json
+    folder = Path(folder)
+    meta = json.loads((folder / "summary.json").read_text())
+    with np.load(folder / "results.npz") as z:
+        cols = {k: z[k] for k in z.files}
+    return RunResult(scenario, cols, bool(meta["complete"]), meta.get("error"),
+                     float(meta.get("wall_time_s") or 0.0), meta.get("mode", "cosim"), dict(point))
+
+
+def _checkpointed(points, out: Path, resume: bool, kwargs):
+    """Open the run list's checkpoint in ``out`` (a new one unless ``resume``) and read back the
+    runs it records: (checkpoint, labels, {index: RunResult})."""
+    import dataclasses
+    from .checkpoint import CHECKPOINT, Checkpoint
+    from .fileio import jsonable
+    labels = _labels(points)
+    runs = []
+    for (pt, sc), lab in zip(points, labels):
+        d = dataclasses.asdict(sc)
+        d.pop("source", None)  # where it was read from does not change the run
+        runs.append({"folder": lab, "point": pt, "scenario": d})
+    definition = jsonable({"runs": runs, "inprocess": bool(kwargs.get("inprocess")),
+                           "step": kwargs.get("step")}, default=str)
+    out = Path(out)
+    if not resume and (out / CHECKPOINT).exists():
+        (out / CHECKPOINT).unlink()  # a new run list replaces the folder's results
+
+    def check(rec: dict) -> str | None:
+        i = rec["i"]
+        if rec.get("folder") != labels[i]:
+            return f"run {i} is recorded in folder {rec.get('folder')!r}, not {labels[i]!r}"
+        return None
+
+    ck = Checkpoint.open(out, definition, resume=resume, kind="helixcosim-runs-checkpoint",
+                         n_runs=len(points), check=check)
+    have: dict[int, RunResult] = {}
+    for i, rec in ck.records.items():
+        pt, sc = points[i]
+        try:
+            have[i] = read_run(out / labels[i], sc, pt)
+        except (OSError, ValueError, KeyError):
+            pass  # its files are gone or torn: run it again
+    return ck, labels, have
 
 
 def run_sweep(scenario: Scenario, jobs: int | None = None,
               progress: Callable[[int, int], None] | None = None, **kwargs) -> list[RunResult]:
     """Run every point of ``scenario.runs()`` through the engine (``jobs`` local worker
-    processes, or ``scheduler``, see :func:`run_many`).  Results come back in grid order; a
-    failed point is a result with ``complete = False`` and its error, never an exception."""
+    processes, or ``scheduler``, see :func:`run_many`; ``out`` and ``resume`` checkpoint it).
+    Results come back in grid order; a failed point is a result with ``complete = False`` and
+    its error, never an exception."""
     return run_many(scenario.runs(), jobs, progress, **kwargs)
 
 
@@ -65,7 +124,7 @@ def _scenario_task(payload, monitor) -> RunResult | _ScenarioFailure:
 def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = None,
              progress: Callable[[int, int], None] | None = None, *, timeout: float | None = None,
              workers: int | None = None, scheduler: str | None = None, engine: Engine | None = None,
-             **kwargs) -> list[RunResult]:
+             out: Path | None = None, resume: bool = False, **kwargs) -> list[RunResult]:
     """Run a list of (point, scenario) pairs and return their results in the same order.
 
     Parameters
@@ -77,6 +136,13 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
         Run on this Dask cluster instead.
     engine : Engine, optional
         Use this engine (and its cluster) instead of starting one.
+    out : Path, optional
+        Write each run into ``out/<its label>/`` as it completes and record it in
+        ``out/checkpoint.jsonl`` (fsync'd), so that an interrupted list can be continued.
+    resume : bool
+        With ``out``: read back the runs the checkpoint records (if it belongs to the same runs;
+        another list's is refused) and run only the others.  Without it a new list replaces
+        the folder's checkpoint.
     timeout : float, optional
         Per-run wall-clock limit [s] (default: each scenario's ``experiment.timeout``), checked
         after every call; on the engine's workers a run that overstays it by
@@ -96,30 +162,51 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
     results: list[RunResult | None] = [None] * n
     if n == 0:
         return []
+    if resume and out is None:
+        raise ValueError("resume needs out (the folder that holds the checkpoint)")
     own = engine is None
     eng = engine if engine is not None else Engine(
         workers=min(n_workers, n) if isinstance(n_workers, int) and not isinstance(n_workers, bool)
         and scheduler is None else n_workers, scheduler=scheduler)
-    limits = [timeout if timeout is not None else sc.experiment.timeout for _, sc in points]
-    paths = None if eng.serial else _resolve(points, kwargs)
+    ck, labels, have = (None, None, {})
+    if out is not None:
+        try:
+            ck, labels, have = _checkpointed(points, Path(out), resume, kwargs)
+        except BaseException:
+            if own:
+                eng.close()
+            raise
+    for i, r in have.items():
+        results[i] = r
+    todo = [i for i in range(n) if i not in have]
+    limits = [timeout if timeout is not None else points[i][1].experiment.timeout for i in todo]
+    paths = None if eng.serial else _resolve([points[i] for i in todo], kwargs)
     tasks = []
-    for (point, sc), lim in zip(points, limits):
+    for i, lim in zip(todo, limits):
+        point, sc = points[i]
         kw = dict(kwargs)
         if lim is not None:
             kw["timeout"] = lim
         tasks.append((point, sc, kw, paths))
-    n_done = [0]
+    n_done = [len(have)]
+    if progress and have:
+        progress(n_done[0], n)
 
-    def done(i: int, res) -> None:
+    def done(j: int, res) -> None:
         if isinstance(res, _ScenarioFailure):
             raise ScenarioError(res.message)
+        i = todo[j]
         results[i] = res
+        if ck is not None:
+            res.write(Path(out) / labels[i])
+            ck.append([{"i": i, "folder": labels[i], "complete": bool(res.complete),
+                        "error": res.error}])
         n_done[0] += 1
         if progress:
             progress(n_done[0], n)
 
-    def lost(i: int, where: list[int], why: str, rows) -> RunResult:
-        point, sc = points[i]
+    def lost(j: int, where: list[int], why: str, rows) -> RunResult:
+        point, sc = points[todo[j]]
         unames = list(sc.components)
         ui, code, k = where
         if 0 <= ui < len(unames):
@@ -140,10 +227,13 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
                          "inprocess" if kwargs.get("inprocess") else "cosim", dict(point))
 
     try:
-        eng.run(_scenario_task, tasks, limits=limits, done=done, lost=lost, keep_rows=True)
+        if tasks:
+            eng.run(_scenario_task, tasks, limits=limits, done=done, lost=lost, keep_rows=True)
     finally:
         if own:
             eng.close()
+        if ck is not None:
+            ck.close()
     return results  # type: ignore[return-value]
 
 
@@ -163,11 +253,13 @@ def _resolve(points, kwargs) -> dict[str, str]:
     return paths
 
 
-def write_sweep(results: list[RunResult], out: Path) -> list[Path]:
-    """Write each point's results into ``out/<point label>/`` and an index ``out/runs.json``
-    (point, folder, complete, error of every run: the failed ones are recorded too)."""
+def write_sweep(results: list[RunResult], out: Path, written: bool = False) -> list[Path]:
+    """Write each point's results into ``out/<point label>/`` (unless ``written``: a
+    checkpointed run list wrote them as they completed) and an index ``out/runs.json`` (point,
+    folder, complete, error of every run: the failed ones are recorded too)."""
     out = Path(out)
-    paths = [r.write(out / point_label(r.point))["summary"] for r in results]
+    paths = [out / point_label(r.point) / "summary.json" if written
+             else r.write(out / point_label(r.point))["summary"] for r in results]
     index = [{"point": r.point, "folder": point_label(r.point), "complete": r.complete, "error": r.error}
              for r in results]
     write_json(out / "runs.json", {"runs": index, "complete": sum(r.complete for r in results),
