@@ -3,7 +3,10 @@
  * Every derivative is hand-derived (the formulas are in the comments) and checked in the tests
  * against central differences, against the numba kernels this file replaced (stored reference
  * trajectories, tests/test_kernels_reference.py) and against closed forms.
- * Small dense matrices are row-major with explicit loops: at 3 x 3 and 6 x 21 a BLAS call costs
+ * One file on purpose (about 800 lines): the plant's whole right-hand side, its Jacobian and
+ * the integrator are one translation unit, the native core a plant FMU without Python would
+ * compile, and its static helpers inline across it.
+ * Small dense matrices are row-major with explicit loops: at 3 x 3 and 6 x 20 a BLAS call costs
  * more than the arithmetic.  The order of the floating-point operations follows the numba
  * kernels', so the two agree to round-off.
  */
