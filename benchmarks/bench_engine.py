@@ -52,7 +52,8 @@ def _points(sc, n: int):
 def _cluster(k: int):
     from distributed import Client, LocalCluster
     import dask
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    from helixcosim.engine import LOCAL_CONFIG
+    with dask.config.set(LOCAL_CONFIG):  # the engine's own local cluster
         cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, silence_logs=logging.ERROR)
     return cluster, Client(cluster)
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> dict:
                 row["sweep_s"] = time.perf_counter() - a
                 row["sweep_run_on_worker_s"] = float(np.mean([r.wall_time for r in res]))
                 a = time.perf_counter()
-                sens = local_sensitivity(sens_sc, ("f", "eta1"), engine=eng)
+                sens = local_sensitivity(sens_sc, ("f", "p", "moment", "eta1"), engine=eng)
                 row["sensitivity_s"] = time.perf_counter() - a
                 a = time.perf_counter()
                 g = gsa.run_study(gstudy, ev, Path(tmp) / f"gsa{k}", engine=eng)

@@ -46,6 +46,9 @@ KILL_GRACE = 2.0
 #: the scheduler event topic on which workers report their runs in progress
 EVENT_TOPIC = "helixcosim-running"
 _REPORT_MS = 500
+#: the Dask configuration of the engine's local cluster (set the same on a cluster of your own)
+LOCAL_CONFIG = {"distributed.scheduler.allowed-failures": 0,
+                "distributed.worker.profile.enabled": False}
 
 
 class EngineError(ValueError):
@@ -99,11 +102,19 @@ class _Monitor:
     def __init__(self, rec: dict[str, Any], keep_rows: bool, scratch: str | None = None,
                  i: int = 0):
         self._rec, self._fh, self._base = rec, None, None
+        self._mm = None
         if scratch and os.path.isdir(scratch):
-            import numpy as np
+            import ctypes
+            import mmap
             self._base = os.path.join(scratch, str(i))
-            w = np.memmap(self._base + ".where", dtype=np.int64, mode="w+", shape=(3,))
-            w[:] = rec["where"]
+            with open(self._base + ".where", "w+b") as fh:
+                fh.write(b"\0" * 24)
+                fh.flush()
+                self._mm = mmap.mmap(fh.fileno(), 24)
+            # a ctypes view: item assignment costs ~0.1 us (a numpy memmap's, ~1 us, slowed
+            # a 0.1 s run by 20 %)
+            w = (ctypes.c_int64 * 3).from_buffer(self._mm)
+            w[0], w[1], w[2] = rec["where"]
             rec["where"] = w
         self.where = rec["where"]
         if not keep_rows:
@@ -129,6 +140,11 @@ class _Monitor:
             self._fh.close()
         if self._base is not None:
             self.where = self._rec["where"] = list(map(int, self.where))
+            if self._mm is not None:
+                try:
+                    self._mm.close()
+                except BufferError:  # a view still held: closed when it is collected
+                    pass
             for ext in (".where", ".names", ".rows"):
                 try:
                     os.unlink(self._base + ext)
@@ -299,8 +315,10 @@ class Engine:
                 raise EngineError(f"--scheduler {self.scheduler!r}: cannot connect ({exc})") from None
             self._owned.append(c)
         else:
-            # a run that kills its worker is a failed run, not one to retry on the next worker
-            with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+            # a run that kills its worker is a failed run, not one to retry on the next worker;
+            # no statistical profiler in the workers (it samples every thread's stack every 10 ms,
+            # taking the GIL from the runs: 20-40 % of a short run's time)
+            with dask.config.set(LOCAL_CONFIG):
                 cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", dashboard_address=None,
                                        silence_logs=logging.ERROR)

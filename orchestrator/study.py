@@ -116,9 +116,12 @@ def _scenario_task(payload, monitor) -> RunResult | _ScenarioFailure:
                            str(kwargs["fmu_dir"]) if kwargs.get("fmu_dir") else None)
         _STATS["runs"] += 1
     try:
-        return run_scenario(scenario, point=point, pool=pool, monitor=monitor, **kwargs)
+        res = run_scenario(scenario, point=point, pool=pool, monitor=monitor, **kwargs)
     except ScenarioError as exc:
         return _ScenarioFailure(str(exc))
+    if paths is not None:
+        res.scenario = None  # the client has it: not sent back with every result
+    return res
 
 
 def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = None,
@@ -196,6 +199,8 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
         if isinstance(res, _ScenarioFailure):
             raise ScenarioError(res.message)
         i = todo[j]
+        if res.scenario is None:
+            res.scenario = points[i][1]
         results[i] = res
         if ck is not None:
             res.write(Path(out) / labels[i])
