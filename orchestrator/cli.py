@@ -408,6 +408,11 @@ def main(argv: list[str] | None = None) -> int:
     from .engine import EngineError
     parser = make_parser()
     args = parser.parse_args(argv)
+    fd = getattr(args, "fmu_dir", None)
+    if fd is not None and Path(fd).exists() and not Path(fd).is_dir():
+        print(f"helixcosim {args.command}: error: --fmu-dir {fd!r} exists and is not a folder",
+              file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except KeyboardInterrupt:

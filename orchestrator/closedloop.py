@@ -18,7 +18,7 @@ import numpy as np
 
 from .control import ENV_CONTROLLER, path_metrics
 from .master import RunResult, run_scenario, write_atomic
-from .scenario import _raw_builtin, parse_scenario
+from .scenario import ScenarioError, parse_scenario, raw_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "main_closed_loop", "plot_study"]
 
@@ -33,17 +33,14 @@ def controller_fmu(controller: str | None) -> str | None:
     if controller in _BUILTIN:
         return _BUILTIN[controller]
     if ":" not in controller:
-        raise ValueError(f"--controller {controller!r} must be pid, lqr or module:attr")
+        raise ScenarioError(f"--controller: {controller!r} must be pid, lqr or module:attr")
     os.environ[ENV_CONTROLLER] = controller
     return "python:helixcosim.control:UserUnit"
 
 
 def _raw(spec: str) -> dict:
-    p = Path(spec)
-    if p.suffix == ".toml" or p.is_file():
-        import tomllib
-        return tomllib.loads(p.read_text())
-    return _raw_builtin(spec)
+    """The scenario as written, ``extends`` merged in (a closed-loop file may extend ``line``)."""
+    return raw_scenario(spec)
 
 
 def _ref_of(data: dict) -> dict[str, Any]:
@@ -80,7 +77,8 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
     """
     data = json.loads(json.dumps(_raw(spec)))
     if "controller" not in data.get("components", {}):
-        raise ValueError(f"scenario {spec!r} has no component 'controller'")
+        raise ScenarioError(f"components: scenario {spec!r} has no component 'controller' (a "
+                            "closed-loop scenario extends line or curve, or declares one)")
     fmu = controller_fmu(controller)
     if fmu:
         data["components"]["controller"]["fmu"] = fmu
@@ -164,9 +162,16 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
 
 
 def main_closed_loop(args: argparse.Namespace) -> int:
-    """Run the study for parsed ``args``; 0 on success, 1 if a run failed."""
-    closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
-                                             inprocess=not getattr(args, "cosim", False))
+    """Run the study for parsed ``args``: 0 on success, 1 if a run failed (its error on
+    stderr), 2 for a usage or scenario error (nothing written)."""
+    import sys
+    prog = "helixcosim closed-loop"
+    try:
+        closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
+                                                 inprocess=not getattr(args, "cosim", False))
+    except ScenarioError as exc:
+        print(f"{prog}: scenario error: {exc}", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
     out.mkdir(parents=True, exist_ok=True)
     closed.write(out / "closed")
@@ -175,10 +180,21 @@ def main_closed_loop(args: argparse.Namespace) -> int:
                  lambda p: p.write_text(json.dumps(metrics, indent=2, default=float)))
     if closed.columns and open_.columns:
         plot_study(closed, open_, metrics["reference"], out)
+    failed = [(k, r) for k, r in (("closed", closed), ("open", open_)) if not r.complete]
+    for k, r in failed:
+        first = str(r.error).strip().splitlines()[0] if r.error else "no reason given"
+        print(f"{prog}: the {k}-loop run failed: {first} (rows until then kept in {out / k}; the "
+              "full error in its summary.json)", file=sys.stderr)
     if not args.quiet:
         for k in ("closed", "open"):
             m = metrics[k]
+            if not m.get("rms_error") and not metrics[k].get("complete"):
+                print(f"{k:6s}: failed, no metrics")
+                continue
+            st = m.get("settling_time")
             print(f"{k:6s}: RMS {m.get('rms_error', float('nan')) * 1e3:.2f} mm, max "
-                  f"{m.get('max_error', float('nan')) * 1e3:.2f} mm, settling {m.get('settling_time')}")
-        print(f"open/closed RMS ratio: {metrics['rms_ratio']}; wrote {out}")
-    return 0 if closed.complete and open_.complete else 1
+                  f"{m.get('max_error', float('nan')) * 1e3:.2f} mm, settling "
+                  + (f"{st:.1f} s" if isinstance(st, (int, float)) else "not reached"))
+        ratio = metrics["rms_ratio"]
+        print("open/closed RMS ratio: " + (f"{ratio:.1f}" if ratio else "not defined") + f"; wrote {out}")
+    return 0 if not failed else 1

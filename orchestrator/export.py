@@ -20,6 +20,8 @@ Python units) with a :class:`~helixcosim.scenario.ScenarioError` naming the key.
 """
 from __future__ import annotations
 
+import math
+
 import functools
 import json
 import re
@@ -101,6 +103,22 @@ def _literal(v: Any, vtype: str) -> str:
 
 
 # ------------------------------------------------------------------------- container FMU
+def _check_step(step: float | None, ex) -> float:
+    """The container's internal step: the scenario's, or ``step`` if it is a positive finite
+    number that divides the scenario's step (so the container can take its steps)."""
+    from .scenario import ScenarioError
+    if step is None:
+        return float(ex.step)
+    h = step
+    if isinstance(h, bool) or not isinstance(h, (int, float)) or not (math.isfinite(h) and h > 0):
+        raise ScenarioError(f"--step: {h!r} must be a positive finite number [s]")
+    k = ex.step / h
+    if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+        raise ScenarioError(f"--step: {h!r} s must divide the scenario's step experiment.step = "
+                            f"{ex.step!r} s into whole steps")
+    return float(h)
+
+
 def export_fmu(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = None,
                step: float | None = None) -> Path:
     """Write the scenario's system as one FMI 2.0 co-simulation FMU (an fmpy container).
@@ -118,9 +136,9 @@ def export_fmu(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
                                         ModelVariable, Unknown)
 
     out = Path(out)
-    parts, conns = _plan(scenario, fmu_dir, "a container FMU")
     ex = scenario.experiment
-    h = float(step if step is not None else ex.step)
+    h = _check_step(step, ex)  # before anything is built or written
+    parts, conns = _plan(scenario, fmu_dir, "a container FMU")
     fed = {c.dst for c in conns}
 
     md = ModelDescription()

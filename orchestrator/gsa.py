@@ -393,6 +393,14 @@ def main_gsa(args: argparse.Namespace) -> int:
     try:
         if args.retry_failed and not args.resume:
             raise GsaError("--retry-failed needs --resume")
+        from .engine import EngineError, check_scheduler, check_workers
+        try:  # the engine's options first: nothing is printed or written for a bad one
+            if args.workers is not None:
+                check_workers(args.workers)
+            if args.scheduler is not None:
+                check_scheduler(args.scheduler)
+        except EngineError as exc:
+            raise GsaError(str(exc)) from None
         params = parse_params(args.params)
         sc = with_stop(load_scenario(args.scenario), args.stop)
         study = Study(args.method, params, args.n, check_quantity(args.output), args.seed,

@@ -34,7 +34,7 @@ import numpy as np
 
 from .build import FMUS, build_fmus, default_fmu_dir, stale, up_to_date
 from .fileio import jsonable, write_atomic, write_atomic_set, write_json
-from .scenario import Scenario, ScenarioError
+from .scenario import MAX_STEPS, Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
 # write_atomic, write_atomic_set and write_json live in helixcosim.fileio; re-exported here, where
@@ -317,7 +317,11 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     label = "experiment.step" if step is None else "step"
     if isinstance(h, bool) or not isinstance(h, (int, float)) or not (math.isfinite(h) and h > 0):
         raise ScenarioError(f"{label}: {h!r} must be a positive finite number [s]")
-    n_steps = int(round((ex.stop - ex.start) / h))
+    n_float = (ex.stop - ex.start) / h
+    if not math.isfinite(n_float) or n_float > MAX_STEPS:
+        raise ScenarioError(f"{label}: {h!r} gives {n_float:.3g} steps, more than the {MAX_STEPS:.0e} a "
+                            "run may take")
+    n_steps = int(round(n_float))
     if n_steps <= 0 or abs(n_steps * h - (ex.stop - ex.start)) > 1e-9 * max(1.0, ex.stop):
         raise ScenarioError(f"{label}: {h!r} must divide the experiment into whole steps")
     timeout = ex.timeout if timeout is None else timeout

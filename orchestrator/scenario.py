@@ -27,9 +27,11 @@ except ModuleNotFoundError:  # Python 3.10
 
 __all__ = ["ScenarioError", "Experiment", "Component", "Connection", "Event", "Outputs",
            "Scenario", "load_scenario", "builtin_scenarios", "parse_scenario", "DEFAULT_SCENARIO",
-           "default_connections"]
+           "default_connections", "raw_scenario"]
 
 DEFAULT_SCENARIO = "fig2"
+#: the most communication steps one run may take (a step far too small for the run is a typo)
+MAX_STEPS = 1e8
 ALGORITHMS = ("gauss-seidel", "jacobi")
 MAGNET = ("x", "y", "z", "vx", "vy", "vz", "mx", "my", "mz", "wx", "wy", "wz")
 STATES = ("x", "y", "z", "alpha", "beta", "gamma")
@@ -206,9 +208,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     if "extends" in data:
         if _depth > 5:
             raise _fail("extends", data["extends"], "nests too deeply")
-        base = _raw_builtin(data["extends"], "extends")
+        base = _raw_of(data["extends"], source, "extends")
         data = _merge(base, {k: v for k, v in data.items() if k != "extends"})
-        data.pop("extends", None)
+        if "extends" not in base:
+            data.pop("extends", None)
         return parse_scenario(data, source, _depth + 1)
 
     name = data.get("name", Path(source).stem)
@@ -226,6 +229,9 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     if stop <= start:
         raise _fail("experiment.stop", stop, f"must be greater than experiment.start = {start!r}")
     n = (stop - start) / step
+    if not math.isfinite(n) or n > MAX_STEPS:
+        raise _fail("experiment.step", step, f"gives {n:.3g} steps over stop - start = {stop - start!r} "
+                                             f"s, more than the {MAX_STEPS:.0e} a run may take")
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise _fail("experiment.step", step, f"must divide stop - start = {stop - start!r} into whole steps")
     algo = ex.get("algorithm", "gauss-seidel")
@@ -336,6 +342,63 @@ def _raw_builtin(name: str, path: str = "scenario") -> dict:
                                 "nor an existing .toml file")
     text = (resources.files("helixcosim") / "scenarios" / f"{name}.toml").read_text()
     return tomllib.loads(text)
+
+
+def _read_toml(p: Path, path: str) -> dict:
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise _fail(path, str(p), f"is not UTF-8 text, as TOML must be ({exc})") from None
+    except OSError as exc:
+        raise _fail(path, str(p), f"cannot be read: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: malformed TOML: {exc}") from None
+
+
+def _raw_of(ref: Any, source: str, path: str = "extends") -> dict:
+    """The raw mapping ``extends = ref`` names: a built-in scenario, or a ``.toml`` file (a
+    relative path is relative to the folder of the file that names it).  A file's own relative
+    ``extends`` is made relative to that file's folder in turn."""
+    if not isinstance(ref, str) or not ref:
+        raise _fail(path, ref, "must be a built-in scenario name or the path of a .toml file")
+    p = Path(ref)
+    if p.suffix != ".toml" and ref in builtin_scenarios():
+        return _raw_builtin(ref, path)
+    if p.suffix != ".toml" and not p.is_file():
+        return _raw_builtin(ref, path)  # names the built-ins in its refusal
+    if not p.is_absolute() and source and not source.startswith(("builtin:", "<")):
+        p = Path(source).parent / p
+    if not p.is_file():
+        raise _fail(path, ref, f"is not a built-in scenario nor an existing .toml file ({p} "
+                               + ("is a directory)" if p.is_dir() else "does not exist)"))
+    data = _read_toml(p, path)
+    e = data.get("extends")
+    if isinstance(e, str) and Path(e).suffix == ".toml" and not Path(e).is_absolute():
+        data["extends"] = str(p.parent / e)
+    return data
+
+
+def raw_scenario(spec: str | Path) -> dict:
+    """The scenario's mapping as written, with every ``extends`` merged in (not validated:
+    :func:`parse_scenario` does that), for tools that edit a scenario before running it."""
+    p = Path(spec)
+    if p.suffix == ".toml" or p.is_file():
+        if not p.is_file():
+            raise _fail("scenario", str(spec), "is a directory, not a file" if p.is_dir() else "does not exist")
+        data, source = _read_toml(p, "scenario"), str(p)
+    else:
+        data, source = _raw_builtin(str(spec)), f"builtin:{spec}"
+    for _ in range(7):
+        if "extends" not in data:
+            return data
+        base = _raw_of(data["extends"], source, "extends")
+        merged = _merge(base, {k: v for k, v in data.items() if k != "extends"})
+        if "extends" not in base:
+            merged.pop("extends", None)
+        data = merged
+    raise _fail("extends", data.get("extends"), "nests too deeply")
 
 
 def load_scenario(spec: str | Path | None = None) -> Scenario:

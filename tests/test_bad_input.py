@@ -375,6 +375,28 @@ CLI_CASES = [
     (["run", "sweep.toml", "--jobs", "0", "--out", "res"], {"sweep.toml": SWEEP}, 2,
      ["--workers 0 must be an integer >= 1"]),
     (["run", "--bogus"], {}, 2, ["unrecognized arguments: --bogus"]),
+    # issue 16: usage and scenario errors of every subcommand are exit 2, nothing written
+    (["closed-loop", "nosuch"], {}, 2, ["scenario error: scenario: 'nosuch' is not a built-in scenario"]),
+    (["closed-loop", "--controller", "xyz"], {}, 2, ["--controller: 'xyz' must be pid, lqr or module:attr"]),
+    (["closed-loop", "plain.toml"], {"plain.toml": 'extends = "fig2"\n'}, 2,
+     ["scenario 'plain.toml' has no component 'controller'"]),
+    (["export-fmu", "fig2", "--step", "-1", "--out", "s.fmu"], {}, 2,
+     ["--step: -1.0 must be a positive finite number"]),
+    (["export-fmu", "fig2", "--step", "0.003", "--out", "s.fmu"], {}, 2,
+     ["--step: 0.003 s must divide the scenario's step experiment.step = 0.01 s"]),
+    (["run", "fig2", "--fmu-dir", "afile", "--out", "res"], {"afile": "x"}, 2,
+     ["--fmu-dir 'afile' exists and is not a folder"]),
+    (["run", "tiny.toml", "--out", "res"], {"tiny.toml": 'name = "t"\n[experiment]\nstep = 1e-320\n'}, 2,
+     ["experiment.step: 1e-320 gives inf steps"]),
+    (["run", "big.toml", "--out", "res"], {"big.toml": 'name = "t"\n[experiment]\nstop = 1e9\n'}, 2,
+     ["experiment.step: 0.01 gives 1e+11 steps"]),
+    (["run", "ext.toml", "--out", "res"], {"ext.toml": 'extends = "sub/nosuch.toml"\n'}, 2,
+     ["extends: 'sub/nosuch.toml' is not a built-in scenario nor an existing .toml file"]),
+    (["gsa", "fig2", "--params", "plant.eta1=3:8", "--scheduler", "not a url", "--out", "g"], {}, 2,
+     ["--scheduler 'not a url' is not a scheduler address"]),
+    (["gsa", "fig2", "--params", "plant.eta1=3:8", "--workers", "0", "--out", "g"], {}, 2,
+     ["--workers 0 must be an integer >= 1"]),
+    (["sensitivity", "fig5", "--jobs", "0", "--out", "s"], {}, 2, ["--workers 0 must be an integer >= 1"]),
     (["frobnicate"], {}, 2, ["invalid choice: 'frobnicate'"]),
     (["build", "--only", "Nope"], {}, 2, ["unknown FMU 'Nope'"]),
 ]
@@ -400,3 +422,33 @@ def test_cli_refused_parameter_writes_complete_files_marked_incomplete(fmus, tmp
     assert json.loads((res / "summary.json").read_text())["complete"] is False
     assert "eta1 = -2.0" in (res / INCOMPLETE_MARKER).read_text()
     assert partial_files(res) == []
+
+
+def test_extends_names_a_toml_file_relative_to_the_extending_file(tmp_path, fmus):
+    """issue 16, case 13: ``extends`` takes a .toml path (absolute, or relative to the file that
+    names it), not only a built-in name."""
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "short.toml").write_text('extends = "fig2"\nname = "short"\n[experiment]\nstop = 0.2\n')
+    (tmp_path / "rel.toml").write_text('extends = "sub/short.toml"\nname = "rel"\n')
+    (tmp_path / "abs.toml").write_text(f'extends = "{tmp_path / "rel.toml"}"\nname = "abs"\n')
+    from helixcosim.scenario import load_scenario
+    sc = load_scenario(tmp_path / "abs.toml")
+    assert sc.name == "abs" and sc.experiment.stop == 0.2 and "plant" in sc.components
+
+
+def test_closed_loop_file_extends_line_and_a_failing_controller_says_why(tmp_path, fmus):
+    """issue 16, cases 3 and 9: a closed-loop file that ``extends = "line"`` runs; a user
+    controller that raises gives exit 1 and its error on stderr, not a silent RMS of 0."""
+    (tmp_path / "mine.toml").write_text('extends = "line"\nname = "mine"\n[experiment]\nstop = 0.5\n')
+    rc, out, err = cli(["closed-loop", "mine.toml", "--out", "ok", "--quiet"], tmp_path)
+    assert rc == 0, err
+    assert json.loads((tmp_path / "ok" / "metrics.json").read_text())["closed"]["complete"] is True
+    (tmp_path / "bad.py").write_text("def make(*a, **k):\n    raise RuntimeError('controller exploded')\n")
+    env_cli = subprocess.run([sys.executable, "-m", "helixcosim.cli", "closed-loop", "mine.toml",
+                              "--controller", "bad:make", "--out", "bad"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=300,
+                             env={**__import__("os").environ, "PYTHONPATH": str(tmp_path)})
+    assert env_cli.returncode == 1
+    assert "the closed-loop run failed: controller: load failed at t = 0 s: RuntimeError: controller " \
+           "exploded" in env_cli.stderr
+    assert "RMS 0.00" not in env_cli.stdout and "failed, no metrics" in env_cli.stdout
