@@ -193,6 +193,14 @@ def _ref(v: Any, path: str, units: Mapping[str, Component]) -> str:
     return v
 
 
+def _array_of_tables(data: Mapping, key: str) -> list:
+    """``data[key]``, which must be an array of tables (``[[key]]`` in TOML)."""
+    v = data.get(key, [])
+    if not isinstance(v, list) or not all(isinstance(x, Mapping) for x in v):
+        raise _fail(key, v, f"must be an array of tables ([[{key}]] entries)")
+    return v
+
+
 def _merge(base: dict, over: Mapping) -> dict:
     out = dict(base)
     for k, v in over.items():
@@ -276,14 +284,15 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         comps[cname] = Component(cname, fmu, int(every), dict(params))
 
     order = ex.get("order", [n for n in ("tracker", "plant", "controller", "actuator") if n in comps])
-    if not isinstance(order, list) or sorted(order) != sorted(comps):
+    if not isinstance(order, list) or not all(isinstance(n, str) for n in order) \
+            or sorted(order) != sorted(comps):
         raise _fail("experiment.order", order, f"must list every component once: {sorted(comps)}")
 
     wiring = data.get("default_wiring", True)
     if not isinstance(wiring, bool):
         raise _fail("default_wiring", wiring, "must be true or false")
     conns = list(default_connections(comps)) if wiring else []
-    for i, c in enumerate(data.get("connections", [])):
+    for i, c in enumerate(_array_of_tables(data, "connections")):
         path = f"connections[{i}]"
         _check_keys(c, {"from", "to"}, path)
         conns.append(Connection(_ref(c.get("from"), f"{path}.from", comps),
@@ -294,7 +303,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     conns = [Connection(s, d) for d, s in seen.items()]
 
     events = []
-    for i, e in enumerate(data.get("events", [])):
+    for i, e in enumerate(_array_of_tables(data, "events")):
         path = f"events[{i}]"
         _check_keys(e, {"time", "target", "value", "ramp"}, path)
         t = _number(e.get("time"), f"{path}.time")

@@ -397,6 +397,12 @@ CLI_CASES = [
     (["gsa", "fig2", "--params", "plant.eta1=3:8", "--workers", "0", "--out", "g"], {}, 2,
      ["--workers 0 must be an integer >= 1"]),
     (["sensitivity", "fig5", "--jobs", "0", "--out", "s"], {}, 2, ["--workers 0 must be an integer >= 1"]),
+    (["run", "c.toml", "--out", "res"], {"c.toml": 'extends = "fig2"\nconnections = 5\n'}, 2,
+     ["connections: 5 must be an array of tables ([[connections]] entries)"]),
+    (["run", "e.toml", "--out", "res"], {"e.toml": 'extends = "fig2"\nevents = 5\n'}, 2,
+     ["events: 5 must be an array of tables ([[events]] entries)"]),
+    (["run", "o.toml", "--out", "res"], {"o.toml": 'extends = "fig2"\n[experiment]\norder = ["plant", ["actuator"]]\n'},
+     2, ["experiment.order: ['plant', ['actuator']] must list every component once"]),
     (["frobnicate"], {}, 2, ["invalid choice: 'frobnicate'"]),
     (["build", "--only", "Nope"], {}, 2, ["unknown FMU 'Nope'"]),
 ]
