@@ -50,7 +50,12 @@ def write_atomic_set(files: list[tuple[Path, Callable[[Path], None]]]) -> list[P
     the set is done last).  On any failure nothing is renamed and the temporary files are removed,
     so a reader never sees a half-written file nor half of a new set.
 
-    Each ``write(tmp)`` writes the whole file to the path ``tmp`` it is given."""
+    Each ``write(tmp)`` writes the whole file to the path ``tmp`` it is given.  A target that is a
+    folder (which no rename can replace) is refused before anything is written."""
+    for path, _ in files:
+        if Path(path).is_dir():
+            raise IsADirectoryError(f"{path} is a folder, so the result file cannot replace it; "
+                                    "nothing of the new set was written")
     tmps: list[Path] = []
     try:
         for path, write in files:

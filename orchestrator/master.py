@@ -113,13 +113,13 @@ class RunResult:
         text = json.dumps(jsonable({**meta, "summary": summary}, default=str), indent=2, allow_nan=False)
         files = [(out / "results.csv", csv), (out / "results.npz", npz)]
         marker = out / INCOMPLETE_MARKER
-        if self.complete:
-            marker.unlink(missing_ok=True)
-        else:
+        if not self.complete:
             error = self.error or "incomplete"
             files.append((marker, lambda p: p.write_text(f"incomplete run: {error}\n")))
         files.append((out / "summary.json", lambda p: p.write_text(text)))
         paths = write_atomic_set(files)
+        if self.complete:  # only once the new summary says so (a failed write keeps the old pair)
+            marker.unlink(missing_ok=True)
         res = {"csv": paths[0], "npz": paths[1], "summary": paths[-1]}
         if not self.complete:
             res["incomplete"] = marker

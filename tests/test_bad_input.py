@@ -458,3 +458,37 @@ def test_closed_loop_file_extends_line_and_a_failing_controller_says_why(tmp_pat
     assert "the closed-loop run failed: controller: load failed at t = 0 s: RuntimeError: controller " \
            "exploded" in env_cli.stderr
     assert "RMS 0.00" not in env_cli.stdout and "failed, no metrics" in env_cli.stdout
+
+
+def test_a_result_set_is_replaced_whole_or_not_at_all(tmp_path):
+    """issue 16, cases 5 and 6: a folder named summary.json in --out refuses the new set before
+    any file is replaced; a complete run whose write fails keeps the INCOMPLETE marker that
+    agrees with the old summary."""
+    from helixcosim.master import INCOMPLETE_MARKER, RunResult
+    from helixcosim.scenario import load_scenario
+    sc = load_scenario("fig2")
+    cols = {"time": np.arange(3) * 0.01, "plant.x": np.ones(3)}
+    out = tmp_path / "out"
+    RunResult(sc, cols, False, "old failure").write(out)
+    old = {p.name: p.read_bytes() for p in out.iterdir()}
+    (out / "summary.json").unlink()
+    (out / "summary.json").mkdir()
+    with pytest.raises(IsADirectoryError, match="summary.json is a folder"):
+        RunResult(sc, {**cols, "plant.x": np.zeros(3)}, True).write(out)
+    assert (out / "results.csv").read_bytes() == old["results.csv"]  # nothing replaced
+    assert (out / INCOMPLETE_MARKER).is_file()
+    (out / "summary.json").rmdir()
+    RunResult(sc, cols, False, "old failure").write(out)
+    import helixcosim.master as master
+
+    def failing(files):
+        raise OSError("file size limit exceeded")
+    real = master.write_atomic_set
+    master.write_atomic_set = failing
+    try:
+        with pytest.raises(OSError):
+            RunResult(sc, cols, True).write(out)
+    finally:
+        master.write_atomic_set = real
+    assert json.loads((out / "summary.json").read_text())["complete"] is False
+    assert (out / INCOMPLETE_MARKER).is_file()  # still agrees with the summary
