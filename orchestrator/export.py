@@ -429,7 +429,17 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
     with zipfile.ZipFile(path) as z:
         if "SystemStructure.ssd" not in z.namelist():
             raise ScenarioError(f"{src}: has no SystemStructure.ssd")
-        root = etree.fromstring(z.read("SystemStructure.ssd"))
+        try:
+            root = etree.fromstring(z.read("SystemStructure.ssd"))
+        except etree.XMLSyntaxError as exc:
+            raise ScenarioError(f"{src}: SystemStructure.ssd is not well-formed XML ({exc})") from None
+        for member in z.namelist():  # zip entries with .. or absolute names stay out
+            target = (workdir / member).resolve()
+            try:
+                target.relative_to(workdir.resolve())
+            except ValueError:
+                raise ScenarioError(f"{src}: entry {member!r} would be extracted outside the "
+                                    "package's folder") from None
         z.extractall(workdir)
     from fmpy.ssp.ssd import validate_tree
     try:
@@ -466,8 +476,15 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
     comps: dict[str, dict] = {}
     for c in system.findall("ssd:Elements/ssd:Component", ns):
         name, source = c.get("name"), c.get("source")
+        if not source:
+            raise ScenarioError(f"{src}: component {name!r}: has no source")
         fmu = (workdir / source).resolve()
-        if not source or not fmu.is_file():
+        try:  # an absolute source or one with .. must not load an FMU from outside the package
+            fmu.relative_to(workdir.resolve())
+        except ValueError:
+            raise ScenarioError(f"{src}: component {name!r}: source {source!r} points outside the "
+                                "package; an SSP package's FMUs must be inside it") from None
+        if not fmu.is_file():
             raise ScenarioError(f"{src}: component {name!r}: source {source!r} is not in the package")
         params = {}
         for k, v in parameter_sets(c):

@@ -330,3 +330,37 @@ def test_outputs_are_computed_in_initialisation_mode(fmu_path, tmp_path):
             fmu.doStep(0.0, 0.01)
     finally:
         fmu.freeInstance()
+
+
+def _rewrite_ssd(src: Path, dst: Path, edit) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd":
+                data = edit(data.decode()).encode()
+            zout.writestr(item, data)
+
+
+@pytest.mark.parametrize("case", ["dotdot", "absolute", "truncated"])
+def test_ssp_sources_stay_inside_the_package(case, system_ssp, tmp_path, fmu_dir):
+    """issue 16, cases 4 and 16: an SSD whose source leaves the package (.. or an absolute
+    path) loads no FMU from outside; a truncated SSD is a clear scenario error (exit 2)."""
+    import re
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "Tracker.fmu").write_bytes(b"not really")
+    if case == "truncated":
+        edit = lambda t: t[: len(t) // 2]  # noqa: E731
+        msg = "SystemStructure.ssd is not well-formed XML"
+    else:
+        target = "../../../../../elsewhere/Tracker.fmu" if case == "dotdot" else str(elsewhere / "Tracker.fmu")
+        edit = lambda t: re.sub(r'source="[^"]*Tracker[^"]*"', f'source="{target}"', t, count=1)  # noqa: E731
+        msg = "points outside the package"
+    bad = tmp_path / "bad.ssp"
+    _rewrite_ssd(system_ssp, bad, edit)
+    with pytest.raises(ScenarioError, match=msg):
+        load_ssp(bad, tmp_path / "work")
+    proc = subprocess.run([sys.executable, "-m", "helixcosim.cli", "run", str(bad), "--out",
+                           str(tmp_path / "res"), "--fmu-dir", str(fmu_dir)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and msg in proc.stderr and "Traceback" not in proc.stderr
