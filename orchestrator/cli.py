@@ -413,8 +413,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"helixcosim {args.command}: error: --fmu-dir {fd!r} exists and is not a folder",
               file=sys.stderr)
         return 2
+    from . import interrupts
     try:
-        return args.func(args)
+        with interrupts.handling():
+            rc = args.func(args)
+            sig = interrupts.pending()
+        # a run ended early by a signal has said so (its results are kept, marked incomplete)
+        return 128 + sig if sig is not None else rc
+    except interrupts.Interrupted as exc:
+        print(f"helixcosim {args.command}: interrupted by {exc.name}; what was complete is kept "
+              "(a sweep or study in --out continues with --resume)", file=sys.stderr)
+        return exc.exit_status
     except KeyboardInterrupt:
         print(f"helixcosim {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -37,6 +37,8 @@ import time as _time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
+from .interrupts import check
+
 __all__ = ["Engine", "EngineError", "Progress", "usable_cpus", "KILL_GRACE", "EVENT_TOPIC",
            "WorkerPlugin", "current_where"]
 
@@ -386,6 +388,7 @@ class Engine:
         limits = list(limits) if limits is not None else [None] * n
         if self.serial:
             for i, t in enumerate(tasks):
+                check()
                 rec = {"i": i, "start": _time.time(), "where": current_where(), "names": None, "rows": []}
                 done(i, fn(t, _Monitor(rec, False)))  # no scratch: nothing to recover in-process
             return
@@ -415,6 +418,7 @@ class Engine:
         any_limit = any(x is not None for x in limits)
         try:
             while futures:
+                check()  # a signal: the finally below cancels what is in flight
                 try:
                     ready = wait(list(futures), timeout=0.5, return_when=FIRST_COMPLETED).done
                 except TimeoutError:

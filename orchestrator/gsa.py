@@ -418,7 +418,8 @@ def main_gsa(args: argparse.Namespace) -> int:
     except (GsaError, ScenarioError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        status = getattr(exc, "exit_status", 130)  # a SIGTERM/SIGHUP too (helixcosim.interrupts)
         ck = None if out is None else out / CHECKPOINT
         if ck is None or study is None or not ck.is_file():
             print(f"\n{prog}: interrupted before any run was recorded", file=sys.stderr)
@@ -426,7 +427,7 @@ def main_gsa(args: argparse.Namespace) -> int:
             n_rec = max(0, len(ck.read_bytes().splitlines()) - 1)
             print(f"\n{prog}: interrupted; {n_rec} of {study.n_runs} runs are recorded in {ck}; "
                   "continue with --resume", file=sys.stderr)
-        return 130
+        return status
     a = res.analysis
     if a is None:  # pragma: no cover - run_study completes unless interrupted
         print(f"{prog}: study incomplete; continue with --resume", file=sys.stderr)

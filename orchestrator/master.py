@@ -34,6 +34,7 @@ import numpy as np
 
 from .build import FMUS, build_fmus, default_fmu_dir, stale, up_to_date
 from .fileio import jsonable, write_atomic, write_atomic_set, write_json
+from . import interrupts
 from .scenario import MAX_STEPS, Scenario, ScenarioError
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
@@ -494,6 +495,10 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
             if progress is not None:
                 cur[0], cur[1] = -1, C_RECORD
                 progress(k + 1, n_steps)
+            if interrupts.pending() is not None:  # a signal: end here, the rows so far kept
+                import signal as _signal
+                raise CosimError("master", "run", ex.start + (k + 1) * h,
+                                 f"interrupted by {_signal.Signals(interrupts.pending()).name}")
             if timeout is not None and _time.perf_counter() - t_wall > timeout:
                 took, ui = slow
                 if ui < 0:

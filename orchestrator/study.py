@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import interrupts
 from .engine import KILL_GRACE, Engine
 from .master import RunResult, call_name, fmu_file, run_scenario, write_json
 from .scenario import Scenario, ScenarioError
@@ -199,6 +200,8 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
         if isinstance(res, _ScenarioFailure):
             raise ScenarioError(res.message)
         i = todo[j]
+        if not res.complete and interrupts.pending() is not None:
+            interrupts.check()  # a run cut short by the signal is not recorded: it runs again
         if res.scenario is None:
             res.scenario = points[i][1]
         results[i] = res
