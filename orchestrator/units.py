@@ -116,9 +116,14 @@ class FmuUnit(Unit):
         self._freed = False
         self._callbacks = self._make_callbacks()
         from fmpy.fmi2 import FMU2Slave
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(self.path), self._tmp),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        try:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(self.path), self._tmp),
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except BaseException:  # a refused FMU (no binary for this platform, a failed
+            shutil.rmtree(self._tmp, ignore_errors=True)  # instantiation) leaves no folder
+            self._freed = True
+            raise
 
     def _make_callbacks(self):
         from fmpy import calloc, free

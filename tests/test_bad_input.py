@@ -492,3 +492,25 @@ def test_a_result_set_is_replaced_whole_or_not_at_all(tmp_path):
         master.write_atomic_set = real
     assert json.loads((out / "summary.json").read_text())["complete"] is False
     assert (out / INCOMPLETE_MARKER).is_file()  # still agrees with the summary
+
+
+def test_a_refused_fmu_leaves_no_extraction_folder(tmp_path, fmus, monkeypatch):
+    """issue 16, case 7: an FMU without a binary for this platform is refused, and the folder it
+    was extracted into is removed."""
+    import tempfile
+    import zipfile
+    from helixcosim.units import FmuUnit
+    from pathlib import Path as _P
+    src = _P(fmus) / "Tracker.fmu"
+    bad = tmp_path / "NoLinux.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/linux64"):
+                zout.writestr(item, zin.read(item.filename))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    with pytest.raises(Exception) as info:
+        FmuUnit(bad, "tracker")
+    assert "binaries/linux64" in str(info.value)  # fmpy names the missing library
+    assert list(tmp.iterdir()) == []
