@@ -338,8 +338,12 @@ def export_ssp(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
     # the experiment: start/stop standard, step and master settings as an annotation
     ann = etree.SubElement(etree.SubElement(system, q("ssd", "Annotations")), q("ssc", "Annotation"),
                            type=_HELIX_ANNOTATION)
-    etree.SubElement(ann, "Experiment", step=repr(float(ex.step)), algorithm=ex.algorithm,
-                     order=" ".join(ex.order))
+    xel = etree.SubElement(ann, "Experiment", step=repr(float(ex.step)), algorithm=ex.algorithm,
+                           order=" ".join(ex.order))
+    outs = scenario.outputs  # what is recorded, and how often (no SSP standard element for it)
+    xel.set("decimate", str(int(outs.decimate)))
+    if outs.variables is not None:
+        xel.set("outputs", " ".join(outs.variables))
     if units:
         ulist = etree.SubElement(root, q("ssd", "Units"))
         for u in units.values():
@@ -516,4 +520,13 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
     from .scenario import parse_scenario
     data = {"name": root.get("name") or path.stem, "description": system.get("description", ""),
             "experiment": exp, "components": comps, "default_wiring": False, "connections": conns}
+    if ann is not None and (ann.get("decimate") is not None or ann.get("outputs") is not None):
+        try:
+            outputs: dict = {"decimate": int(ann.get("decimate", "1"))}
+        except ValueError:
+            raise ScenarioError(f"{src}: Experiment decimate {ann.get('decimate')!r} is not an "
+                                "integer") from None
+        if ann.get("outputs") is not None:
+            outputs["variables"] = ann.get("outputs").split()
+        data["outputs"] = outputs
     return parse_scenario(data, source=src)

@@ -364,3 +364,15 @@ def test_ssp_sources_stay_inside_the_package(case, system_ssp, tmp_path, fmu_dir
                            str(tmp_path / "res"), "--fmu-dir", str(fmu_dir)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and msg in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_ssp_round_trip_keeps_what_is_recorded(tmp_path, fmu_path, fmu_dir):
+    """issue 16, case 17: ``outputs`` (variables, decimate) survive export-ssp and run X.ssp."""
+    from helixcosim.scenario import Outputs
+    for m in ("HelixPlant", "RpmActuator", "Tracker"):
+        fmu_path(m)
+    sc = dataclasses.replace(_short(), outputs=Outputs(("plant.x", "plant.y"), 2))
+    out = tmp_path / "dec.ssp"
+    export_ssp(sc, out, fmu_dir=fmu_dir)
+    back = load_ssp(out, tmp_path / "work")
+    assert back.outputs == sc.outputs
