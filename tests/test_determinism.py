@@ -150,7 +150,7 @@ def _run_on_worker(scenario_file: str, fmu_dir: str, out: str) -> dict:
 @pytest.mark.slow
 def test_on_dask_workers(reference, fmus, scenario_file, tmp_path):
     """Once on each of two Dask worker processes (and a second time on the first)."""
-    distributed = pytest.importorskip("distributed")
+    import distributed
     import cloudpickle
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     res, ref = reference

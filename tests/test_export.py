@@ -119,7 +119,7 @@ def test_container_fmu_in_fmpy_equals_the_orchestrator(system_fmu, reference):
 
 
 def test_container_fmu_in_libcosim_equals_the_orchestrator(system_fmu, reference):
-    pytest.importorskip("libcosimpy")
+    import libcosimpy  # noqa: F401 - a declared test dependency
     from test_libcosim import H_NS, LibcosimRun
     run = LibcosimRun(H_NS)
     run.add("system", system_fmu, {})
@@ -332,7 +332,7 @@ def test_outputs_are_computed_in_initialisation_mode(fmu_path, tmp_path):
         fmu.freeInstance()
 
 
-def _rewrite_ssd(src: Path, dst: Path, edit) -> None:
+def _rewrite_ssd(src, dst, edit) -> None:
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)

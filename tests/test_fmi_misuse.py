@@ -583,7 +583,7 @@ _LIBCOSIM = textwrap.dedent("""
 
 
 def _libcosim(model: Model, case: str, name: str = "") -> tuple[list[dict], str]:
-    pytest.importorskip("libcosimpy")
+    import libcosimpy  # noqa: F401 - a declared test dependency
     proc = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(model.path), case, name],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]  # the process lives

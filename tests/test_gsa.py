@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("SALib")
-distributed = pytest.importorskip("distributed")
+import SALib  # noqa: F401,E402 - declared dependencies: missing, the tests fail
+import distributed  # noqa: E402
 import cloudpickle  # noqa: E402 - installed with distributed
 
 from helixcosim import gsa  # noqa: E402

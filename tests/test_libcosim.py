@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("libcosimpy")
+import libcosimpy  # noqa: F401,E402 - a declared test dependency: missing, the tests fail
 
 from fmpy import read_model_description  # noqa: E402
 from libcosimpy.CosimEnums import CosimVariableType  # noqa: E402

@@ -183,13 +183,19 @@ def test_synchronous_below_step_out():
 
 
 # ------------------------------------------------- 4. field against magpylib
-magpylib = pytest.importorskip("magpylib")
+# magpylib is a declared test dependency: imported where it is used, so that if it is missing
+# these tests fail (not skip) and the other physics tests still run
+
+
+def _magpylib():
+    import magpylib
+    return magpylib
 
 
 def magpy_cylinder():
     V = np.pi * 0.0175**2 * 0.02
     J = M_ACT * 4e-7 * np.pi / V  # polarisation [T] giving the 18.89 A m^2 moment
-    return magpylib.magnet.Cylinder(polarization=(0, 0, J), dimension=(0.035, 0.02))
+    return _magpylib().magnet.Cylinder(polarization=(0, 0, J), dimension=(0.035, 0.02))
 
 
 @pytest.mark.parametrize("r", [0.075, 0.080, 0.085])

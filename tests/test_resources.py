@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("psutil")
+import psutil  # noqa: F401,E402 - a declared test dependency: missing, the tests fail
 
 MODELS = ("HelixPlant", "RpmActuator", "Tracker")
 CYCLES = 1000           # measured cycles per FMU and mode
