@@ -310,6 +310,7 @@ class Engine:
     def _open(self):
         import dask
         from distributed import Client, LocalCluster
+        _quiet_dask_logs()
         if self.scheduler is not None:
             try:
                 c = Client(self.scheduler, timeout="10s")
@@ -345,7 +346,7 @@ class Engine:
             import shutil
             shutil.rmtree(self._scratch, ignore_errors=True)
             self._scratch = None
-        for thing in reversed(self._owned):
+        for thing in self._owned:  # the client first, then its cluster (no closed-comm noise)
             try:
                 thing.close()
             except Exception:  # noqa: BLE001
@@ -520,6 +521,16 @@ class Engine:
             self.client.restart_workers([addr], timeout=60, raise_for_error=False)
         except Exception as exc:  # noqa: BLE001 - the scheduler then loses it by itself
             self.log.append(f"restart of {addr} failed: {exc}")
+
+
+def _quiet_dask_logs() -> None:
+    """Dask's own INFO and WARNING lines (a comm closed at shutdown, a worker restarted) are not
+    this command's output: only its errors reach stderr.  The engine reports what happened to
+    the runs itself."""
+    for name in ["distributed"] + [n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]:
+        lg = logging.getLogger(name)
+        if lg.level < logging.ERROR:
+            lg.setLevel(logging.ERROR)
 
 
 def _killed(exc: BaseException | None) -> bool:
