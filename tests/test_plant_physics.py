@@ -121,8 +121,13 @@ def test_free_swimming_speed_below_step_out(eta):
     v_closed = B * omega / (A + A0)
     assert abs(v[0]) == pytest.approx(v_closed, rel=0.01)
     assert abs(v[0]) == pytest.approx(abs(force_free_prediction(model, omega)), rel=3e-3)
-    # speed per revolution is independent of viscosity: compare with a run at 1 Pa s, same f/eta
-    assert abs(v[0]) / f == pytest.approx(B * 2 * np.pi / (A + A0), rel=0.01)
+    # the speed per revolution does not depend on the viscosity scale: a run at 1 Pa s and the
+    # same f / eta swims the same distance per turn (the closed form's A, B and A0 all scale with eta)
+    ref = PlantModel(swimmer(10, 1.0, max_step=0.01))
+    f1 = 0.2 * 5.0 / 1.0
+    v1 = mean_over_periods(simulate(ref, np.zeros(6), axial_magnet(f1, 0.075, M_ACT, offset_mode=True),
+                                    t_end=4.0 / f1, h=0.05), f1)
+    assert abs(v[0]) / f == pytest.approx(abs(v1[0]) / f1, rel=2e-3)
 
 
 def test_swimming_speed_independent_of_viscosity():
@@ -257,6 +262,7 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_jacobian_against_central_differences(case):
     params, x, pm, mode = CASES[case]
+    params = replace(params, position_mode=mode)  # mode 0: the absolute magnet position branch
     x, pm = np.array(x), np.array(pm)
     M = np.array([0.0, 10.0, 15.0])
     Om = np.array([-30.0, 1.0, 2.0])
@@ -330,7 +336,7 @@ def test_sensitivities_match_central_differences_of_runs(case):
             if scale < 1e-12:
                 continue
             rel = np.abs(an[:, i] - fd[:, i]).max() / scale
-            assert rel <= 1e-5, f"S[{i}, {q}] relative error {rel:.2e}"
+            assert rel <= 1e-7, f"S[{i}, {q}] relative error {rel:.2e}"
 
 
 # ----------------------------------------------- 7. equal media = one medium
