@@ -7,6 +7,7 @@ from pathlib import Path
 
 from . import __version__
 from .build import FMUS, build_all, default_fmu_dir
+from .engine import Progress as _EngineProgress
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -32,17 +33,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
-class Progress:
-    """A one-line progress display on stderr (refreshed at most every 0.2 s): a run's steps, or
-    a study's runs (then with its rate and ETA, :class:`helixcosim.engine.Progress`)."""
-
-    def __init__(self, label: str, quiet: bool = False):
-        from .engine import Progress as _EngineProgress
-        self._inner = _EngineProgress(label, quiet)
-        self.label, self.quiet = label, quiet
-
-    def __call__(self, k: int, n: int, failed: int = 0) -> None:
-        self._inner(k, n, failed)
+#: the one progress display (a run's steps, a study's runs with rate and ETA)
+Progress = _EngineProgress
 
 
 def _first_line(text: str | None) -> str:

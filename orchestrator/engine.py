@@ -34,13 +34,13 @@ import os
 import sys
 import threading
 import time as _time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from .interrupts import check
 
 __all__ = ["Engine", "EngineError", "Progress", "usable_cpus", "KILL_GRACE", "EVENT_TOPIC",
-           "WorkerPlugin", "current_where"]
+           "WorkerPlugin"]
 
 #: seconds (plus 10 % of the limit) a run gets past its timeout before its worker is restarted:
 #: the run normally ends itself at the timeout (it is checked after every call)
@@ -85,11 +85,6 @@ def check_scheduler(scheduler: Any) -> str:
 # ------------------------------------------------------------------ worker side
 _RUNNING: dict[tuple[str, int], dict[str, Any]] = {}
 _RUN_LOCK = threading.Lock()
-
-
-def current_where() -> list[int]:
-    """A fresh [unit index, call code, step] list (what a run's monitor updates)."""
-    return [-1, 0, 0]
 
 
 class _Monitor:
@@ -157,7 +152,7 @@ class _Monitor:
 def _task(fn: Callable, token: str, i: int, payload: Any, keep_rows: bool,
           scratch: str | None = None) -> Any:
     """Run ``fn(payload, monitor)`` on a worker, registered as in progress meanwhile."""
-    rec = {"i": i, "start": _time.time(), "where": current_where(), "names": None, "rows": []}
+    rec = {"i": i, "start": _time.time(), "where": [-1, 0, 0], "names": None, "rows": []}
     mon = _Monitor(rec, keep_rows, scratch, i)
     with _RUN_LOCK:
         _RUNNING[(token, i)] = rec
@@ -390,8 +385,7 @@ class Engine:
         if self.serial:
             for i, t in enumerate(tasks):
                 check()
-                rec = {"i": i, "start": _time.time(), "where": current_where(), "names": None, "rows": []}
-                done(i, fn(t, _Monitor(rec, False)))  # no scratch: nothing to recover in-process
+                done(i, _task(fn, self.token, i, t, False))  # no scratch: nothing to recover here
             return
         from distributed import wait
         from distributed.client import FIRST_COMPLETED
@@ -541,8 +535,3 @@ def _killed(exc: BaseException | None) -> bool:
     except ImportError:  # pragma: no cover
         return False
     return isinstance(exc, KilledWorker)
-
-
-def chunks(indices: Iterable[int], size: int) -> list[list[int]]:
-    idx = list(indices)
-    return [idx[k:k + size] for k in range(0, len(idx), size)]

@@ -83,7 +83,8 @@ from .designs import (ISHIGAMI_S1, ISHIGAMI_ST, GsaError, ParamRange, RunFailure
 from .evaluators import (QUANTITIES, Evaluator, IshigamiEvaluator, ScenarioEvaluator, _evaluate_chunk,
                          check_quantity, ishigami_params, quantity, warm_up, with_stop)
 from .engine import Progress
-from .pools import UnitPoolPlugin, close_pools, pool_stats, worker_pool
+from .engine import WorkerPlugin as UnitPoolPlugin  # the old name of the one plugin
+from .pools import close_pools, pool_stats, worker_pool
 
 __all__ = ["GsaError", "RunFailure", "ParamRange", "parse_params", "Study", "sample",
            "Evaluator", "ScenarioEvaluator", "IshigamiEvaluator", "ISHIGAMI_S1", "ISHIGAMI_ST",

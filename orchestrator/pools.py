@@ -9,7 +9,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["worker_pool", "pool_stats", "close_pools", "UnitPoolPlugin"]
+__all__ = ["worker_pool", "pool_stats", "close_pools"]
+
+# (the engine's worker plugin, helixcosim.engine.WorkerPlugin, frees them when a worker closes)
 
 # ------------------------------------------------------------- worker-side pools
 _POOLS: dict[tuple, Any] = {}
@@ -69,17 +71,3 @@ def close_pools() -> None:
 
 
 atexit.register(close_pools)
-
-try:
-    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
-except ImportError:  # pragma: no cover - distributed is needed only to run studies
-    _WorkerPlugin = object  # type: ignore[assignment,misc]
-
-
-class UnitPoolPlugin(_WorkerPlugin):  # type: ignore[misc,valid-type]
-    """Dask worker plugin: frees the worker's pooled FMU instances when it closes."""
-
-    name = "helixcosim-unitpool"
-
-    def teardown(self, worker) -> None:  # noqa: D401 - Dask hook
-        close_pools()
