@@ -174,36 +174,13 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         so = _step_out(base.columns)
     except ValueError as exc:
         so = {"step_out": None, "reason": str(exc)}
-    out_of_sync = bool(so.get("step_out"))
     comparison = []
-    fine = min(eps)
+    fine, coarse_eps = min(eps), max(eps)
     for j, q in enumerate(params):
         for i, s in enumerate(STATES):
-            an, num = analytic[:, i, j], fd[fine][:, i, j]
-            coarse = fd[max(eps)][:, i, j]
             row: dict[str, Any] = {"state": s, "param": q, "tolerance": tol}
-            if not np.all(np.isfinite(num)):
-                row.update(verdict="failed", reason="a perturbed run failed")
-                comparison.append(row)
-                continue
-            scale = float(np.max(np.abs(num)))
-            diff = np.abs(an - num)
-            imax = int(np.argmax(diff))
-            row.update(max_abs_diff=float(diff[imax]), at_time=float(t[imax]), scale=scale,
-                       fd_step_agreement=float(np.max(np.abs(coarse - num)) / scale) if scale > 0 else 0.0)
-            if scale < 1e-14:
-                row.update(max_rel_diff=0.0 if diff[imax] < 1e-14 else None,
-                           verdict="pass" if diff[imax] < 1e-14 else "fail",
-                           reason="sensitivity is zero")
-            else:
-                rel = float(diff[imax] / scale)
-                row["max_rel_diff"] = rel
-                if out_of_sync:
-                    row.update(verdict="not applicable",
-                               reason="past step-out the sensitivities grow without bound; "
-                                      "the comparison is reported, not judged")
-                else:
-                    row["verdict"] = "pass" if rel <= tol else "fail"
+            row.update(compare(t, analytic[:, i, j], fd[fine][:, i, j], fd[coarse_eps][:, i, j],
+                               coarse_eps / fine, tol))
             comparison.append(row)
 
     # ranking per state: the scaled sensitivity max_t |S λ| (state change per relative change)
@@ -214,6 +191,48 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         ranking[s] = sorted(rows, key=lambda r: -r["scaled"])
     return SensitivityStudy(scenario, params, nominal, steps, t, _states(base), analytic, fd,
                             comparison, ranking, so, tol, failures)
+
+
+def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray, ratio: float,
+            tol: float) -> dict[str, Any]:
+    """Judge one analytic sensitivity ``an(t)`` against its central differences at two steps.
+
+    ``fine`` and ``coarse`` are the differences at steps ε and ``ratio``·ε.  Their truncation
+    error is O(ε²), so ``|coarse − fine| / (ratio² − 1)`` estimates the error of ``fine`` itself
+    (``fd_error``, relative to max_t |fine|).  The verdict is
+
+    - ``pass`` when max_t |an − fine| / max_t |fine| ≤ ``tol``;
+    - ``fail`` when it is larger and the differences resolve the derivative (``fd_error`` below
+      ``tol``): the analytic S is wrong;
+    - ``not applicable`` when it is larger but the differences themselves are coarser than
+      ``tol``, so this check cannot tell (the reason says by how much);
+    - ``failed`` when a perturbed run failed.
+    """
+    if not np.all(np.isfinite(fine)) or not np.all(np.isfinite(coarse)):
+        return {"verdict": "failed", "reason": "a perturbed run failed"}
+    scale = float(np.max(np.abs(fine)))
+    diff = np.abs(an - fine)
+    imax = int(np.argmax(diff))
+    row: dict[str, Any] = {"max_abs_diff": float(diff[imax]), "at_time": float(t[imax]), "scale": scale}
+    if scale < 1e-14:
+        ok = bool(diff[imax] < 1e-14) and bool(np.max(np.abs(coarse)) < 1e-14)
+        row.update(max_rel_diff=0.0 if ok else None, fd_step_agreement=0.0, fd_error=0.0,
+                   verdict="pass" if ok else "fail", reason="the sensitivity is zero")
+        return row
+    agreement = float(np.max(np.abs(coarse - fine)) / scale)
+    fd_error = agreement / (ratio * ratio - 1.0)
+    rel = float(diff[imax] / scale)
+    row.update(max_rel_diff=rel, fd_step_agreement=agreement, fd_error=fd_error)
+    if rel <= tol:
+        row["verdict"] = "pass"
+    elif fd_error < tol:
+        row["verdict"] = "fail"
+    else:
+        row.update(verdict="not applicable",
+                   reason=f"the differences at the two steps differ by {agreement:.1e} (relative), so "
+                          f"they resolve S only to about {fd_error:.1e}, coarser than the tolerance "
+                          f"{tol:g}: this check cannot judge S here")
+    return row
 
 
 def fig5_claim(study: SensitivityStudy) -> dict[str, Any]:
@@ -266,7 +285,9 @@ def _overall(study: SensitivityStudy) -> str:
     if "failed" in verdicts or "fail" in verdicts:
         return "fail"
     if "not applicable" in verdicts:
-        return "not applicable (past step-out)"
+        n = sum(r["verdict"] == "not applicable" for r in study.comparison)
+        return (f"pass where judged; {n} of {len(study.comparison)} not applicable (the central "
+                "differences do not resolve S to the tolerance)")
     return "pass"
 
 
@@ -279,15 +300,19 @@ def _report_md(study: SensitivityStudy, doc: dict) -> str:
              f"**Verdict: {doc['verdict']}**", ""]
     so = study.step_out
     if so.get("step_out"):
-        lines += ["The robot is past step-out in this run: its sensitivities grow without bound, "
-                  "so the comparison below is reported and not judged.", ""]
-    lines += ["| state | param | max rel diff | at t [s] | FD step agreement | verdict |",
-              "|---|---|---|---|---|---|"]
+        lines += ["The robot is past step-out in this run: it slips behind the field, and its "
+                  "sensitivities grow with time. The comparison is still judged wherever the central "
+                  "differences at the two steps resolve S to the tolerance.", ""]
+    lines += ["| state | param | max rel diff | at t [s] | FD step agreement | FD error (est.) | verdict |",
+              "|---|---|---|---|---|---|---|"]
     for r in study.comparison:
         rel = r.get("max_rel_diff")
         lines.append(f"| {r['state']} | {r['param']} | {'' if rel is None else f'{rel:.2e}'} | "
                      f"{r.get('at_time', float('nan')):.3f} | {r.get('fd_step_agreement', float('nan')):.1e} | "
-                     f"{r['verdict']} |")
+                     f"{r.get('fd_error', float('nan')):.1e} | {r['verdict']} |")
+    reasons = sorted({r["reason"] for r in study.comparison if r["verdict"] == "not applicable"})
+    if reasons:
+        lines += ["", "Not applicable: " + "; ".join(reasons) + "."]
     lines += ["", "## Ranking per state (scaled sensitivity max_t |S λ|, state units)", ""]
     for s, rows in study.ranking.items():
         lines.append(f"- {s}: " + " > ".join(f"{r['param']} ({r['scaled']:.3g})" for r in rows))

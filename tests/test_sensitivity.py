@@ -61,15 +61,54 @@ def test_outputs_are_written_and_json_clean(study, tmp_path):
 def test_fig5_claim_is_evaluated(study):
     claim = fig5_claim(study)
     assert claim["checked"] and set(claim["per_state"]) == {"x", "y", "z", "alpha", "beta", "gamma"}
-    for s, v in claim["per_state"].items():
-        assert v["f_dominates"] == (v["f"] > v["p"])
+    # recomputed from the analytic arrays: max_t |S_f| f against max_t |S_p| p, state by state
+    jf, jp = study.params.index("f"), study.params.index("p")
+    for i, s in enumerate(("x", "y", "z", "alpha", "beta", "gamma")):
+        f_scaled = np.abs(study.analytic[:, i, jf]).max() * 2.0
+        p_scaled = np.abs(study.analytic[:, i, jp]).max() * 0.075
+        assert claim["per_state"][s]["f"] == pytest.approx(f_scaled, rel=1e-12)
+        assert claim["per_state"][s]["f_dominates"] == bool(f_scaled > p_scaled)
+        assert claim["agrees"][s] == (bool(f_scaled > p_scaled) == (s not in ("beta", "gamma")))
 
 
-def test_past_step_out_is_reported_not_judged(fmu_path):
+def test_past_step_out_is_still_judged(fmu_path):
+    """At 9 Hz the robot steps out; its sensitivities grow, but the differences still resolve
+    them, so the check is made (measured: 3e-7 for f, 6e-7 for p over 1 s)."""
     d = fmu_path("HelixPlant").parent
-    st = local_sensitivity(short(f=9.0, stop=1.0, interface_x=10.0), ["f"], jobs=1, fmu_dir=d)
+    fmu_path("RpmActuator")
+    st = local_sensitivity(short(f=9.0, stop=1.0, interface_x=10.0), ["f", "p"], jobs=1, fmu_dir=d)
     assert st.step_out["step_out"]
-    assert {r["verdict"] for r in st.comparison} <= {"not applicable"}
+    assert {r["verdict"] for r in st.comparison} == {"pass"}
+    for r in st.comparison:
+        assert r["max_rel_diff"] <= 1e-5 and r["fd_error"] < 1e-6
+
+
+def _differences(fun, lam, t, eps):
+    d = eps * lam
+    return (fun(lam + d, t) - fun(lam - d, t)) / (2 * d)
+
+
+@pytest.mark.parametrize("case", ["pass", "fail", "not applicable"])
+def test_verdicts_are_made_only_where_the_differences_resolve_S(case):
+    """x(λ, t) = sin(λ t) on 0..T: S = t cos(λ t) exactly; the differences' error is ε²λ²t³/6.
+    Small T: resolved; a wrong S fails.  Large T: the step's error exceeds the tolerance."""
+    from helixcosim.sensitivity import compare
+
+    T = {"pass": 1.0, "fail": 1.0, "not applicable": 3e3}[case]
+    t = np.linspace(0.0, T, 2001)
+    fun = lambda lam, t: np.sin(lam * t)  # noqa: E731
+    exact = t * np.cos(t)
+    an = exact * (1 + 1e-3) if case == "fail" else exact
+    fine, coarse = _differences(fun, 1.0, t, 1e-5), _differences(fun, 1.0, t, 1e-4)
+    row = compare(t, an, fine, coarse, 10.0, 1e-5)
+    assert row["verdict"] == case
+    true_error = np.max(np.abs(fine - exact)) / np.max(np.abs(fine))
+    if case != "not applicable":   # round-off (1e-11) dominates both estimates
+        assert row["fd_error"] < 1e-9 and true_error < 1e-9
+    else:
+        # truncation dominates: the two-step estimate is the fine differences' true error to 2 %
+        assert row["fd_error"] == pytest.approx(true_error, rel=0.02)
+        assert "cannot judge" in row["reason"] and f"{row['fd_error']:.1e}" in row["reason"]
 
 
 @pytest.mark.parametrize("params,message", [
