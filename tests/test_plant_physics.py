@@ -172,7 +172,9 @@ def test_mean_rotation_rate_follows_adler_above_step_out(ratio):
     a0, a1 = res["x"][slips[0], 3], res["x"][slips[-1], 3]
     mean_rate = (a1 - a0) / (t1 - t0)
     adler = w - np.sqrt(w**2 - w_so**2)
-    assert mean_rate == pytest.approx(adler, rel=0.02)
+    # measured 2.7e-4 (ratio 1.3) and 6e-5 (2.0): the robot's small wobble and the slip
+    # instants read off a 5 ms grid are what is left
+    assert mean_rate == pytest.approx(adler, rel=1e-3)
 
 
 def test_synchronous_below_step_out():

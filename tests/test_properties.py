@@ -180,10 +180,39 @@ def test_resistance_matrix_symmetric_positive_definite(case):
     Ml = model.resistance_matrix(x, own_spin(case), frame="lab")
     check_spd(Mb, d)
     check_spd(Ml, d)
-    # the lab matrix is a rotation of the body one: same spectrum (in consistent units)
-    eb = np.linalg.eigvalsh(d[:, None] * Mb * d[None, :])
-    el = np.linalg.eigvalsh(d[:, None] * Ml * d[None, :])
-    assert np.allclose(eb, el, rtol=0, atol=1e-11 * eb[-1])
+
+
+@settings(max_examples=80, **COMMON)
+@given(plant_cases(), unit_vectors(), st.floats(-math.pi, math.pi))
+def test_resistance_unchanged_when_the_whole_scene_is_rotated(case, axis, angle):
+    """Rotate the robot and the interface plane together by Q (about the lab origin): the body
+    matrix must not change, and the lab one must turn into T_Q M T_Qᵀ. The rotated pose is
+    re-expressed in Euler angles by scipy, so the kernel's angle convention, its placing of
+    the segments in the lab and its interface test are all exercised, none assumed."""
+    from scipy.spatial.transform import Rotation
+
+    model, x, pm, M, Om = case
+    p = model.params
+    assume(model.width > 0)  # a sharp step may flip a segment lying on the plane by rounding
+    Q = Rotation.from_rotvec(angle * axis).as_matrix()
+    R = K.rotation(x[3], x[4], x[5], False)[0]
+    g2, b2, a2 = Rotation.from_matrix(Q @ R).as_euler("ZYX")   # R = Rz(γ) Ry(β) Rx(α)
+    assume(abs(b2) < BETA_MAX)
+    y = np.concatenate([Q @ x[:3], [a2, b2, g2]])
+    turned = PlantModel(replace(p, interface_point=tuple(Q @ np.asarray(p.interface_point)),
+                                interface_normal=tuple(Q @ np.asarray(p.interface_normal))))
+    spin = own_spin(case)
+    d = unit_scaling(model)
+    Mb, Mb2 = (d[:, None] * m.resistance_matrix(z, spin, frame="body") * d[None, :]
+               for m, z in ((model, x), (turned, y)))
+    scale = np.abs(Mb).max()
+    tol = (1e-11 + 1e-15 / model.width) * scale
+    assert np.abs(Mb2 - Mb).max() <= tol
+    T = np.zeros((6, 6))
+    T[:3, :3] = T[3:, 3:] = Q
+    Ml = d[:, None] * model.resistance_matrix(x, spin, frame="lab") * d[None, :]
+    Ml2 = d[:, None] * turned.resistance_matrix(y, spin, frame="lab") * d[None, :]
+    assert np.abs(Ml2 - T @ Ml @ T.T).max() <= tol
 
 
 @settings(max_examples=60, **COMMON)
@@ -209,10 +238,6 @@ def test_bad_gel_modulus_refused(E_gel):
 def test_dissipation_positive_for_random_twists(case, twists):
     model, x, pm, M, Om = case
     Mb = model.resistance_matrix(x, own_spin(case), frame="body")
-    Ml = model.resistance_matrix(x, own_spin(case), frame="lab")
-    R = K.rotation(x[3], x[4], x[5], False)[0]
-    T = np.zeros((6, 6))
-    T[:3, :3] = T[3:, 3:] = R
     L = model.params.geometry.length
     units = np.array([1e-3, 1e-3, 1e-3, 1e-3 / L, 1e-3 / L, 1e-3 / L])  # mm/s, mm/s over L
     # the least-dissipating direction of the equilibrated matrix is the hardest twist
@@ -227,9 +252,6 @@ def test_dissipation_positive_for_random_twists(case, twists):
             assert pb == 0.0
             continue
         assert pb > 0, f"dissipation {pb!r} <= 0 for twist {tw.tolist()}"
-        # frame invariance: the same motion expressed in the lab dissipates the same power
-        pl = (T @ tw) @ Ml @ (T @ tw)
-        assert pl == pytest.approx(pb, rel=1e-9)
 
 
 # ------------------------------------------ 3. right-hand side finite, status OK, J finite
@@ -256,9 +278,11 @@ def test_rhs_finite_and_status_ok(case):
 
 # --------------------------- 4. power delivered to the fluid by the drag is non-negative
 def external_wrench(model: PlantModel, x: np.ndarray, info: dict) -> np.ndarray:
-    """(F, tau) about the CoM in the lab frame, recomputed here from the kernel's F_m, tau_m
-    and the model's mass, volume and centre of volume (gravity at the CoM, buoyancy at the CoV
-    or Eq. 5 as printed)."""
+    """(F, tau) about the CoM in the lab frame, summed here from the kernel's F_m, tau_m and the
+    model's mass, volume and centre of volume (gravity at the CoM, buoyancy at the CoV or Eq. 5
+    as printed): the kernel's assembly of the load, for random robots.  The loads themselves
+    (those masses and centres, gravity, buoyancy, the magnetic pull) are checked against hand
+    calculations in test_loads_by_hand.py."""
     p = model.params
     R = info["R"]
     hl, cvl = R @ model.head, R @ model.cov
