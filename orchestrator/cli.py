@@ -8,6 +8,7 @@ from pathlib import Path
 from . import __version__
 from .build import FMUS, build_all, default_fmu_dir
 from .engine import Progress as _EngineProgress
+from .fileio import UsageError, check_output_file, check_output_folder
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -19,10 +20,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
     out = Path(args.out) if args.out else default_fmu_dir()
-    problem = _unusable_folder(out)
-    if problem:
-        print(f"helixcosim build: --out: {str(out)!r} {problem}", file=sys.stderr)
-        return 2
+    check_output_folder(out)
     if not args.quiet:
         print(f"building into {out.resolve()} ...", file=sys.stderr, flush=True)
     done = build_all(out, names, fmi=args.fmi, force=args.force)
@@ -42,23 +40,9 @@ def _first_line(text: str | None) -> str:
     return lines[0] + (" [...]" if len(lines) > 1 else "") if lines else ""
 
 
-def _unusable_folder(out: Path) -> str | None:
-    """Why ``out`` cannot hold results (checked before a run, not after it), or None."""
-    import os
-    if out.exists() and not out.is_dir():
-        return "exists and is not a folder"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return f"cannot be created: {exc.strerror or exc}"
-    if not os.access(out, os.W_OK | os.X_OK):
-        return "is not writable"
-    return None
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from .designs import GsaError
-    from .master import run_scenario
+    from .master import check_step, run_scenario
     from .scenario import ScenarioError, load_scenario
     from .study import run_sweep, write_sweep
     import contextlib
@@ -72,10 +56,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         else:
             sc = load_scenario(args.scenario)
         out = Path(args.out) if args.out else Path("results") / sc.name
-        problem = _unusable_folder(out)
-        if problem:
-            print(f"helixcosim run: --out: {str(out)!r} {problem}", file=sys.stderr)
-            return 2
+        check_output_folder(out)
+        check_step(sc, args.step)  # a sweep's points differ in parameters only
         kw = dict(inprocess=args.inprocess, step=args.step,
                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
         if sc.sweep:
@@ -112,8 +94,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce, verdict_counts
     from .scenario import ScenarioError
     out = Path(args.out)
+    check_output_folder(out)
+    engine_kw = _engine_kw(args)
     try:
-        doc = reproduce(out, quick=args.quick, **_engine_kw(args),
+        doc = reproduce(out, quick=args.quick, **engine_kw,
                         progress=lambda label: Progress(label, args.quiet),
                         fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
     except ScenarioError as exc:
@@ -139,6 +123,7 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
         sc = load_scenario(args.scenario)
         params = [q.strip() for q in args.params.split(",") if q.strip()]
         out = Path(args.out) if args.out else Path("results") / f"{sc.name}-sensitivity"
+        check_output_folder(out)
         study = local_sensitivity(sc, params, **_engine_kw(args), out=out, resume=args.resume,
                                   eps=(args.eps, args.eps / 10),
                                   tol=args.tol, inprocess=args.inprocess,
@@ -168,6 +153,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     try:
         sc = load_scenario(args.scenario)
+        check_output_file(Path(args.out))
         if args.kind == "fmu":
             path = export_fmu(sc, Path(args.out), fmu_dir=fmu_dir, step=args.step)
         else:
@@ -353,6 +339,8 @@ def _add_gsa(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--t-skip", type=float, default=T_SKIP, metavar="T",
                    help=f"initial transient left out of the output [s] (default {T_SKIP:g})")
     _engine_options(p)
+    p.add_argument("--max-runs", type=int, default=100_000, metavar="N",
+                   help="refuse a design of more runs than this (default 100000)")
     p.add_argument("--batch", type=int, default=None, metavar="B",
                    help="runs kept in flight on the cluster (default 4 per worker)")
     p.add_argument("--out", default=None, metavar="DIR",
@@ -419,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"helixcosim {args.command}: interrupted", file=sys.stderr)
         return 130
-    except EngineError as exc:  # --workers, --scheduler, --timeout: usage errors
+    except (EngineError, UsageError) as exc:  # --workers, --scheduler, --timeout, --out: usage errors
         print(f"helixcosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback (HELIXCOSIM_TRACEBACK=1 for it)

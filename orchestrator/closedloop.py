@@ -166,13 +166,15 @@ def main_closed_loop(args: argparse.Namespace) -> int:
     stderr), 2 for a usage or scenario error (nothing written)."""
     import sys
     prog = "helixcosim closed-loop"
+    from .fileio import check_output_folder
+    out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
+    check_output_folder(out)  # before the runs (a usage error: exit 2, nothing written)
     try:
         closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
                                                  inprocess=not getattr(args, "cosim", False))
     except ScenarioError as exc:
         print(f"{prog}: scenario error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
     out.mkdir(parents=True, exist_ok=True)
     closed.write(out / "closed")
     open_.write(out / "open")

@@ -411,6 +411,26 @@ def _order_ssd(root, q) -> None:
                                             "GraphicalElements", "Annotations"))
 
 
+#: the environment variable that raises the bound on what an SSP package may extract [bytes]
+MAX_EXTRACT_ENV = "HELIXCOSIM_MAX_EXTRACT"
+
+
+def max_extract_bytes() -> int:
+    """The most bytes an SSP package may extract: ``$HELIXCOSIM_MAX_EXTRACT``, default 2 GiB
+    (the project's own packages are about 10 MB; a zip bomb stops here)."""
+    import os
+    raw = os.environ.get(MAX_EXTRACT_ENV, "")
+    if not raw:
+        return 2 << 30
+    try:
+        value = int(raw)
+    except ValueError:
+        value = -1
+    if value <= 0:
+        raise ScenarioError(f"{MAX_EXTRACT_ENV}: {raw!r} must be a positive whole number of bytes")
+    return value
+
+
 def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
     """Read an SSP package as a scenario whose FMUs are extracted into ``workdir``.
 
@@ -444,6 +464,11 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
             except ValueError:
                 raise ScenarioError(f"{src}: entry {member!r} would be extracted outside the "
                                     "package's folder") from None
+        size = sum(i.file_size for i in z.infolist())
+        limit = max_extract_bytes()
+        if size > limit:
+            raise ScenarioError(f"{src}: would extract {size} bytes, more than the {limit} allowed "
+                                f"(set {MAX_EXTRACT_ENV} to a larger number of bytes to allow it)")
         z.extractall(workdir)
     from fmpy.ssp.ssd import validate_tree
     try:

@@ -23,7 +23,43 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["write_atomic", "write_atomic_set", "write_json", "jsonable", "finite_or_none"]
+__all__ = ["write_atomic", "write_atomic_set", "write_json", "jsonable", "finite_or_none",
+           "UsageError", "check_output_folder", "check_output_file"]
+
+
+class UsageError(ValueError):
+    """A command-line value that cannot be used (exit status 2, nothing written)."""
+
+
+def check_output_folder(out: Path, option: str = "--out") -> None:
+    """Refuse ``out`` as a results folder if it is a file, or cannot be made or written: checked
+    before anything runs, and without creating it (the writers create it with the results)."""
+    import os
+    out = Path(out)
+    if out.exists():
+        if not out.is_dir():
+            raise UsageError(f"{option}: {str(out)!r} exists and is not a folder")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise UsageError(f"{option}: {str(out)!r} is not writable")
+        return
+    parent = out.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{option}: {str(out)!r} cannot be created: Not a directory ({str(parent)!r} "
+                         "is a file)")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{option}: {str(out)!r} cannot be created: {str(parent)!r} is not writable")
+
+
+def check_output_file(path: Path, option: str = "--out") -> None:
+    """Refuse ``path`` as a result file if it is a folder or its folder does not exist."""
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{option}: {str(path)!r} is a folder, so the result file cannot replace it")
+    parent = path.absolute().parent
+    if not parent.is_dir():
+        raise UsageError(f"{option}: {str(path)!r}: its folder {str(parent)!r} does not exist")
 
 
 def _temp_sibling(path: Path) -> Path:

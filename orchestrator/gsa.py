@@ -406,7 +406,15 @@ def main_gsa(args: argparse.Namespace) -> int:
         sc = with_stop(load_scenario(args.scenario), args.stop)
         study = Study(args.method, params, args.n, check_quantity(args.output), args.seed,
                       args.second_order, args.levels)
+        if study.n_runs > args.max_runs:
+            raise GsaError(f"--n {args.n}: the design has {study.n_runs} runs, more than --max-runs "
+                           f"{args.max_runs} (pass a larger --max-runs to allow it)")
         out = Path(args.out) if args.out else Path("results") / f"gsa-{sc.name}-{args.method}"
+        from .fileio import UsageError, check_output_folder
+        try:
+            check_output_folder(out)
+        except UsageError as exc:
+            raise GsaError(str(exc)) from None
         ev = ScenarioEvaluator(sc, tuple(study.names), study.output, args.t_skip, args.inprocess,
                                str(Path(args.fmu_dir).resolve()) if args.fmu_dir else None)
         if not args.quiet:

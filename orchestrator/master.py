@@ -35,7 +35,7 @@ import numpy as np
 from .build import FMUS, build_fmus, default_fmu_dir, stale, up_to_date
 from .fileio import jsonable, write_atomic, write_atomic_set, write_json
 from . import interrupts
-from .scenario import MAX_STEPS, Scenario, ScenarioError
+from .scenario import Scenario, ScenarioError, steps_bound
 from .units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
 
 # write_atomic, write_atomic_set and write_json live in helixcosim.fileio; re-exported here, where
@@ -279,6 +279,24 @@ def _nonfinite(names: list[str], values) -> tuple[str, Any] | None:
     return None
 
 
+def check_step(scenario: Scenario, step: float | None = None) -> int:
+    """The number of macro steps of ``scenario`` with the communication step ``step`` (default
+    ``experiment.step``); a :class:`ScenarioError` naming the step if it is not a positive finite
+    number, does not divide the run, or gives more than ``experiment.max_steps`` steps."""
+    ex = scenario.experiment
+    h = ex.step if step is None else step
+    label = "experiment.step" if step is None else "step"
+    if isinstance(h, bool) or not isinstance(h, (int, float)) or not (math.isfinite(h) and h > 0):
+        raise ScenarioError(f"{label}: {h!r} must be a positive finite number [s]")
+    n_float = (ex.stop - ex.start) / h
+    if not math.isfinite(n_float) or n_float > ex.max_steps:
+        raise ScenarioError(f"{label}: {h!r} gives {n_float:.3g} steps, {steps_bound(ex.max_steps)}")
+    n_steps = int(round(n_float))
+    if n_steps <= 0 or abs(n_steps * h - (ex.stop - ex.start)) > 1e-9 * max(1.0, ex.stop):
+        raise ScenarioError(f"{label}: {h!r} must divide the experiment into whole steps")
+    return n_steps
+
+
 def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path | None = None,
                  step: float | None = None, progress: Callable[[int, int], None] | None = None,
                  point: dict[str, Any] | None = None, pool: UnitPool | None = None,
@@ -315,16 +333,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
         raise ScenarioError("sweep: run_scenario runs one point; use helixcosim.study.run_sweep")
     ex = scenario.experiment
     h = ex.step if step is None else step
-    label = "experiment.step" if step is None else "step"
-    if isinstance(h, bool) or not isinstance(h, (int, float)) or not (math.isfinite(h) and h > 0):
-        raise ScenarioError(f"{label}: {h!r} must be a positive finite number [s]")
-    n_float = (ex.stop - ex.start) / h
-    if not math.isfinite(n_float) or n_float > MAX_STEPS:
-        raise ScenarioError(f"{label}: {h!r} gives {n_float:.3g} steps, more than the {MAX_STEPS:.0e} a "
-                            "run may take")
-    n_steps = int(round(n_float))
-    if n_steps <= 0 or abs(n_steps * h - (ex.stop - ex.start)) > 1e-9 * max(1.0, ex.stop):
-        raise ScenarioError(f"{label}: {h!r} must divide the experiment into whole steps")
+    n_steps = check_step(scenario, step)
     timeout = ex.timeout if timeout is None else timeout
     if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
         raise ScenarioError(f"timeout: {timeout!r} must be a positive number of seconds")

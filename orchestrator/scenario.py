@@ -32,6 +32,8 @@ __all__ = ["ScenarioError", "Experiment", "Component", "Connection", "Event", "O
 DEFAULT_SCENARIO = "fig2"
 #: the most communication steps one run may take (a step far too small for the run is a typo)
 MAX_STEPS = 1e8
+#: the most runs a sweep may have unless its scenario sets ``experiment.max_runs``
+MAX_RUNS = 1e5
 ALGORITHMS = ("gauss-seidel", "jacobi")
 MAGNET = ("x", "y", "z", "vx", "vy", "vz", "mx", "my", "mz", "wx", "wy", "wz")
 STATES = ("x", "y", "z", "alpha", "beta", "gamma")
@@ -53,10 +55,19 @@ class Experiment:
     #: what connected inputs hold at the first macro step with Jacobi: "outputs" (the outputs
     #: after initialisation) or "zero" (0.0, as fmpy's SSP simulator and simple Jacobi masters do)
     initial_inputs: str = "outputs"
+    #: the most macro steps a run may take (``experiment.max_steps``); a run beyond it is refused
+    #: with the number before anything starts
+    max_steps: float = MAX_STEPS
 
     @property
     def n_steps(self) -> int:
         return int(round((self.stop - self.start) / self.step))
+
+
+def steps_bound(max_steps: float) -> str:
+    """The end of the message that refuses a run of too many steps: the bound and how to raise it."""
+    return (f"more than experiment.max_steps = {max_steps:.3g} (set experiment.max_steps in the "
+            "scenario to allow a longer run)")
 
 
 @dataclass(frozen=True)
@@ -230,16 +241,18 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         raise _fail("description", desc, "must be a string")
 
     ex = data.get("experiment", {})
-    _check_keys(ex, {"start", "stop", "step", "algorithm", "order", "timeout", "initial_inputs"}, "experiment")
+    _check_keys(ex, {"start", "stop", "step", "algorithm", "order", "timeout", "initial_inputs",
+                     "max_steps", "max_runs"}, "experiment")
     start = _number(ex.get("start", 0.0), "experiment.start")
     stop = _number(ex.get("stop", 1.0), "experiment.stop")
     step = _number(ex.get("step", 0.01), "experiment.step", positive=True)
     if stop <= start:
         raise _fail("experiment.stop", stop, f"must be greater than experiment.start = {start!r}")
+    max_steps = _number(ex.get("max_steps", MAX_STEPS), "experiment.max_steps", positive=True)
     n = (stop - start) / step
-    if not math.isfinite(n) or n > MAX_STEPS:
+    if not math.isfinite(n) or n > max_steps:
         raise _fail("experiment.step", step, f"gives {n:.3g} steps over stop - start = {stop - start!r} "
-                                             f"s, more than the {MAX_STEPS:.0e} a run may take")
+                                             f"s, {steps_bound(max_steps)}")
     if abs(n - round(n)) > 1e-6 * max(1.0, n):
         raise _fail("experiment.step", step, f"must divide stop - start = {stop - start!r} into whole steps")
     algo = ex.get("algorithm", "gauss-seidel")
@@ -333,8 +346,15 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         for j, v in enumerate(vals):
             _number(v, f"sweep.{k}[{j}]")
         sweep[k] = tuple(vals)
+    n_runs = math.prod(len(v) for v in sweep.values())
+    max_runs = _number(ex.get("max_runs", MAX_RUNS), "experiment.max_runs", positive=True)
+    if sweep and n_runs > max_runs:
+        raise _fail("sweep", f"{' x '.join(str(len(v)) for v in sweep.values())} values",
+                    f"gives {n_runs} runs, more than experiment.max_runs = {max_runs:.3g} (set "
+                    "experiment.max_runs in the scenario to allow a larger sweep)")
 
-    return Scenario(name, desc, Experiment(start, stop, step, algo, tuple(order), timeout, initial_inputs),
+    return Scenario(name, desc, Experiment(start, stop, step, algo, tuple(order), timeout, initial_inputs,
+                                                 max_steps),
                     comps, tuple(conns), tuple(sorted(events, key=lambda e: e.time)),
                     Outputs(variables, decimate), sweep, source)
 

@@ -124,6 +124,8 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     if act is not None and act.parameters.get("preset", 0) and any(PARAMETERS[q][0] == "actuator" for q in params):
         raise ScenarioError(f"components.actuator.parameters.preset: {act.parameters['preset']!r} "
                             "overrides f and p; perturbing them would change nothing")
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0 < tol < 1):
+        raise ScenarioError(f"tol: {tol!r} must be a relative tolerance in (0, 1)")
     for e in eps:
         if not (0 < e < 0.1):
             raise ScenarioError(f"eps: {e!r} must be in (0, 0.1)")

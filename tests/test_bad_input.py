@@ -404,19 +404,74 @@ CLI_CASES = [
     (["run", "o.toml", "--out", "res"], {"o.toml": 'extends = "fig2"\n[experiment]\norder = ["plant", ["actuator"]]\n'},
      2, ["experiment.order: ['plant', ['actuator']] must list every component once"]),
     (["frobnicate"], {}, 2, ["invalid choice: 'frobnicate'"]),
+    ([], {}, 2, ["the following arguments are required: COMMAND"]),
     (["build", "--only", "Nope"], {}, 2, ["unknown FMU 'Nope'"]),
+    (["build", "--out", "afile"], {"afile": "x"}, 2, ["--out: 'afile' exists and is not a folder"]),
+    # the step is checked before the results folder is made (it used to be left empty)
+    (["run", "fig2", "--step", "1e-320"], {}, 2, ["step: 1e-320 gives inf steps, more than experiment.max_steps"]),
+    (["run", "fig2", "--timeout", "-1"], {}, 2, ["--timeout -1.0 must be a positive number of seconds"]),
+    (["run", "wide.toml", "--out", "res"],
+     {"wide.toml": 'extends = "fig2"\n[sweep]\n"plant.eta1" = ' + str([1.0 + i for i in range(400)])
+      + '\n"actuator.f" = ' + str([1.0 + i / 100 for i in range(300)]) + "\n"}, 2,
+     ["sweep: '400 x 300 values' gives 120000 runs, more than experiment.max_runs = 1e+05"]),
+    (["reproduce", "--out", "afile"], {"afile": "x"}, 2, ["--out: 'afile' exists and is not a folder"]),
+    (["reproduce", "--workers", "0"], {}, 2, ["--workers 0 must be an integer >= 1"]),
+    (["reproduce", "--fmu-dir", "afile"], {"afile": "x"}, 2, ["--fmu-dir 'afile' exists and is not a folder"]),
+    (["sensitivity", "nosuch"], {}, 2, ["scenario: 'nosuch' is not a built-in scenario"]),
+    (["sensitivity", "--params", "viscosity"], {}, 2, ["params: 'viscosity' is not one of"]),
+    (["sensitivity", "--out", "afile"], {"afile": "x"}, 2, ["--out: 'afile' exists and is not a folder"]),
+    (["sensitivity", "--tol", "-1"], {}, 2, ["tol: -1.0 must be a relative tolerance in (0, 1)"]),
+    (["sensitivity", "--tol", "nan"], {}, 2, ["tol: nan must be a relative tolerance in (0, 1)"]),
+    (["sensitivity", "--eps", "0.5"], {}, 2, ["eps: 0.5 must be in (0, 0.1)"]),
+    (["export-fmu", "nosuch"], {}, 2, ["scenario: 'nosuch' is not a built-in scenario"]),
+    (["export-fmu", "--out", "adir"], {"adir/keep": "x"}, 2, ["--out: 'adir' is a folder"]),
+    (["export-ssp", "nosuch"], {}, 2, ["scenario: 'nosuch' is not a built-in scenario"]),
+    (["export-ssp", "--out", "nodir/x.ssp"], {}, 2, ["--out: 'nodir/x.ssp': its folder", "does not exist"]),
+    (["gsa", "nosuch", "--params", "actuator.f=3:7"], {}, 2, ["scenario: 'nosuch' is not a built-in scenario"]),
+    (["gsa", "fig2", "--params", "bad"], {}, 2, ["--params entry 'bad': expected NAME=LOW:HIGH"]),
+    (["gsa", "fig2", "--params", "actuator.f=3:7", "--out", "afile"], {"afile": "x"}, 2,
+     ["--out: 'afile' exists and is not a folder"]),
+    (["gsa", "fig2", "--params", "actuator.f=3:7", "--n", str(2**30)], {}, 2,
+     ["the design has 3221225472 runs, more than --max-runs 100000"]),
+    (["closed-loop", "--out", "afile"], {"afile": "x"}, 2, ["--out: 'afile' exists and is not a folder"]),
+    (["closed-loop", "--stop", "-1"], {}, 2, ["experiment.stop: -1.0 must be greater than experiment.start"]),
 ]
 
 
 @pytest.mark.parametrize("args,files,code,must", CLI_CASES, ids=[" ".join(a) for a, _, _, _ in CLI_CASES])
 def test_cli_refuses_in_one_line(tmp_path, args, files, code, must):
     for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
-    before = {p.name for p in tmp_path.iterdir()}
+    before = set(tmp_path.rglob("*"))
     rc, out, err = cli(args, tmp_path)
     one_line_error(rc, err, must, code)
-    made = [p for p in tmp_path.rglob("*") if p.is_file() and p.name not in before]
-    assert made == []  # nothing written (a refused run writes no result file)
+    made = sorted(set(tmp_path.rglob("*")) - before)
+    assert made == []  # nothing written, not even an empty results folder
+
+
+def test_every_subcommand_has_its_refusals_swept():
+    """A new subcommand must come with its usage and scenario errors in CLI_CASES (exit 2)."""
+    from helixcosim.cli import make_parser
+    sub = next(a for a in make_parser()._actions if a.dest == "command")
+    swept = {a[0] for a, _, code, _ in CLI_CASES if a and code == 2}
+    assert set(sub.choices) <= swept, set(sub.choices) - swept
+
+
+def test_the_step_bound_is_raised_in_the_scenario():
+    """experiment.max_steps raises the 1e8 bound (the refusal names it): the check passes and the
+    run would take 1e11 steps; nothing is run here."""
+    from helixcosim.master import check_step
+    base = {"name": "t", "components": {"plant": {"fmu": "HelixPlant"}}}
+    with pytest.raises(ScenarioError, match=r"gives 1e\+11 steps over stop - start = 1000000000.0 s, more than "
+                                            r"experiment.max_steps = 1e\+08 \(set experiment.max_steps"):
+        parse_scenario({**base, "experiment": {"stop": 1e9}})
+    sc = parse_scenario({**base, "experiment": {"stop": 1e9, "max_steps": 1e12}})
+    assert check_step(sc) == 100_000_000_000
+    with pytest.raises(ScenarioError, match=r"step: 1e-05 gives 1e\+14 steps"):
+        check_step(sc, 1e-5)
+    with pytest.raises(ScenarioError, match="experiment.max_steps: -1"):
+        parse_scenario({**base, "experiment": {"max_steps": -1}})
 
 
 def test_cli_refused_parameter_writes_complete_files_marked_incomplete(fmus, tmp_path):
@@ -514,3 +569,16 @@ def test_a_refused_fmu_leaves_no_extraction_folder(tmp_path, fmus, monkeypatch):
         FmuUnit(bad, "tracker")
     assert "binaries/linux64" in str(info.value)  # fmpy names the missing library
     assert list(tmp.iterdir()) == []
+
+
+@pytest.mark.parametrize("args", [
+    ["sensitivity", "bad.toml", "--out", "s", "--quiet"],
+    ["gsa", "bad.toml", "--params", "actuator.f=3:4", "--n", "2", "--out", "g", "--quiet", "--workers", "1"],
+], ids=["sensitivity", "gsa"])
+def test_a_failed_run_is_exit_1_with_its_error(fmus, tmp_path, args):
+    """Exit 1 (not 2: the arguments were fine) when the runs fail, with the run's error on stderr."""
+    (tmp_path / "bad.toml").write_text('extends = "fig2"\n[experiment]\nstop = 0.1\n'
+                                       '[components.plant.parameters]\neta1 = -2.0\n')
+    rc, out, err = cli([*args, "--fmu-dir", str(fmus)], tmp_path)
+    assert rc == 1, (rc, err)
+    assert "eta1 = -2.0 must be a positive finite number" in err and "Traceback" not in err

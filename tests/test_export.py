@@ -376,3 +376,20 @@ def test_ssp_round_trip_keeps_what_is_recorded(tmp_path, fmu_path, fmu_dir):
     export_ssp(sc, out, fmu_dir=fmu_dir)
     back = load_ssp(out, tmp_path / "work")
     assert back.outputs == sc.outputs
+
+
+def test_an_ssp_that_would_extract_too_much_is_refused(system_ssp, tmp_path, monkeypatch):
+    """Bounded work (issue 16): a package whose entries add up to more than the allowed bytes is
+    refused with the number and the variable that raises it, before anything is extracted."""
+    with zipfile.ZipFile(system_ssp) as z:
+        size = sum(i.file_size for i in z.infolist())
+    monkeypatch.setenv("HELIXCOSIM_MAX_EXTRACT", str(size - 1))
+    with pytest.raises(ScenarioError, match=f"would extract {size} bytes, more than the {size - 1} "
+                                            "allowed \\(set HELIXCOSIM_MAX_EXTRACT"):
+        load_ssp(system_ssp, tmp_path / "work")
+    assert not (tmp_path / "work").exists() or not any((tmp_path / "work").iterdir())
+    monkeypatch.setenv("HELIXCOSIM_MAX_EXTRACT", str(size))
+    assert load_ssp(system_ssp, tmp_path / "work").components
+    monkeypatch.setenv("HELIXCOSIM_MAX_EXTRACT", "lots")
+    with pytest.raises(ScenarioError, match="HELIXCOSIM_MAX_EXTRACT: 'lots' must be a positive"):
+        load_ssp(system_ssp, tmp_path / "work2")
