@@ -240,19 +240,24 @@ def test_validate_fmu_clean(fmu_path):
 def test_model_description_matches_tables(unzip_dir):
     md = read_model_description(str(unzip_dir))
     by_name = {v.name: v for v in md.modelVariables}
-    for sig, causality in ([(s, "parameter") for s in camtracker.PARAMETERS]
-                           + [(s, "input") for s in camtracker.INPUTS]
-                           + [(s, "output") for s in camtracker.OUTPUTS]
+    for sig, causality in ([(s, "parameter") for s in camtracker.PARAMETERS
+                            + camtracker.TANGENT_PARAMETERS]
+                           + [(s, "input") for s in camtracker.INPUTS + camtracker.TANGENT_INPUTS]
+                           + [(s, "output") for s in camtracker.OUTPUTS
+                              + camtracker.TANGENT_OUTPUTS]
                            + [(s, "local") for s in camtracker.LOCALS]):
         var = by_name[sig.name]
         assert var.causality == causality
         assert var.type == sig.type
-        if sig.type == "Real":
-            assert var.unit == sig.unit
-        if causality in ("parameter", "input"):
+        if sig.type == "Real":  # a tangent has no unit (fmus/TANGENTS.md)
+            assert var.unit == (sig.unit or None)
+        if causality in ("parameter", "input") and sig.type == "String":
+            assert var.start == sig.default
+        elif causality in ("parameter", "input"):
             assert float(var.start) == pytest.approx(float(sig.default), rel=1e-15)
-    assert [v.name for v in md.modelVariables if v.causality == "input"] == [
-        "x", "y", "z", "alpha", "beta", "gamma"]
+    inputs = ["x", "y", "z", "alpha", "beta", "gamma"]
+    assert [v.name for v in md.modelVariables if v.causality == "input"] == inputs + [
+        f"tan{k}_{u}" for k in range(camtracker.N_TAN) for u in inputs]
     # no direct feedthrough: every output has an empty dependency list
     assert md.outputs and all(u.dependencies == [] for u in md.outputs)
 

@@ -45,7 +45,8 @@ from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu3 import (Boolean, DefaultExperiment, Fmi3Causality, Fmi3Initial, Fmi3Slave,
-                        Fmi3Status, Fmi3StepResult, Fmi3Variability, Float64, Int32, Unit)
+                        Fmi3Status, Fmi3StepResult, Fmi3Variability, Float64, Int32, String,
+                        Unit)
 
 from . import _BAD_VALUE as _BAD
 from . import _PY_TYPES, SI_UNITS, TableSlave, Var
@@ -58,8 +59,8 @@ TIME_DESCRIPTION = ("independent variable: simulation time, the end of the last 
                     "(read-only) [s]")
 
 #: FMI 2 variable type (the ``Var`` table) -> FMI 3 variable type
-FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
-_CLASSES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+_CLASSES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean, "String": String}
 
 # FMI 2 function names in the FMI 2 slave's messages -> the FMI 3 function the host called
 _CALLS = {"GetReal": "GetFloat64", "SetReal": "SetFloat64", "GetInteger": "GetInt32",
@@ -191,7 +192,7 @@ class Fmi3TableSlave(Fmi3Slave):
                 kw["initial"] = Fmi3Initial.calculated
             elif var.causality in ("parameter", "input"):
                 kw["start"] = _PY_TYPES[var.type](var.start)
-            if var.type == "Real":
+            if var.type == "Real" and var.unit:
                 kw["unit"] = var.unit
             self.register_variable(_CLASSES[var.type](var.name, **kw), nested=False)
             if self.vars[len(self.vars) - 1].value_reference != vr:  # pragma: no cover - invariant
@@ -204,7 +205,8 @@ class Fmi3TableSlave(Fmi3Slave):
                                        variability=Fmi3Variability.continuous, unit="s",
                                        description=TIME_DESCRIPTION, getter=self._time),
                                nested=False)
-        units = sorted({var.unit for var in cls.VARIABLES if var.type == "Real"} | {"s"})
+        units = sorted({var.unit for var in cls.VARIABLES if var.type == "Real" and var.unit}
+                       | {"s"})
         self.register_units([Unit(u, **SI_UNITS[u]) for u in units])
         self._drain()
 
@@ -298,7 +300,7 @@ class Fmi3TableSlave(Fmi3Slave):
             self._internal_error(call, exc)
             return
         fn = {"Real": self.fmi2.set_real, "Integer": self.fmi2.set_integer,
-              "Boolean": self.fmi2.set_boolean}[typ]
+              "Boolean": self.fmi2.set_boolean, "String": self.fmi2.set_string}[typ]
         self._forward(call, fn, vrs, values)
 
     def _get(self, typ: str, vrs) -> list:
@@ -307,7 +309,7 @@ class Fmi3TableSlave(Fmi3Slave):
         time_at = [i for i, vr in enumerate(vrs) if vr == self.time_vr] if typ == "Real" else []
         inner_vrs = [vr for vr in vrs if vr != self.time_vr] if time_at else vrs
         fn = {"Real": self.fmi2.get_real, "Integer": self.fmi2.get_integer,
-              "Boolean": self.fmi2.get_boolean}[typ]
+              "Boolean": self.fmi2.get_boolean, "String": self.fmi2.get_string}[typ]
         out = self._forward(call, fn, inner_vrs, on_error=lambda v: [_BAD[typ]] * len(v))
         conv = _PY_TYPES[typ]
         try:
@@ -352,8 +354,7 @@ class Fmi3TableSlave(Fmi3Slave):
         return [0] * len(vrs)
 
     def get_string(self, vrs):
-        self._refuse_type("fmi3GetString", vrs)
-        return [""] * len(vrs)
+        return self._get("String", vrs)
 
     def set_int64(self, vrs, values):
         self._refuse_type("fmi3SetInt64", vrs)
@@ -362,7 +363,7 @@ class Fmi3TableSlave(Fmi3Slave):
         self._refuse_type("fmi3SetUInt64", vrs)
 
     def set_string(self, vrs, values):
-        self._refuse_type("fmi3SetString", vrs)
+        self._set("String", vrs, values)
 
     # ---------------------------------------------------------------- state
     def _get_fmu_state(self):
@@ -393,7 +394,9 @@ class Fmi3TableSlave(Fmi3Slave):
             var = by_vr.get(int(node.get("valueReference")))
             if var is None:  # the independent variable
                 continue
-            if var.causality in ("parameter", "input"):
+            if var.type == "String":  # its start is a <Start value=.../> child (pythonfmu3's)
+                node.attrib.pop("start", None)
+            elif var.causality in ("parameter", "input"):
                 start = _PY_TYPES[var.type](var.start)
                 node.set("start", repr(start) if var.type == "Real" else
                          str(start).lower() if var.type == "Boolean" else str(start))

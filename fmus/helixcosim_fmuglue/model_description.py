@@ -21,7 +21,7 @@ def complete_model_description(root: Element, variables: Sequence[Var]) -> Eleme
     by_name = {var.name: var for var in variables}
     index = {}  # name -> 1-based index in ModelVariables
     # Unit definitions go before TypeDefinitions / LogCategories (FMI 2.0 schema order).
-    units = sorted({var.unit for var in variables if var.type == "Real"})
+    units = sorted({var.unit for var in variables if var.type == "Real" and var.unit})
     unit_defs = Element("UnitDefinitions")
     for u in units:
         node = SubElement(unit_defs, "Unit", name=u)
@@ -35,7 +35,7 @@ def complete_model_description(root: Element, variables: Sequence[Var]) -> Eleme
         index[name] = i
         var = by_name[name]
         real = sv.find("Real")
-        if real is not None:
+        if real is not None and var.unit:
             real.set("unit", var.unit)
         if var.causality == "output":
             sv.set("initial", "calculated")

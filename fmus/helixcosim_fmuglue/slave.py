@@ -15,7 +15,7 @@ import traceback
 from typing import Any, Callable, ClassVar, Sequence
 from xml.etree.ElementTree import Element
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 from .fmustate import _INVALID_STATE, _STATE_TAG, state_from_bytes, state_problem, state_to_bytes
@@ -26,7 +26,7 @@ from .variables import _BAD_VALUE, _PY_TYPES, FmuInputError, Var
 
 __all__ = ["TableSlave", "STARTS_FILE"]
 
-_FMI_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+_FMI_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 
 
 def _article(word: str) -> str:
@@ -122,7 +122,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
             kw = dict(
                 causality=getattr(Fmi2Causality, var.causality),
                 variability=getattr(Fmi2Variability, var.fmi_variability),
-                description=f"{var.description} [{var.unit}]",
+                description=var.full_description,
                 getter=(lambda n=var.name: self.v[n]),
             )
             if var.causality in ("parameter", "input"):

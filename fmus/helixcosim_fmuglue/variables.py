@@ -50,12 +50,15 @@ class Var:
         FMI variable name.
     causality : {"parameter", "input", "output", "local"}
     unit : str
-        SI unit, one of :data:`SI_UNITS` keys ("1" for dimensionless).
+        SI unit, one of :data:`SI_UNITS` keys ("1" for dimensionless), or ``""``: no unit
+        (left out of the model description, nothing appended to the description), for a
+        String, or for a tangent whose unit depends on a parameter the FMU cannot know
+        (``fmus/TANGENTS.md``).
     description : str
         Human description; the unit is appended as ``[unit]``.
     start : float, int or bool
         Start value (parameters, inputs) or initial value (outputs).
-    type : {"Real", "Integer", "Boolean"}
+    type : {"Real", "Integer", "Boolean", "String"}
     variability : str, optional
         FMI variability; default "fixed" for parameters, "continuous" for Real
         inputs/outputs, "discrete" otherwise.
@@ -82,10 +85,15 @@ class Var:
     def __post_init__(self) -> None:
         if self.causality not in ("parameter", "input", "output", "local"):
             raise ValueError(f"Var {self.name!r}: unknown causality {self.causality!r}")
-        if self.type not in ("Real", "Integer", "Boolean"):
+        if self.type not in ("Real", "Integer", "Boolean", "String"):
             raise ValueError(f"Var {self.name!r}: unknown type {self.type!r}")
-        if self.unit not in SI_UNITS:
+        if self.unit != "" and self.unit not in SI_UNITS:
             raise ValueError(f"Var {self.name!r}: unit {self.unit!r} is not in SI_UNITS")
+
+    @property
+    def full_description(self) -> str:
+        """The description with the unit appended as ``[unit]`` (nothing without a unit)."""
+        return f"{self.description} [{self.unit}]" if self.unit else self.description
 
     @property
     def fmi_variability(self) -> str:

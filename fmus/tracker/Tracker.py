@@ -6,6 +6,7 @@ models and every variable.
 """
 from __future__ import annotations
 
+import numpy as np
 import pythonfmu
 
 try:  # inside the FMU: the copies it bundles, under its own names
@@ -16,17 +17,19 @@ except ImportError:  # in process (helixcosim's InProcessUnit): the installed pa
     from helixcosim import camtracker
 
 _INPUT_NAMES = tuple(s.name for s in camtracker.INPUTS)
-_PARAM_NAMES = tuple(s.name for s in camtracker.PARAMETERS)
+_PARAM_NAMES = tuple(s.name for s in camtracker.PARAMETERS + camtracker.TANGENT_PARAMETERS)
+_TANGENT_INPUT_NAMES = tuple(s.name for s in camtracker.TANGENT_INPUTS)  # k-major, as x..gamma
 
 
 def _variables() -> tuple[glue.Var, ...]:
     table = []
-    for s in camtracker.PARAMETERS:
+    for s in camtracker.PARAMETERS + camtracker.TANGENT_PARAMETERS:
         table.append(glue.Var(s.name, "parameter", s.unit, s.description, s.default, s.type))
-    for s in camtracker.INPUTS:
+    for s in camtracker.INPUTS + camtracker.TANGENT_INPUTS:
         table.append(glue.Var(s.name, "input", s.unit, s.description, s.default, s.type))
-    # sample-and-hold outputs: piecewise constant, changed only in do_step (no feedthrough)
-    for s in camtracker.OUTPUTS:
+    # sample-and-hold outputs: piecewise constant, changed only in do_step (no feedthrough);
+    # their tangents likewise (captured, held and shown with the values)
+    for s in camtracker.OUTPUTS + camtracker.TANGENT_OUTPUTS:
         table.append(glue.Var(s.name, "output", s.unit, s.description, s.default, s.type,
                               variability="discrete", depends=()))
     for s in camtracker.LOCALS:
@@ -57,12 +60,16 @@ class Tracker(glue.TableSlave):
         self.model = camtracker.StereoTracker.from_parameters(
             {n: self.v[n] for n in _PARAM_NAMES})
         self.v.update(self.model.outputs())
+        self.v.update(self.model.tangent_outputs())
 
     def step(self, t: float, h: float) -> None:
-        self.check_finite(_INPUT_NAMES)
+        self.check_finite(_INPUT_NAMES + _TANGENT_INPUT_NAMES)
         x, y, z, alpha, beta, gamma = self.values(_INPUT_NAMES)
+        tan = np.array(self.values(_TANGENT_INPUT_NAMES), dtype=float).reshape(
+            camtracker.N_TAN, 6)
         try:
-            self.model.advance(t, h, (x, y, z), (alpha, beta, gamma))
+            self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), tan[:, :3], tan[:, 3:])
         except ValueError as exc:  # a refused input or step (the message names it)
             raise glue.FmuInputError(str(exc)) from None
         self.v.update(self.model.outputs())
+        self.v.update(self.model.tangent_outputs())

@@ -12,16 +12,20 @@ thin wrapper around :class:`StereoTracker`.
 """
 from __future__ import annotations
 
-from .camera import TIME_TOLERANCE, Camera, CameraConfig, Frame
-from .geometry import (CAM1_AXES, CAM2_AXES, axis_from_views, helix_axis, project,
-                       projected_axis, quantise)
-from .tracker import (CAMERA_FIELDS, INPUTS, LOCALS, OUTPUTS, PARAMETERS, Signal, StereoTracker,
-                      check_parameters, default_parameters, fuse)
+from .camera import REAL_FIELDS, TIME_TOLERANCE, Camera, CameraConfig, Frame
+from .geometry import (CAM1_AXES, CAM2_AXES, axis_from_views, daxis_from_views, dhelix_axis,
+                       helix_axis, project, projected_axis, quantise)
+from .tracker import (CAMERA_FIELDS, INPUTS, LOCALS, N_TAN, OUTPUTS, PARAMETERS,
+                      TANGENT_INPUTS, TANGENT_OUTPUT_OF, TANGENT_OUTPUTS, TANGENT_PARAMETERS,
+                      Signal, StereoTracker, check_parameters, default_parameters, dfuse, fuse,
+                      tangent_name, tangent_problems)
 
 __all__ = [
-    "TIME_TOLERANCE", "Camera", "CameraConfig", "Frame",
-    "CAM1_AXES", "CAM2_AXES", "axis_from_views", "helix_axis", "project", "projected_axis",
-    "quantise",
-    "CAMERA_FIELDS", "INPUTS", "LOCALS", "OUTPUTS", "PARAMETERS", "Signal", "StereoTracker",
-    "check_parameters", "default_parameters", "fuse",
+    "REAL_FIELDS", "TIME_TOLERANCE", "Camera", "CameraConfig", "Frame",
+    "CAM1_AXES", "CAM2_AXES", "axis_from_views", "daxis_from_views", "dhelix_axis", "helix_axis",
+    "project", "projected_axis", "quantise",
+    "CAMERA_FIELDS", "INPUTS", "LOCALS", "N_TAN", "OUTPUTS", "PARAMETERS", "TANGENT_INPUTS",
+    "TANGENT_OUTPUT_OF", "TANGENT_OUTPUTS", "TANGENT_PARAMETERS", "Signal", "StereoTracker",
+    "check_parameters", "default_parameters", "dfuse", "fuse", "tangent_name",
+    "tangent_problems",
 ]

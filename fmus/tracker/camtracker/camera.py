@@ -17,6 +17,19 @@ Each frame consumes a fixed block of random numbers (2 uniforms, then 6
 standard normals) whatever happens to it, so the noise of frame ``k`` depends
 only on the seed and ``k``: not on the communication step, nor on the drop or
 outlier probabilities.
+
+Tangents (``fmus/TANGENTS.md``): a frame captures, beside the pose, the pose's
+tangents held over the same step (one row per direction), carries them through
+the pending queue and shows them when its value is shown; a dropped frame keeps
+the previous one's.  The measurement's tangent is the exact derivative of the
+branch taken: the projection is linear; the noise ``sigma n`` has derivative
+``n`` along a direction seeded by this camera's ``sigma`` (``n`` is fixed by
+the seed and ``k``), likewise ``outlier_sigma`` and ``axis_sigma``; rounding to
+pixels has derivative 0 with respect to the value (so with quantisation on the
+position tangents are 0 except along ``fov``/``resolution``, where the pixel
+centre ``pixel * i`` of the fixed pixel index ``i`` moves by ``i d(pixel)``);
+which frame is taken, dropped, an outlier or shown (``fps``, ``latency``,
+``p_drop``, ``p_outlier``) is a discrete choice: derivative 0.
 """
 from __future__ import annotations
 
@@ -29,7 +42,7 @@ import numpy as np
 from .geometry import project, projected_axis, quantise
 
 __all__ = ["TIME_TOLERANCE", "MAX_FRAMES_PER_STEP", "MAX_FRAMES_IN_FLIGHT", "CameraConfig", "Frame",
-           "Camera"]
+           "Camera", "REAL_FIELDS"]
 
 #: Time comparisons are made with this tolerance, as a fraction of the frame period.
 TIME_TOLERANCE = 1e-6
@@ -38,6 +51,9 @@ TIME_TOLERANCE = 1e-6
 #: fmi2DoStep, which no host can interrupt).
 MAX_FRAMES_PER_STEP = 1e5
 MAX_FRAMES_IN_FLIGHT = 1e6
+#: The Real parameters of a camera (the fields a tangent direction may name).
+REAL_FIELDS = ("fps", "latency", "sigma", "fov", "resolution", "p_drop", "p_outlier",
+               "outlier_sigma", "axis_sigma")
 
 
 def _finite_at_least(name: str, value: float, low: float, strict: bool, unit: str) -> list[str]:
@@ -46,6 +62,12 @@ def _finite_at_least(name: str, value: float, low: float, strict: bool, unit: st
         return []
     op = ">" if strict else ">="
     return [f"{name} = {value!r} must be a finite number {op} {low:g} [{unit}]"]
+
+
+def _resolution(name: str, value: float) -> list[str]:
+    if value == math.inf or (math.isfinite(value) and value >= 1.0):
+        return []
+    return [f"{name} = {value!r} must be a finite number >= 1 [px], or inf (no quantisation)"]
 
 
 def _probability(name: str, value: float) -> list[str]:
@@ -73,7 +95,8 @@ class CameraConfig:
     fov : float
         Field of view across the image's long side, on the object plane [m], > 0.
     resolution : float
-        Pixels across ``fov`` [px], >= 1.  Pixel pitch is ``fov / resolution``.
+        Pixels across ``fov`` [px], >= 1, or ``inf``: no quantisation (pixel pitch 0, the
+        measurement is not rounded).  Pixel pitch is ``fov / resolution``.
     p_drop : float
         Probability that a frame is dropped (no measurement) [1], in [0, 1].
     p_outlier : float
@@ -113,12 +136,12 @@ class CameraConfig:
         out += _finite_at_least(f"{n}_latency", self.latency, 0.0, False, "s")
         out += _finite_at_least(f"{n}_sigma", self.sigma, 0.0, False, "m")
         out += _finite_at_least(f"{n}_fov", self.fov, 0.0, True, "m")
-        out += _finite_at_least(f"{n}_resolution", self.resolution, 1.0, False, "px")
+        out += _resolution(f"{n}_resolution", self.resolution)
         out += _probability(f"{n}_p_drop", self.p_drop)
         out += _probability(f"{n}_p_outlier", self.p_outlier)
         out += _finite_at_least(f"{n}_outlier_sigma", self.outlier_sigma, 0.0, False, "m")
         out += _finite_at_least(f"{n}_axis_sigma", self.axis_sigma, 0.0, False, "rad")
-        if not out and not (self.fov / self.resolution > 0.0):
+        if not out and math.isfinite(self.resolution) and not (self.fov / self.resolution > 0.0):
             out.append(f"{n}_fov / {n}_resolution = {self.fov!r} / {self.resolution!r} "
                        "underflows to a zero pixel pitch")
         if not out and self.fps * self.latency > MAX_FRAMES_IN_FLIGHT:
@@ -129,8 +152,30 @@ class CameraConfig:
 
     @property
     def pixel(self) -> float:
-        """Pixel pitch on the object plane, ``fov / resolution`` [m]."""
+        """Pixel pitch on the object plane, ``fov / resolution`` [m] (0 when resolution is inf)."""
         return self.fov / self.resolution
+
+    def dpixel(self, field: str | None) -> float:
+        """d(pixel)/d(field) for one of this camera's Real parameters (``None``: 0) [m per unit
+        of the field]."""
+        if self.pixel == 0.0:
+            return 0.0
+        if field == "fov":
+            return 1.0 / self.resolution
+        if field == "resolution":
+            return -self.fov / self.resolution ** 2
+        return 0.0
+
+    def dvariance(self, field: str | None) -> float:
+        """d(variance)/d(field) [m**2 per unit of the field] (see :attr:`variance`)."""
+        dvar = self.pixel * self.dpixel(field) / 6.0
+        if field == "sigma":
+            dvar += 2.0 * self.sigma
+        return dvar
+
+    def daxis_variance(self, field: str | None) -> float:
+        """d(axis_sigma**2)/d(field) [1 per unit of the field]."""
+        return 2.0 * self.axis_sigma if field == "axis_sigma" else 0.0
 
     @property
     def period(self) -> float:
@@ -167,6 +212,10 @@ class Frame:
         Measured image-plane position (noisy, quantised) [m].
     axis : ndarray, shape (2,)
         Measured projected helix axis (with noise) [1].
+    dposition : ndarray, shape (K, 2)
+        Tangent of ``position`` along each of the camera's K directions [m per unit of λ_k].
+    daxis : ndarray, shape (K, 2)
+        Tangent of ``axis`` along each direction [1 per unit of λ_k].
     """
 
     index: int
@@ -176,6 +225,8 @@ class Frame:
     outlier: bool
     position: np.ndarray
     axis: np.ndarray
+    dposition: np.ndarray
+    daxis: np.ndarray
 
 
 class Camera:
@@ -187,6 +238,10 @@ class Camera:
         Validated parameters (see :meth:`CameraConfig.problems`).
     rng : numpy.random.Generator
         The camera's own random stream; part of its state.
+    seeds : sequence of (str or None)
+        Tangent directions: for each, the field of ``config`` (one of :data:`REAL_FIELDS`) that
+        the direction's parameter is, or None when it belongs to someone else (then it reaches
+        the camera only through the pose tangents).  Default: no directions.
 
     Attributes
     ----------
@@ -201,11 +256,16 @@ class Camera:
         dropped frame, and before the first frame).
     """
 
-    def __init__(self, config: CameraConfig, rng: np.random.Generator) -> None:
+    def __init__(self, config: CameraConfig, rng: np.random.Generator,
+                 seeds: tuple[str | None, ...] = ()) -> None:
         problems = config.problems()
         if problems:
             raise ValueError("; ".join(problems))
+        bad = [f for f in seeds if f is not None and f not in REAL_FIELDS]
+        if bad:
+            raise ValueError(f"tangent seeds {bad!r} are not Real fields of a camera {REAL_FIELDS}")
         self.config = config
+        self.seeds = tuple(seeds)
         self.rng = rng
         self.next_index: int | None = None
         self.pending: deque[Frame] = deque()
@@ -235,7 +295,8 @@ class Camera:
         self.next_index = k
 
     # -------------------------------------------------------------- capture
-    def capture(self, k: int, position: np.ndarray, axis: np.ndarray) -> Frame:
+    def capture(self, k: int, position: np.ndarray, axis: np.ndarray,
+                dposition: np.ndarray | None = None, daxis: np.ndarray | None = None) -> Frame:
         """Take frame ``k`` of the given true pose.
 
         Draws, in this order: ``u = rng.random(2)`` (drop if ``u[0] < p_drop``,
@@ -252,6 +313,8 @@ class Camera:
             True centre of mass in the lab frame [m].
         axis : ndarray, shape (3,)
             True unit helix axis in the lab frame [1].
+        dposition, daxis : ndarray, shape (K, 3), optional
+            Their tangents along the camera's K directions (default 0).
 
         Returns
         -------
@@ -265,13 +328,30 @@ class Camera:
         meas = project(position, c.axes) + c.sigma * n[0:2]
         if outlier:
             meas = meas + c.outlier_sigma * n[2:4]
-        meas = quantise(meas, c.pixel)
         ax = projected_axis(axis, c.axes, c.axis_sigma * n[4:6])
+        n_dir = len(self.seeds)
+        axes = list(c.axes)
+        dmeas = (np.zeros((n_dir, 2)) if dposition is None
+                 else np.array(dposition, dtype=float).reshape(n_dir, 3)[:, axes])
+        dax = (np.zeros((n_dir, 2)) if daxis is None
+               else np.array(daxis, dtype=float).reshape(n_dir, 3)[:, axes])
+        for j, field in enumerate(self.seeds):
+            if field == "sigma":
+                dmeas[j] += n[0:2]
+            elif field == "outlier_sigma" and outlier:
+                dmeas[j] += n[2:4]
+            elif field == "axis_sigma":
+                dax[j] += n[4:6]
+        if c.pixel > 0.0:  # rounding: derivative 0 w.r.t. the value; the pixel centre moves
+            index = np.rint(meas / c.pixel)
+            dmeas = np.array([index * c.dpixel(field) for field in self.seeds]).reshape(n_dir, 2)
+            meas = quantise(meas, c.pixel)
         t_k = self.frame_time(k)
         return Frame(index=k, t_capture=t_k, t_visible=t_k + c.latency, dropped=dropped,
-                     outlier=outlier, position=meas, axis=ax)
+                     outlier=outlier, position=meas, axis=ax, dposition=dmeas, daxis=dax)
 
-    def advance(self, t: float, t_end: float, position: np.ndarray, axis: np.ndarray) -> int:
+    def advance(self, t: float, t_end: float, position: np.ndarray, axis: np.ndarray,
+                dposition: np.ndarray | None = None, daxis: np.ndarray | None = None) -> int:
         """Run the camera over the communication step ``[t, t_end)``.
 
         Takes every frame with ``t_k < t_end`` (not yet taken) using the pose held
@@ -288,6 +368,8 @@ class Camera:
             True position held over the step [m].
         axis : ndarray, shape (3,)
             True unit helix axis held over the step [1].
+        dposition, daxis : ndarray, shape (K, 3), optional
+            Their tangents held over the step (default 0), captured with them.
 
         Returns
         -------
@@ -303,7 +385,7 @@ class Camera:
                              f"{n_new:.6g} frames in the step [{t!r}, {t_end!r}) s (at most "
                              f"{MAX_FRAMES_PER_STEP:g} per communication step)")
         while self.frame_time(k) < t_end - self._tol:
-            self.pending.append(self.capture(k, position, axis))
+            self.pending.append(self.capture(k, position, axis, dposition, daxis))
             k += 1
         self.next_index = k
         released = 0

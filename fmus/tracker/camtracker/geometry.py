@@ -21,6 +21,8 @@ __all__ = [
     "quantise",
     "projected_axis",
     "axis_from_views",
+    "dhelix_axis",
+    "daxis_from_views",
 ]
 
 #: Lab coordinates (indices into ``(x, y, z)``) seen by camera 1: the x–y plane.
@@ -50,6 +52,29 @@ def helix_axis(alpha: float, beta: float, gamma: float) -> np.ndarray:
     del alpha  # the axis is invariant under roll about itself
     cb = math.cos(beta)
     return np.array([cb * math.cos(gamma), cb * math.sin(gamma), -math.sin(beta)])
+
+
+def dhelix_axis(alpha: float, beta: float, gamma: float, dangles: np.ndarray) -> np.ndarray:
+    """Tangents of :func:`helix_axis` from the angles' tangents.
+
+    Parameters
+    ----------
+    alpha, beta, gamma : float
+        Orientation angles [rad].
+    dangles : ndarray, shape (K, 3)
+        ``(dalpha, dbeta, dgamma)`` along each of K directions [rad per unit of λ_k].
+
+    Returns
+    -------
+    ndarray, shape (K, 3)
+        ``d R[:, 0]`` [1 per unit of λ_k]: ``(-sb cg db - cb sg dg, -sb sg db + cb cg dg,
+        -cb db)`` (independent of the roll).
+    """
+    del alpha
+    cb, sb, cg, sg = math.cos(beta), math.sin(beta), math.cos(gamma), math.sin(gamma)
+    d = np.asarray(dangles, dtype=float).reshape(-1, 3)
+    db, dg = d[:, 1], d[:, 2]
+    return np.stack([-sb * cg * db - cb * sg * dg, -sb * sg * db + cb * cg * dg, -cb * db], axis=1)
 
 
 def project(point: np.ndarray, axes: Sequence[int]) -> np.ndarray:
@@ -163,3 +188,54 @@ def axis_from_views(a1: np.ndarray | None, a2: np.ndarray | None,
     if n == 0.0:
         return np.array([1.0, 0.0, 0.0])
     return d / n
+
+
+def daxis_from_views(a1: np.ndarray | None, da1: np.ndarray | None,
+                     a2: np.ndarray | None, da2: np.ndarray | None,
+                     var1: float = 0.0, dvar1: np.ndarray | float = 0.0,
+                     var2: float = 0.0, dvar2: np.ndarray | float = 0.0) -> np.ndarray:
+    """Tangents of :func:`axis_from_views`, differentiated exactly (the branch it takes).
+
+    Parameters
+    ----------
+    a1, a2 : ndarray, shape (2,), or None
+        The projected axes, as for :func:`axis_from_views` [1].
+    da1, da2 : ndarray, shape (K, 2), or None
+        Their tangents along K directions [1 per unit of λ_k] (None with a missing view).
+    var1, var2 : float
+        The variances [1].
+    dvar1, dvar2 : float or ndarray, shape (K,)
+        Their tangents (non-zero along a direction seeded by an ``axis_sigma``).
+
+    Returns
+    -------
+    ndarray, shape (K, 3)
+        ``d(d/|d|) = (dd - u (u . dd)) / |d|`` with ``u = d/|d|`` and ``dd`` the tangent of the
+        unnormalised ``d`` (including the inverse-variance weights' own derivative); 0 on the
+        branches that return the constant ``(1, 0, 0)``.
+    """
+    k = (da1 if da1 is not None else da2).shape[0] if (da1 is not None or da2 is not None) else 0
+    if a1 is None and a2 is None:
+        return np.zeros((k, 3))
+    if a2 is None:
+        d = np.array([a1[0], a1[1], 0.0])
+        dd = np.column_stack([da1[:, 0], da1[:, 1], np.zeros(k)])
+    elif a1 is None:
+        d = np.array([0.0, a2[0], a2[1]])
+        dd = np.column_stack([np.zeros(k), da2[:, 0], da2[:, 1]])
+    else:
+        s = var1 + var2
+        if s > 0.0:
+            ay = (a1[1] * var2 + a2[0] * var1) / s
+            day = (da1[:, 1] * var2 + a1[1] * dvar2 + da2[:, 0] * var1 + a2[0] * dvar1
+                   - ay * (dvar1 + dvar2)) / s
+        else:
+            ay = 0.5 * (a1[1] + a2[0])
+            day = 0.5 * (da1[:, 1] + da2[:, 0])
+        d = np.array([a1[0], ay, a2[1]])
+        dd = np.column_stack([da1[:, 0], day, da2[:, 1]])
+    n = float(np.linalg.norm(d))
+    if n == 0.0:
+        return np.zeros((k, 3))
+    u = d / n
+    return (dd - np.outer(dd @ u, u)) / n

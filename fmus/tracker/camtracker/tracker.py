@@ -6,6 +6,11 @@ measurements into the tracker's outputs (named as the FMU's variables).
 
 The parameter, input and output tables below are the single source of truth for
 the FMU's interface (the slave script builds its variable table from them).
+
+Tangents (``fmus/TANGENTS.md``): :data:`N_TAN` directions; :data:`TANGENT_PARAMETERS`,
+:data:`TANGENT_INPUTS` and :data:`TANGENT_OUTPUTS` are their variables.  Fusion and the
+helix-axis reconstruction are differentiated exactly (the inverse-variance weights too, where
+a camera's ``sigma``, ``fov``, ``resolution`` or ``axis_sigma`` is the direction).
 """
 from __future__ import annotations
 
@@ -15,8 +20,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .camera import Camera, CameraConfig
-from .geometry import CAM1_AXES, CAM2_AXES, axis_from_views, helix_axis
+from .camera import REAL_FIELDS, Camera, CameraConfig
+from .geometry import (CAM1_AXES, CAM2_AXES, axis_from_views, daxis_from_views, dhelix_axis,
+                       helix_axis)
 
 __all__ = [
     "Signal",
@@ -29,6 +35,14 @@ __all__ = [
     "check_parameters",
     "StereoTracker",
     "fuse",
+    "dfuse",
+    "N_TAN",
+    "TANGENT_PARAMETERS",
+    "TANGENT_INPUTS",
+    "TANGENT_OUTPUTS",
+    "TANGENT_OUTPUT_OF",
+    "tangent_name",
+    "tangent_problems",
 ]
 
 
@@ -46,7 +60,7 @@ class Signal:
         Default (parameters, inputs) or initial value (outputs).
     description : str
         One line.
-    type : {"Real", "Integer", "Boolean"}
+    type : {"Real", "Integer", "Boolean", "String"}
     """
 
     name: str
@@ -127,6 +141,92 @@ LOCALS: tuple[Signal, ...] = (
 )
 
 
+#: Number of tangent directions (a build constant, ``fmus/TANGENTS.md``).
+N_TAN = 4
+#: The Real outputs that have tangents, and the inputs that carry them.
+_TANGENT_OUTPUT_NAMES = ("cam1_x", "cam1_y", "cam2_y", "cam2_z", "est_x", "est_y", "est_z",
+                         "axis_x", "axis_y", "axis_z")
+_TANGENT_INPUT_NAMES = tuple(s.name for s in INPUTS)
+_UNITS = {s.name: s.unit for s in INPUTS + OUTPUTS}
+
+
+def tangent_name(k: int, name: str) -> str:
+    """The variable carrying d(name)/dλ_k: ``tan{k}_{name}`` (``tan{k}_param`` for the seed)."""
+    return f"tan{k}_{name}"
+
+
+def _tangent_description(name: str, k: int, what: str) -> str:
+    return (f"d({name})/dλ_{k}, {what}, in {_UNITS[name]} per unit of the parameter named by "
+            f"tan{k}_param")
+
+
+_QUANT_NOTE = ("0 with quantisation on (rounding to pixels has derivative 0; set the camera "
+               "resolution to inf to turn it off) except along a fov or resolution, where the "
+               "pixel centre moves")
+
+TANGENT_PARAMETERS: tuple[Signal, ...] = tuple(
+    Signal(tangent_name(k, "param"), "", "", f"name of the Tracker's own Real parameter that "
+           f"the study parameter λ_{k} is (e.g. cam1_sigma), or empty when λ_{k} belongs to "
+           "another unit and reaches the Tracker only through its input tangents", "String")
+    for k in range(N_TAN))
+
+TANGENT_INPUTS: tuple[Signal, ...] = tuple(
+    Signal(tangent_name(k, u), "", 0.0, _tangent_description(u, k, "tangent of the input"))
+    for k in range(N_TAN) for u in _TANGENT_INPUT_NAMES)
+
+_OUTPUT_WHAT = {
+    "cam1_x": "camera 1 measured x, sampled and held like the value; " + _QUANT_NOTE,
+    "cam1_y": "camera 1 measured y, sampled and held like the value; " + _QUANT_NOTE,
+    "cam2_y": "camera 2 measured y, sampled and held like the value; " + _QUANT_NOTE,
+    "cam2_z": "camera 2 measured z, sampled and held like the value; " + _QUANT_NOTE,
+    "est_x": "fused x (= tan of cam1_x)",
+    "est_y": "fused y, the inverse-variance weighted mean differentiated exactly (weights too)",
+    "est_z": "fused z (= tan of cam2_z)",
+    "axis_x": "helix axis, differentiated through the fusion and the normalisation",
+    "axis_y": "helix axis, differentiated through the fusion and the normalisation",
+    "axis_z": "helix axis, differentiated through the fusion and the normalisation",
+}
+
+TANGENT_OUTPUTS: tuple[Signal, ...] = tuple(
+    Signal(tangent_name(k, y), "", 0.0, _tangent_description(y, k, _OUTPUT_WHAT[y]))
+    for k in range(N_TAN) for y in _TANGENT_OUTPUT_NAMES)
+
+#: tangent output name -> (direction k, value output name)
+TANGENT_OUTPUT_OF: dict[str, tuple[int, str]] = {
+    tangent_name(k, y): (k, y) for k in range(N_TAN) for y in _TANGENT_OUTPUT_NAMES}
+
+
+def _seed_of(name: str) -> tuple[int, str] | None:
+    """(camera index, field) of a Tracker Real parameter name, or None if it is not one."""
+    cam, _, field = name.partition("_")
+    if cam in ("cam1", "cam2") and field in REAL_FIELDS:
+        return (0 if cam == "cam1" else 1), field
+    return None
+
+
+def tangent_problems(names: Sequence[str]) -> list[str]:
+    """Problems with the directions' ``tan{k}_param`` values (empty when all are valid).
+
+    Each must be ``""`` or the name of one of the Tracker's Real parameters.
+    """
+    out = []
+    ints = {p.name: p.type for p in PARAMETERS if p.type != "Real"}
+    for k, name in enumerate(names):
+        if not isinstance(name, str):
+            out.append(f"tan{k}_param = {name!r} must be a string")
+        elif name == "" or _seed_of(name) is not None:
+            continue
+        elif name in ints:
+            out.append(f"tan{k}_param = {name!r} names {ints[name]} parameter of the Tracker; a "
+                       "direction must be one of its Real parameters "
+                       f"(cam1_/cam2_ + one of {', '.join(REAL_FIELDS)}) or empty")
+        else:
+            out.append(f"tan{k}_param = {name!r} is not a parameter of the Tracker: expected "
+                       f"empty or a Real parameter (cam1_/cam2_ + one of "
+                       f"{', '.join(REAL_FIELDS)})")
+    return out
+
+
 def default_parameters() -> dict[str, Any]:
     """Default parameter values, name -> value."""
     return {p.name: p.default for p in PARAMETERS}
@@ -161,7 +261,13 @@ def check_parameters(values: Mapping[str, Any]) -> list[str]:
     seed = values["seed"]
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         problems.append(f"seed = {seed!r} must be an integer >= 0")
+    problems += tangent_problems(_tangent_params(values))
     return problems
+
+
+def _tangent_params(values: Mapping[str, Any]) -> tuple[str, ...]:
+    """The directions' ``tan{k}_param`` from ``values`` (absent ones are ``""``)."""
+    return tuple(values.get(p.name, "") for p in TANGENT_PARAMETERS)
 
 
 def fuse(m1: float | None, var1: float, m2: float | None, var2: float) -> float | None:
@@ -184,7 +290,41 @@ def fuse(m1: float | None, var1: float, m2: float | None, var2: float) -> float 
         return m2
     if m2 is None:
         return m1
+    if var1 + var2 == 0.0:  # both exact (no noise, no quantisation): the plain mean
+        return 0.5 * (m1 + m2)
     return (m1 * var2 + m2 * var1) / (var1 + var2)
+
+
+def dfuse(m1: float | None, dm1: np.ndarray, var1: float, dvar1: np.ndarray | float,
+          m2: float | None, dm2: np.ndarray, var2: float, dvar2: np.ndarray | float) -> np.ndarray:
+    """Tangent of :func:`fuse` (the branch it takes), the weights differentiated too.
+
+    Parameters
+    ----------
+    m1, m2, var1, var2
+        As for :func:`fuse`.
+    dm1, dm2 : ndarray, shape (K,)
+        Tangents of the measurements [m per unit of λ_k] (ignored for a missing one).
+    dvar1, dvar2 : float or ndarray, shape (K,)
+        Tangents of the variances [m**2 per unit of λ_k].
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        ``(dm1 var2 + m1 dvar2 + dm2 var1 + m2 dvar1 - fuse (dvar1 + dvar2)) / (var1 + var2)``;
+        0 when both measurements are missing.
+    """
+    if m1 is None and m2 is None:
+        return np.zeros_like(np.asarray(dm1, dtype=float))
+    if m1 is None:
+        return np.array(dm2, dtype=float)
+    if m2 is None:
+        return np.array(dm1, dtype=float)
+    s = var1 + var2
+    if s == 0.0:
+        return 0.5 * (np.asarray(dm1) + np.asarray(dm2))
+    f = (m1 * var2 + m2 * var1) / s
+    return (dm1 * var2 + m1 * dvar2 + dm2 * var1 + m2 * dvar1 - f * (dvar1 + dvar2)) / s
 
 
 class StereoTracker:
@@ -197,6 +337,9 @@ class StereoTracker:
     seed : int
         Seed, >= 0.  ``numpy.random.SeedSequence(seed).spawn(2)`` gives each camera
         its own PCG64 stream, so one camera's settings never change the other's noise.
+    tangent_params : sequence of :data:`N_TAN` str, optional
+        For each tangent direction, the Tracker parameter it is (``"cam1_sigma"``, ...) or
+        ``""`` (default): the direction reaches the tracker only through the input tangents.
 
     Notes
     -----
@@ -212,15 +355,29 @@ class StereoTracker:
     * the axis from :func:`~camtracker.geometry.axis_from_views`.
     """
 
-    def __init__(self, cam1: CameraConfig, cam2: CameraConfig, seed: int) -> None:
+    def __init__(self, cam1: CameraConfig, cam2: CameraConfig, seed: int,
+                 tangent_params: Sequence[str] = ("",) * N_TAN) -> None:
         if cam1.axes != CAM1_AXES or cam2.axes != CAM2_AXES:
             raise ValueError(f"cam1.axes must be {CAM1_AXES} and cam2.axes {CAM2_AXES}, "
                              f"got {cam1.axes} and {cam2.axes}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed = {seed!r} must be an integer >= 0")
+        tangent_params = tuple(tangent_params)
+        if len(tangent_params) != N_TAN:
+            raise ValueError(f"tangent_params must name {N_TAN} directions, got "
+                             f"{len(tangent_params)}")
+        problems = tangent_problems(tangent_params)
+        if problems:
+            raise ValueError("; ".join(problems))
+        self.tangent_params = tangent_params
+        seeds: list[list[str | None]] = [[None] * N_TAN, [None] * N_TAN]
+        for k, name in enumerate(tangent_params):
+            if name:
+                i, field = _seed_of(name)
+                seeds[i][k] = field
         s1, s2 = np.random.SeedSequence(int(seed)).spawn(2)
-        self.cams = (Camera(cam1, np.random.Generator(np.random.PCG64(s1))),
-                     Camera(cam2, np.random.Generator(np.random.PCG64(s2))))
+        self.cams = (Camera(cam1, np.random.Generator(np.random.PCG64(s1)), tuple(seeds[0])),
+                     Camera(cam2, np.random.Generator(np.random.PCG64(s2)), tuple(seeds[1])))
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> "StereoTracker":
@@ -235,10 +392,11 @@ class StereoTracker:
         if problems:
             raise ValueError("; ".join(problems))
         c1, c2 = _configs(values)
-        return cls(c1, c2, int(values["seed"]))
+        return cls(c1, c2, int(values["seed"]), _tangent_params(values))
 
     def advance(self, t: float, h: float, position: Sequence[float],
-                angles: Sequence[float]) -> None:
+                angles: Sequence[float], dposition: np.ndarray | None = None,
+                dangles: np.ndarray | None = None) -> None:
         """Run both cameras over the communication step ``[t, t + h)``.
 
         Parameters
@@ -251,6 +409,9 @@ class StereoTracker:
             True ``(x, y, z)`` held over the step [m].
         angles : sequence of 3 float
             True ``(alpha, beta, gamma)`` held over the step [rad].
+        dposition, dangles : array, shape (N_TAN, 3), optional
+            Their tangents held over the step (row k: direction k; default 0) [m, rad per unit
+            of λ_k].  Frames taken in the step capture them with the pose.
 
         Raises
         ------
@@ -269,10 +430,20 @@ class StereoTracker:
         for name, val in zip(("x", "y", "z", "alpha", "beta", "gamma"), (*pos, *ang)):
             if not math.isfinite(val):
                 raise ValueError(f"{name} = {float(val)!r} is not finite")
+        dpos = (np.zeros((N_TAN, 3)) if dposition is None
+                else np.asarray(dposition, dtype=float).reshape(N_TAN, 3))
+        dang = (np.zeros((N_TAN, 3)) if dangles is None
+                else np.asarray(dangles, dtype=float).reshape(N_TAN, 3))
+        if not (np.isfinite(dpos).all() and np.isfinite(dang).all()):
+            bad = [tangent_name(k, u) for k in range(N_TAN)
+                   for u, val in zip(_TANGENT_INPUT_NAMES, (*dpos[k], *dang[k]))
+                   if not math.isfinite(val)]
+            raise ValueError(f"{bad[0]} is not finite")
         axis = helix_axis(*ang)
+        daxis = dhelix_axis(*ang, dang)
         t_end = t + h
         for cam in self.cams:
-            cam.advance(t, t_end, pos, axis)
+            cam.advance(t, t_end, pos, axis, dpos, daxis)
 
     def outputs(self) -> dict[str, float | int | bool]:
         """The tracker's outputs and locals, named as in :data:`OUTPUTS` and :data:`LOCALS`."""
@@ -305,3 +476,41 @@ class StereoTracker:
                                c1.config.axis_sigma ** 2, c2.config.axis_sigma ** 2)
         out["axis_x"], out["axis_y"], out["axis_z"] = (float(a) for a in axis)
         return out
+
+    def output_tangents(self) -> dict[str, np.ndarray]:
+        """The tangents of the Real outputs: value output name -> ndarray, shape (N_TAN,)
+        (entry k: d(output)/dλ_k), differentiating :meth:`outputs` branch by branch."""
+        c1, c2 = self.cams
+        f1, f2 = c1.shown, c2.shown
+        h1, h2 = f1 is not None, f2 is not None
+        zero = np.zeros(N_TAN)
+        d1 = f1.dposition if h1 else np.zeros((N_TAN, 2))
+        d2 = f2.dposition if h2 else np.zeros((N_TAN, 2))
+        out = {"cam1_x": d1[:, 0].copy(), "cam1_y": d1[:, 1].copy(),
+               "cam2_y": d2[:, 0].copy(), "cam2_z": d2[:, 1].copy()}
+        y1 = float(f1.position[1]) if h1 else None
+        y2 = float(f2.position[0]) if h2 else None
+        if h1 and h2 and c1.valid != c2.valid:  # the fresh measurement, as in outputs()
+            dy = out["cam1_y"] if c1.valid else out["cam2_y"]
+        else:
+            dv1 = np.array([c1.config.dvariance(f) for f in c1.seeds])
+            dv2 = np.array([c2.config.dvariance(f) for f in c2.seeds])
+            dy = dfuse(y1, out["cam1_y"], c1.config.variance, dv1,
+                       y2, out["cam2_y"], c2.config.variance, dv2)
+        out["est_x"] = out["cam1_x"].copy()
+        out["est_y"] = np.array(dy, dtype=float) if (h1 or h2) else zero.copy()
+        out["est_z"] = out["cam2_z"].copy()
+        da = daxis_from_views(
+            f1.axis if h1 else None, f1.daxis if h1 else None,
+            f2.axis if h2 else None, f2.daxis if h2 else None,
+            c1.config.axis_sigma ** 2, np.array([c1.config.daxis_variance(f) for f in c1.seeds]),
+            c2.config.axis_sigma ** 2, np.array([c2.config.daxis_variance(f) for f in c2.seeds]))
+        if not (h1 or h2):
+            da = np.zeros((N_TAN, 3))
+        out["axis_x"], out["axis_y"], out["axis_z"] = da[:, 0], da[:, 1], da[:, 2]
+        return out
+
+    def tangent_outputs(self) -> dict[str, float]:
+        """:meth:`output_tangents` named as the FMU's variables (:data:`TANGENT_OUTPUTS`)."""
+        d = self.output_tangents()
+        return {name: float(d[y][k]) for name, (k, y) in TANGENT_OUTPUT_OF.items()}
