@@ -99,6 +99,8 @@ def _literal(v: Any, vtype: str) -> str:
         return "true" if bool(v) and str(v).lower() not in ("false", "0") else "false"
     if vtype in ("Integer", "Enumeration"):
         return str(int(v))
+    if vtype == "String":  # e.g. the tangent directions' tan{k}_param (fmus/TANGENTS.md)
+        return str(v)
     return repr(float(v))
 
 
@@ -309,7 +311,7 @@ def export_ssp(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
                 c = etree.SubElement(cons, q("ssd", "Connector"), name=vname, kind=kind)
                 if v.description:
                     c.set("description", v.description)
-                t = etree.SubElement(c, q("ssc", v.type if v.type in ("Real", "Integer", "Boolean") else "Real"))
+                t = etree.SubElement(c, q("ssc", v.type if v.type in ("Real", "Integer", "Boolean", "String") else "Real"))
                 if v.type == "Real" and v.unit:
                     t.set("unit", v.unit)
     conn_el = etree.SubElement(system, q("ssd", "Connections"))
@@ -331,7 +333,7 @@ def export_ssp(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
         for k, val in values.items():
             v = mvars[k]
             el = etree.SubElement(etree.SubElement(params, q("ssv", "Parameter"), name=f"{p.name}.{k}"),
-                                  q("ssv", v.type if v.type in ("Real", "Integer", "Boolean") else "Real"),
+                                  q("ssv", v.type if v.type in ("Real", "Integer", "Boolean", "String") else "Real"),
                                   value=_literal(val, v.type))
             if v.type == "Real" and v.unit:
                 el.set("unit", v.unit)

@@ -247,7 +247,8 @@ def test_variables_and_units_equal_the_fmi2_fmus(model, fmu_path, fmu3_path):
     for a, b in zip(md2.modelVariables, v3):
         var = table[a.name]
         if var.causality in ("parameter", "input"):
-            conv = {"Real": float, "Integer": int, "Boolean": lambda x: str(x).lower() == "true"}[var.type]
+            conv = {"Real": float, "Integer": int, "Boolean": lambda x: str(x).lower() == "true",
+                    "String": str}[var.type]
             a_start = a.start if var.type != "Real" else var.start  # FMI 2 Reals: checked below
             assert conv(b.start) == conv(var.start) == conv(a_start), b.name
             # (FMI 3: Float64 start values exact, written with repr)
@@ -255,9 +256,12 @@ def test_variables_and_units_equal_the_fmi2_fmus(model, fmu_path, fmu3_path):
                 assert math.isclose(float(a.start), var.start, rel_tol=1e-15, abs_tol=0), a.name
         else:
             assert b.start is None and a.start is None, b.name
-        if var.type == "Real":
-            assert a.unit == b.unit == var.unit, b.name
-        assert b.description.endswith(f"[{var.unit}]")
+        if var.type == "Real":  # a tangent has no unit (fmus/TANGENTS.md): None in both
+            assert a.unit == b.unit == (var.unit or None), b.name
+        if var.unit:
+            assert b.description.endswith(f"[{var.unit}]")
+        else:
+            assert "[" not in b.description[-6:], b.name
 
     def units(md):
         keys = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")

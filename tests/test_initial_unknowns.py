@@ -45,6 +45,8 @@ def perturbed(v, large: bool) -> object:
         return not (str(v.start).lower() in ("true", "1"))
     if v.type == "Integer":
         return int(v.start) + 1
+    if v.type == "String":  # the Tracker's tan{k}_param: a valid direction (fmus/TANGENTS.md)
+        return "cam1_sigma" if large else "cam2_fov"
     x = float(v.start)
     if large:
         return -0.5 * x if x != 0.0 else 1e-2
@@ -71,7 +73,8 @@ class Probe:
             s.enterInitializationMode()
             for name, val in values.items():
                 v = self.vars[name]
-                {"Real": s.setReal, "Integer": s.setInteger, "Boolean": s.setBoolean}[v.type](
+                {"Real": s.setReal, "Integer": s.setInteger, "Boolean": s.setBoolean,
+                 "String": s.setString}[v.type](
                     [v.valueReference], [val])
             got = []
             for o in self.outputs:
