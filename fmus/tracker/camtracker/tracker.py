@@ -76,7 +76,7 @@ CAMERA_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("latency", "s", "delay from taking a frame to its measurement being output"),
     ("sigma", "m", "standard deviation of the Gaussian position noise per image coordinate"),
     ("fov", "m", "field of view on the object plane (sets the pixel pitch fov/resolution)"),
-    ("resolution", "px", "pixels across the field of view"),
+    ("resolution", "px", "pixels across the field of view (>= 1, or inf: no quantisation)"),
     ("p_drop", "1", "probability that a frame is dropped"),
     ("p_outlier", "1", "probability that a delivered frame is an outlier"),
     ("outlier_sigma", "m", "standard deviation of the extra error of an outlier per coordinate"),
