@@ -35,9 +35,13 @@ Forward sensitivities ``S = ∂(state)/∂q`` (one column per parameter ``q``)
 are propagated by the same (affine → linear) map.  When a velocity ramp ends,
 its end time depends on ``q`` and the sensitivity of ``v`` jumps to that of the
 target while those of ``y``, ``ẏ`` and ``r`` stay continuous (the hybrid-system
-jump condition ``S⁺ = S⁻ + (f⁻ − f⁺) ∂t*/∂q``).  The position profile is only
-used where nothing in it depends on a parameter; :func:`advance` refuses
-non-zero sensitivities for it rather than silently dropping switching terms.
+jump condition ``S⁺ = S⁻ + (f⁻ − f⁺) ∂t*/∂q``).  The same holds at every switch of
+a position profile built with sensitivities (:func:`position_profile` ``sens``):
+its segments carry the sensitivities of their switching conditions, and
+:func:`advance` applies the jump there; one built without them refuses non-zero
+sensitivities rather than silently dropping switching terms.  The limits
+(``wn``, ``a_max``, ``v_max``) may depend on the parameters too
+(:class:`LimitSensitivities`).
 """
 from __future__ import annotations
 
@@ -51,6 +55,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "FollowerLimits",
+    "LimitSensitivities",
     "FollowerState",
     "Segment",
     "velocity_profile",
@@ -78,6 +83,23 @@ class FollowerLimits:
     wn: float
     v_max: float
     a_max: float
+
+
+class LimitSensitivities(NamedTuple):
+    """Sensitivities of a follower's limits to the parameters (one entry per column).
+
+    Attributes
+    ----------
+    wn, v_max, a_max : tuple of float, length nq
+    """
+
+    wn: Sequence[float]
+    v_max: Sequence[float]
+    a_max: Sequence[float]
+
+    def any(self) -> bool:
+        """Whether any limit depends on a parameter."""
+        return any(self.wn) or any(self.v_max) or any(self.a_max)
 
 
 class FollowerState(NamedTuple):
@@ -117,17 +139,20 @@ class FollowerState(NamedTuple):
     @classmethod
     def steady_ramp(cls, y: float, v: float, wn: float, nq: int,
                     s_y: Sequence[float] | None = None,
-                    s_v: Sequence[float] | None = None) -> "FollowerState":
+                    s_v: Sequence[float] | None = None,
+                    s_wn: Sequence[float] | None = None) -> "FollowerState":
         """Steady following of a ramp of velocity ``v`` with the follower at ``y``.
 
-        The reference leads by ``2 v / wn``; sensitivities ``s_y`` of ``y`` and
-        ``s_v`` of ``v`` (default zero) give those of the whole state.
+        The reference leads by ``2 v / wn``; sensitivities ``s_y`` of ``y``,
+        ``s_v`` of ``v`` and ``s_wn`` of ``wn`` (default zero) give those of the whole state.
         """
         zero = (0.0,) * nq
         sy = zero if s_y is None else tuple(float(x) for x in s_y)
         sv = zero if s_v is None else tuple(float(x) for x in s_v)
         e = -2.0 * v / wn
         s_e = tuple(-2.0 * x / wn for x in sv)
+        if s_wn is not None and any(s_wn):  # e = −2 v / wn: + 2 v s_wn / wn²
+            s_e = tuple(x + 2.0 * v * w / (wn * wn) for x, w in zip(s_e, s_wn))
         return cls(float(y) - e, float(v), e, 0.0, tuple(a - b for a, b in zip(sy, s_e)), sv,
                    s_e, zero)
 
@@ -171,8 +196,17 @@ class Segment(NamedTuple):
     r_end : float or None
         Reference position at the end (set exactly; position profile only).
     s_v_end : tuple of float, length nq, or None
-        Sensitivity of ``v`` after the segment ends (velocity ramps: that of the
-        target); ``None`` keeps it.
+        Sensitivity of the velocity at which the segment ends (velocity ramps: that of
+        the target); ``None`` keeps it.  The segment's end time moves with the
+        parameters so that ``v`` reaches it: the jump condition is applied there.
+    r_end : see above; s_r_end : tuple of float, length nq, or None
+        Sensitivity of ``r_end``: when the segment completes, the code sets ``r = r_end``
+        (keeping ``y``), and so do the sensitivities (``s_e += s_r − s_r_end``).
+    s_accel : tuple of float, length nq, or None
+        Sensitivity of ``accel`` (``±a_max`` when ``a_max`` is a parameter).
+    s_r_switch : tuple of float, length nq, or None
+        The segment ends when ``r`` reaches a switching point with this sensitivity
+        (the coast of a position profile: ``target − braking distance``).
     """
 
     duration: float
@@ -180,6 +214,9 @@ class Segment(NamedTuple):
     v_end: float | None = None
     r_end: float | None = None
     s_v_end: Sequence[float] | None = None
+    s_r_end: Sequence[float] | None = None
+    s_accel: Sequence[float] | None = None
+    s_r_switch: Sequence[float] | None = None
 
 
 #: the final, infinite hold of every profile
@@ -187,7 +224,8 @@ _HOLD = Segment(math.inf, 0.0)
 
 
 def velocity_profile(v: float, target: float, lim: FollowerLimits,
-                     s_target: Sequence[float] | None = None) -> tuple[Segment, ...]:
+                     s_target: Sequence[float] | None = None,
+                     s_lim: "LimitSensitivities | None" = None) -> tuple[Segment, ...]:
     """Ramp the reference velocity from ``v`` to ``clip(target, ±v_max)`` at ``a_max``.
 
     Parameters
@@ -200,6 +238,9 @@ def velocity_profile(v: float, target: float, lim: FollowerLimits,
     lim : FollowerLimits
     s_target : sequence of float, length nq, optional
         Sensitivity of the (clipped) target to the parameters.
+    s_lim : LimitSensitivities, optional
+        Sensitivities of the limits (when they are parameters): a clipped target
+        then has that of ``±v_max``, the ramp's acceleration that of ``±a_max``.
 
     Returns
     -------
@@ -208,18 +249,23 @@ def velocity_profile(v: float, target: float, lim: FollowerLimits,
     """
     tgt = min(max(target, -lim.v_max), lim.v_max)
     if s_target is not None and tgt != target:
-        s_target = (0.0,) * len(s_target)  # clipped: no dependence
+        # clipped: the target is ±v_max (the derivative of the branch taken)
+        s_target = ((0.0,) * len(s_target) if s_lim is None
+                    else tuple(math.copysign(x, tgt) for x in s_lim.v_max))
     dv = tgt - v
     if dv == 0.0:
         if s_target is None:
             return (_HOLD,)
         # a ramp of zero length: its end time still moves with q, so the jump applies now
         return (Segment(0.0, 0.0, v_end=tgt, s_v_end=s_target), _HOLD)
-    return (Segment(abs(dv) / lim.a_max, math.copysign(lim.a_max, dv), v_end=tgt, s_v_end=s_target),
-            _HOLD)
+    s_acc = None if s_lim is None else tuple(math.copysign(x, dv) for x in s_lim.a_max)
+    return (Segment(abs(dv) / lim.a_max, math.copysign(lim.a_max, dv), v_end=tgt, s_v_end=s_target,
+                    s_accel=s_acc), _HOLD)
 
 
-def position_profile(r: float, v: float, target: float, lim: FollowerLimits) -> tuple[Segment, ...]:
+def position_profile(r: float, v: float, target: float, lim: FollowerLimits,
+                     sens: "tuple[Sequence[float], Sequence[float], Sequence[float], LimitSensitivities | None] | None" = None
+                     ) -> tuple[Segment, ...]:
     """Time-optimal reference profile from ``(r, v)`` to rest at ``target``.
 
     Accelerate at ``s a_max`` towards the target, coast at ``s v_max`` if the
@@ -232,6 +278,14 @@ def position_profile(r: float, v: float, target: float, lim: FollowerLimits) -> 
     target : float
         Wanted position.
     lim : FollowerLimits
+    sens : (s_r, s_v, s_target, s_lim), optional
+        Sensitivities of ``r``, ``v``, ``target`` (tuples of length nq) and of the
+        limits (or None): the segments then carry the sensitivities of their
+        switching conditions (peak velocity, braking point, end position) and of their
+        accelerations, so that :func:`advance` applies the jump conditions.  On the
+        braking curve (``|gap|`` within the rounding tolerance) the branch taken is
+        differentiated; at rest the reference's jump to a moved target is applied at
+        once (the limit of a vanishing bang-bang profile).
 
     Returns
     -------
@@ -242,29 +296,69 @@ def position_profile(r: float, v: float, target: float, lim: FollowerLimits) -> 
     stop = v * abs(v) / (2.0 * A)  # signed stopping distance at full braking
     gap = e - stop
     tol = 1e-12 * (abs(e) + abs(stop)) + 1e-18
+    if sens is not None:
+        s_r, s_v, s_t, s_lim = sens
+        nq = len(s_t)
+        zero = (0.0,) * nq
+        s_A = zero if s_lim is None else tuple(s_lim.a_max)
+        s_V = zero if s_lim is None else tuple(s_lim.v_max)
+        s_e = tuple(map(sub, s_t, s_r))
     if abs(gap) <= tol:
         if v == 0.0:
-            return (Segment(math.inf, 0.0, v_end=0.0, r_end=target),) if e != 0.0 else (
-                _HOLD,)
+            if sens is None:
+                return (Segment(math.inf, 0.0, v_end=0.0, r_end=target),) if e != 0.0 else (
+                    _HOLD,)
+            # at rest on the target: a moved target is reached by a vanishing bang-bang
+            # profile, the reference jumps to it (applied at once, values unchanged)
+            snap = Segment(0.0, 0.0, v_end=0.0, r_end=target, s_v_end=zero, s_r_end=tuple(s_t))
+            return (snap, Segment(math.inf, 0.0, v_end=0.0, r_end=target)) if e != 0.0 else (
+                snap, _HOLD)
         # already on the braking curve: brake to the target
-        return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target),
-                _HOLD)
+        if sens is None:
+            return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target), _HOLD)
+        return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target,
+                        s_v_end=zero, s_r_end=tuple(s_t),
+                        s_accel=tuple(-math.copysign(x, v) for x in s_A)), _HOLD)
     s = 1.0 if gap > 0.0 else -1.0
-    vp = s * math.sqrt(max((2.0 * s * A * e + v * v) / 2.0, 0.0))
+    X = (2.0 * s * A * e + v * v) / 2.0
+    vp = s * math.sqrt(max(X, 0.0))
     coast = 0.0
-    if abs(vp) > V:
+    coasting = abs(vp) > V
+    if coasting:
         vp = s * V
         d_acc = (vp * vp - v * v) / (2.0 * s * A)
         d_brake = vp * vp / (2.0 * s * A)
         coast = max((e - d_acc - d_brake) / vp, 0.0)
     t1 = max((vp - v) / (s * A), 0.0)
     t3 = abs(vp) / A
+    if sens is None:
+        segs = []
+        if t1 > 0.0:
+            segs.append(Segment(t1, s * A, v_end=vp))
+        if coast > 0.0:
+            segs.append(Segment(coast, 0.0, v_end=vp))
+        segs.append(Segment(t3, -s * A, v_end=0.0, r_end=target))
+        segs.append(_HOLD)
+        return tuple(segs)
+    # sensitivities of the peak velocity and of the braking point
+    if coasting:
+        s_vp = tuple(s * x for x in s_V)
+    elif X > 0.0:  # vp = s sqrt(X): s_vp = s_X / (2 vp)
+        s_vp = tuple((s * (a_ * e + A * e_) + v * v_) / (2.0 * vp)
+                     for a_, e_, v_ in zip(s_A, s_e, s_v))
+    else:
+        s_vp = zero
+    s_acc = tuple(s * x for x in s_A)
     segs = []
     if t1 > 0.0:
-        segs.append(Segment(t1, s * A, v_end=vp))
+        segs.append(Segment(t1, s * A, v_end=vp, s_v_end=s_vp, s_accel=s_acc))
     if coast > 0.0:
-        segs.append(Segment(coast, 0.0, v_end=vp))
-    segs.append(Segment(t3, -s * A, v_end=0.0, r_end=target))
+        # d_brake = vp² / (2 s A); the coast ends where r = target − d_brake
+        s_sw = tuple(t_ - (vp * w / (s * A) - vp * vp * a_ / (2.0 * s * A * A))
+                     for t_, w, a_ in zip(s_t, s_vp, s_A))
+        segs.append(Segment(coast, 0.0, v_end=vp, s_r_switch=s_sw))
+    segs.append(Segment(t3, -s * A, v_end=0.0, r_end=target, s_v_end=zero, s_r_end=tuple(s_t),
+                        s_accel=tuple(-x for x in s_acc)))
     segs.append(_HOLD)
     return tuple(segs)
 
@@ -283,12 +377,18 @@ def _error_step(e0: float, ed0: float, v0: float, a: float, tau: float, wn: floa
 
 
 def _sensitivity_step(s_r: Sequence[float], s_v: Sequence[float], s_e: Sequence[float],
-                      s_ed: Sequence[float], tau: float, wn: float):
+                      s_ed: Sequence[float], tau: float, wn: float, state=None,
+                      s_a: Sequence[float] | None = None, s_wn: Sequence[float] | None = None):
     """Advance the sensitivities ``s_r, s_e, s_ed`` (one entry per parameter) by ``tau``.
 
     ``s_e, s_ed`` follow :func:`_error_step` with ``a = 0`` and ``s_r`` grows by
     ``s_v tau``: the same operations in the same order as the scalar versions (bit for
     bit), with the factors that depend only on ``tau`` and ``wn`` computed once.
+
+    With ``s_a`` (sensitivity of the segment's acceleration) or ``s_wn`` (of ``wn``)
+    the terms of the exact derivative of :func:`_error_step` in ``a`` and ``wn`` are
+    added (``state = (e0, ed0, v0, a)``, the values at the segment's start); columns
+    whose ``s_a`` and ``s_wn`` are zero get exactly the numbers above.
     """
     beta = -2.0 * 0.0 / wn
     k_v = -2.0 * wn
@@ -306,11 +406,34 @@ def _sensitivity_step(s_r: Sequence[float], s_v: Sequence[float], s_e: Sequence[
         new_e.append(alpha + bt + ex * (k0 * c0 + tau * c1))
         new_ed.append(beta + ex * (k1 * c0 + k2 * c1))
         new_r.append(r0 + v0 * tau)
+    if (s_a is not None and any(s_a)) or (s_wn is not None and any(s_wn)):
+        e0, ed0, v0, a = state
+        za = (0.0,) * len(s_r)
+        s_a = za if s_a is None else s_a
+        s_wn = za if s_wn is None else s_wn
+        alpha = (-2.0 * wn * v0 + 3.0 * a) / w2
+        beta_ = -2.0 * a / wn
+        c0, c1 = e0 - alpha, ed0 - beta_
+        for j, (da, dw) in enumerate(zip(s_a, s_wn)):
+            if da == 0.0 and dw == 0.0:
+                continue
+            # the parts through a and wn (those through e0, ed0, v0 are above)
+            dalpha = 3.0 * da / w2 + (2.0 * v0 / w2 - 6.0 * a / (w2 * wn)) * dw
+            dbeta = -2.0 * da / wn + 2.0 * a * dw / w2
+            dx = tau * dw
+            dex = -ex * dx
+            dc0, dc1 = -dalpha, -dbeta
+            new_e[j] += (dalpha + tau * dbeta + dex * (k0 * c0 + tau * c1)
+                         + ex * (dx * c0 + k0 * dc0 + tau * dc1))
+            new_ed[j] += (dbeta + dex * (k1 * c0 + k2 * c1)
+                          + ex * (-(dw * x + wn * dx) * c0 + k1 * dc0 - dx * c1 + k2 * dc1))
+            new_r[j] += 0.5 * da * tau * tau
     return tuple(new_r), tuple(new_e), tuple(new_ed)
 
 
 def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
-            wn: float) -> tuple[FollowerState, float, float]:
+            wn: float, s_wn: Sequence[float] | None = None
+            ) -> tuple[FollowerState, float, float]:
     """Advance the follower exactly by ``h`` along a reference profile.
 
     Parameters
@@ -323,6 +446,8 @@ def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
         Time step [s], > 0.
     wn : float
         Loop natural frequency [rad/s].
+    s_wn : sequence of float, length nq, optional
+        Sensitivity of ``wn`` (when it is a parameter).
 
     Returns
     -------
@@ -334,31 +459,54 @@ def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
     Raises
     ------
     ValueError
-        If a position profile (a segment with ``r_end``) is given non-zero
-        sensitivities: its switching times would contribute terms not modelled.
+        If a position profile built without sensitivities (a segment with ``r_end`` and
+        no ``s_r_end``) is given non-zero ones: its switching terms would be missing.
+
+    Notes
+    -----
+    The sensitivities are propagated by the exact derivative of the segment's closed
+    form at its nominal length (in the state, and in ``a`` and ``wn`` when they depend on
+    the parameters); where a segment ends at a time that moves with the parameters, the
+    jump condition ``S⁺ = S⁻ + (f⁻ − f⁺) ∂t*/∂q`` is applied, with ``f = (ṙ, v̇, ė, ė̇)``:
+    only ``v̇ = a`` and ``ë`` (by ``−a``) jump, so ``s_v += Δa t*_q`` and
+    ``s_ed −= Δa t*_q``, ``Δa = a − a_next``.  ``t*_q`` follows from the switching
+    condition: ``v`` reaching ``v_end`` (``t*_q = (s_v_end − s_v⁻)/a``) or ``r`` reaching the
+    braking point (``t*_q = (s_r_switch − s_r⁻)/v``).  A zero-length segment with
+    ``s_r_end`` changes only the sensitivities (the reference's jump to a moved target).
     """
     r, v, e, ed, s_r, s_v, s_e, s_ed = state
     for sg in segments:
-        if sg.r_end is not None:  # a position profile
+        if sg.r_end is not None and sg.s_r_end is None:  # a position profile without sensitivities
             if any(s_r) or any(s_v) or any(s_e) or any(s_ed):
-                raise ValueError("position profiles carry no parameter sensitivities; "
+                raise ValueError("position profiles built without sensitivities carry none; "
                                  "the follower state has non-zero ones")
             break
     r_min = r_max = r
     left = h
-    for sg in segments:
+    n_seg = len(segments)
+    for i_seg, sg in enumerate(segments):
         if left <= 0.0:
             break
-        duration, a, v_end, r_end, s_v_end = sg
+        duration, a, v_end, r_end, s_v_end, s_r_end, s_a, s_r_switch = sg
         tau = min(duration, left)
+        if duration == 0.0 and s_r_end is not None:
+            # the reference jumps to a moved target (sensitivities only; y, ẏ continuous)
+            s_e = tuple(x + (y - z) for x, y, z in zip(s_e, s_r, s_r_end))
+            s_ed = tuple(map(add, s_ed, map(sub, s_v, s_v_end)))
+            s_r, s_v = tuple(map(float, s_r_end)), tuple(map(float, s_v_end))
+            continue
         # extreme of the reference inside the segment
         if a != 0.0:
             tz = -v / a
             if 0.0 < tz < tau:
                 rz = r + v * tz + 0.5 * a * tz * tz
                 r_min, r_max = min(r_min, rz), max(r_max, rz)
+        e0, ed0, v0 = e, ed, v
         e, ed = _error_step(e, ed, v, a, tau, wn)
-        s_r, s_e, s_ed = _sensitivity_step(s_r, s_v, s_e, s_ed, tau, wn)
+        s_r, s_e, s_ed = _sensitivity_step(s_r, s_v, s_e, s_ed, tau, wn, (e0, ed0, v0, a),
+                                           s_a, s_wn)
+        if s_a is not None and any(s_a):
+            s_v = tuple(x + y * tau for x, y in zip(s_v, s_a))
         r = r + v * tau + 0.5 * a * tau * tau
         v = v + a * tau
         if tau == duration:  # segment completed: snap to its exact end values
@@ -368,10 +516,25 @@ def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
             if v_end is not None:
                 ed = ed + (v - v_end)  # keep ẏ = v + ed continuous
                 v = v_end
-            if s_v_end is not None:
-                # jump condition: s_ẏ continuous
-                s_ed = tuple(map(add, s_ed, map(sub, s_v, s_v_end)))
-                s_v = tuple(map(float, s_v_end))
+            a_next = segments[i_seg + 1].accel if i_seg + 1 < n_seg else 0.0
+            dt = None  # ∂t*/∂q of this segment's end
+            if s_r_switch is not None:
+                if v != 0.0:
+                    dt = tuple((x - y) / v for x, y in zip(s_r_switch, s_r))
+            elif s_v_end is not None:
+                if a_next == 0.0 or a == 0.0:
+                    # jump condition with a_next = 0 (or a ramp of zero length): s_ẏ continuous
+                    s_ed = tuple(map(add, s_ed, map(sub, s_v, s_v_end)))
+                    s_v = tuple(map(float, s_v_end))
+                else:
+                    dt = tuple((x - y) / a for x, y in zip(s_v_end, s_v))
+            if dt is not None:
+                da = a - a_next
+                s_v = tuple(x + da * t for x, t in zip(s_v, dt))
+                s_ed = tuple(x - da * t for x, t in zip(s_ed, dt))
+            if s_r_end is not None:  # r = r_end with y kept: so for the sensitivities
+                s_e = tuple(x + (y - z) for x, y, z in zip(s_e, s_r, s_r_end))
+                s_r = tuple(map(float, s_r_end))
         r_min, r_max = min(r_min, r), max(r_max, r)
         left -= tau
     return FollowerState(r, v, e, ed, s_r, s_v, s_e, s_ed), r_min, r_max
