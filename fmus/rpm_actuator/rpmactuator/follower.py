@@ -251,14 +251,14 @@ def velocity_profile(v: float, target: float, lim: FollowerLimits,
     if s_target is not None and tgt != target:
         # clipped: the target is ±v_max (the derivative of the branch taken)
         s_target = ((0.0,) * len(s_target) if s_lim is None
-                    else tuple(math.copysign(x, tgt) for x in s_lim.v_max))
+                    else tuple(math.copysign(1.0, tgt) * x for x in s_lim.v_max))
     dv = tgt - v
     if dv == 0.0:
         if s_target is None:
             return (_HOLD,)
         # a ramp of zero length: its end time still moves with q, so the jump applies now
         return (Segment(0.0, 0.0, v_end=tgt, s_v_end=s_target), _HOLD)
-    s_acc = None if s_lim is None else tuple(math.copysign(x, dv) for x in s_lim.a_max)
+    s_acc = None if s_lim is None else tuple(math.copysign(1.0, dv) * x for x in s_lim.a_max)
     return (Segment(abs(dv) / lim.a_max, math.copysign(lim.a_max, dv), v_end=tgt, s_v_end=s_target,
                     s_accel=s_acc), _HOLD)
 
@@ -318,7 +318,7 @@ def position_profile(r: float, v: float, target: float, lim: FollowerLimits,
             return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target), _HOLD)
         return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target,
                         s_v_end=zero, s_r_end=tuple(s_t),
-                        s_accel=tuple(-math.copysign(x, v) for x in s_A)), _HOLD)
+                        s_accel=tuple(-math.copysign(1.0, v) * x for x in s_A)), _HOLD)
     s = 1.0 if gap > 0.0 else -1.0
     X = (2.0 * s * A * e + v * v) / 2.0
     vp = s * math.sqrt(max(X, 0.0))

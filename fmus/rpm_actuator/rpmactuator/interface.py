@@ -19,6 +19,12 @@ __all__ = [
     "SENSITIVITY_PARAMETERS",
     "sensitivity_name",
     "markdown_table",
+    "N_TAN",
+    "TANGENT_SEEDS",
+    "TANGENT_PARAMETERS",
+    "TANGENT_INPUTS",
+    "TANGENT_OUTPUTS",
+    "tangent_name",
 ]
 
 
@@ -30,11 +36,12 @@ class Signal:
     ----------
     name : str
     unit : str
-        FMI unit name ("1" when dimensionless or not representable).
+        FMI unit name ("1" when dimensionless or not representable; "" for none: the
+        tangents, whose unit depends on the parameter of their direction).
     description : str
     start : float, int or bool
         Default (parameters, inputs) or initial value (outputs).
-    type : {"Real", "Integer", "Boolean"}
+    type : {"Real", "Integer", "Boolean", "String"}
     """
 
     name: str
@@ -183,3 +190,42 @@ def markdown_table(signals: tuple[Signal, ...], causality: str) -> str:
         rows.append(f"| `{s.name}` | {causality} | {s.type} | {s.unit} | {start} | "
                     f"{s.description} |")
     return "\n".join(rows)
+
+
+# ---------------------------------------------------------------- tangents (fmus/TANGENTS.md)
+#: number of tangent directions (a build constant of every unit)
+N_TAN = 4
+
+#: the Real parameters that may seed a direction (``tan{k}_param``); ``offset_*`` and
+#: ``axis0_*`` are not supported (see the README)
+TANGENT_SEEDS: tuple[str, ...] = (
+    "f", "p", "moment", "phase0", "gear_ratio", "motor_wn", "motor_speed_max", "motor_acc_max",
+    "travel_speed", "arm_wn", "arm_v_max", "arm_a_max", "axis_tau",
+    *(f"magnet0_{c}" for c in _XYZ), *(f"robot0_{c}" for c in _XYZ),
+    *(f"ws_{c}{b}" for c in _XYZ for b in ("min", "max")),
+)
+
+
+def tangent_name(k: int, name: str) -> str:
+    """Name of the tangent of ``name`` in direction ``k``: ``tan{k}_{name}``."""
+    return f"tan{k}_{name}"
+
+
+def _tangent_description(k: int, s: Signal) -> str:
+    return (f"d({s.name})/dλ_{k}, in [{s.unit}] per unit of the parameter named by "
+            f"tan{k}_param")
+
+
+TANGENT_PARAMETERS: tuple[Signal, ...] = tuple(
+    Signal(f"tan{k}_param", "", f"tangent direction {k}: the name of this unit's own Real "
+           f"parameter that λ_{k} is, or empty when λ_{k} belongs to another unit (it then "
+           "reaches this unit only through its input tangents); one of "
+           + ", ".join(TANGENT_SEEDS), "", "String") for k in range(N_TAN))
+
+TANGENT_INPUTS: tuple[Signal, ...] = tuple(
+    Signal(tangent_name(k, s.name), "", _tangent_description(k, s), 0.0)
+    for k in range(N_TAN) for s in INPUTS)
+
+TANGENT_OUTPUTS: tuple[Signal, ...] = tuple(
+    Signal(tangent_name(k, s.name), "", _tangent_description(k, s), 0.0)
+    for k in range(N_TAN) for s in STATE_OUTPUTS)

@@ -47,9 +47,10 @@ from numpy.typing import NDArray
 
 from .dipole import (MU0, DipoleGeometryError, cross3, norm3, perpendicular_unit, rodrigues,
                      spin_axis_for_field_axis, unit)
-from .follower import (FollowerLimits, FollowerState, advance, position_profile,
-                       velocity_profile)
-from .interface import INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, sensitivity_name
+from .follower import (FollowerLimits, FollowerState, LimitSensitivities, advance,
+                       position_profile, velocity_profile)
+from .interface import (INPUTS, N_TAN, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, TANGENT_SEEDS,
+                        sensitivity_name, tangent_name)
 
 __all__ = [
     "ActuatorParameterError",
@@ -60,6 +61,7 @@ __all__ = [
     "ActuatorInputs",
     "ActuatorState",
     "RpmActuatorModel",
+    "TANGENT_OUTPUT_NAMES",
 ]
 
 _XYZ = ("x", "y", "z")
@@ -85,6 +87,10 @@ OUTPUT_NAMES: tuple[str, ...] = (
     *(f"magnet_a{c}" for c in _XYZ), *(f"spin_axis_{c}" for c in _XYZ),
     "magnet_phase", "magnet_rate", "motor_rate", "motor_acc", "b_ref")
 assert OUTPUT_NAMES == tuple(s.name for s in OUTPUTS)
+#: the tangent outputs tan{k}_magnet_*, direction by direction (the order of
+#: :meth:`RpmActuatorModel.tangent_values`)
+TANGENT_OUTPUT_NAMES: tuple[str, ...] = tuple(tangent_name(k, n) for k in range(N_TAN)
+                                              for n in _STATE_NAMES)
 _ROBOT_NAMES = tuple(f"robot_{c}" for c in _XYZ)
 _VEL_CMD_NAMES = tuple(f"vel_cmd_{c}" for c in _XYZ)
 _POS_CMD_NAMES = tuple(f"pos_cmd_{c}" for c in _XYZ)
@@ -293,6 +299,11 @@ class ActuatorState(NamedTuple):
     axis_rate: NDArray[np.float64]
     n_steps: int = 0
     warned: frozenset[str] = frozenset()
+    #: sensitivities of ``axis``, ``ref`` and ``axis_rate``, one 3-vector per column
+    #: (mode 0; ``None``: all zero)
+    s_axis: tuple | None = None
+    s_ref: tuple | None = None
+    s_axis_rate: tuple | None = None
 
 
 class RpmActuatorModel:
@@ -302,12 +313,33 @@ class RpmActuatorModel:
     ----------
     params : ActuatorParams
         Checked here; :class:`ActuatorParameterError` lists every problem.
+    tangent_params : sequence of str, optional
+        One entry per tangent direction k (at most ``N_TAN``): the name of the own Real
+        parameter that seeds direction k, or ``""`` (it then reaches the actuator only
+        through the input tangents given to :meth:`step`).  Sensitivity columns: first
+        ``f, p, moment`` (the ``dmagnet_*_d<q>`` outputs), then one per direction.
     """
 
-    def __init__(self, params: ActuatorParams) -> None:
+    def __init__(self, params: ActuatorParams, tangent_params: "tuple[str, ...] | list[str]" = ()
+                 ) -> None:
         problems = params.problems()
+        for k, name in enumerate(tangent_params):
+            if name != "" and name not in TANGENT_SEEDS:
+                typ = _PARAM_TYPES.get(name)
+                why = ("is not a parameter of RpmActuator" if typ is None else
+                       f"is {'an' if typ == 'Integer' else 'a'} {typ} parameter, not a Real one"
+                       if typ != "Real" else "is a Real parameter the tangents do not "
+                       "support (see the README)")
+                problems.append(f"tan{k}_param = {name!r} {why}; expected \"\" or one of "
+                                f"{', '.join(TANGENT_SEEDS)}")
+        if len(tangent_params) > N_TAN:
+            problems.append(f"{len(tangent_params)} tangent directions, at most {N_TAN}")
         if problems:
             raise ActuatorParameterError("; ".join(problems))
+        self.tangent_params = tuple(tangent_params)
+        #: the parameter seeding each sensitivity column ("" for none)
+        self.seeds: tuple[str, ...] = (*IQ, *self.tangent_params)
+        self.nd = nd = len(self.seeds)
         self.params = params
         eff = params.effective()
         self.eff = eff
@@ -333,35 +365,66 @@ class RpmActuatorModel:
         self.travel_speed = float(eff["travel_speed"])
         # per-step constants (plain floats: cheaper than numpy for 3-vectors, same numbers)
         self._ws = tuple(zip(self.ws_lo.tolist(), self.ws_hi.tolist()))  # (lo, hi) per axis
-        s_f = [0.0] * NQ  # sensitivity of the motor's velocity target
-        if not self.use_f_cmd:
-            s_f[IQ["f"]] = 2.0 * math.pi
-        self._motor_s_target = tuple(s_f)
+        self._zero = (0.0,) * nd
+        # sensitivity of the motor's velocity target (without use_f_cmd: 2π ∂f/∂q)
+        self._motor_s_target = (tuple(2.0 * math.pi * x for x in self.dseed("f"))
+                                if not self.use_f_cmd else self._zero)
         self._offset_pos = (self.p * self.offset_dir).tolist()  # p ê: the ideal modes' position
         # modes 2, 3: position p ê, zero velocity; the rows (x, y, z) of their sensitivities
-        self._ideal_s_pos = tuple(tuple(e if j == IQ["p"] else 0.0 for j in range(NQ))
+        dp = self.dseed("p")
+        self._ideal_s_pos = tuple(tuple(e * x if x else 0.0 for x in dp)
                                   for e in self.offset_dir.tolist())
-        self._zero_rows = ((0.0,) * NQ,) * 3
+        self._zero_rows = (self._zero,) * 3
+        # limits as functions of the parameters (motor limits are motor-side / gear ratio)
+        g, dg = self.gear, self.dseed("gear_ratio")
+        sm, am = float(eff["motor_speed_max"]), float(eff["motor_acc_max"])
+        self._motor_s_lim = self._lim_or_none(LimitSensitivities(
+            self.dseed("motor_wn"),
+            tuple(x / g - sm * y / (g * g) for x, y in zip(self.dseed("motor_speed_max"), dg)),
+            tuple(x / g - am * y / (g * g) for x, y in zip(self.dseed("motor_acc_max"), dg))))
+        self._arm_s_lim = self._lim_or_none(LimitSensitivities(
+            self.dseed("arm_wn"), self.dseed("arm_v_max"), self.dseed("arm_a_max")))
+        self._s_travel = self.dseed("travel_speed")
+        self._s_tau = self.dseed("axis_tau")
         self._b_ref = MU0 * self.moment / (4.0 * math.pi * self.p**3)
+
+    def dseed(self, name: str) -> tuple[float, ...]:
+        """∂(parameter ``name``)/∂(column seed), one entry per sensitivity column."""
+        return tuple(1.0 if s == name else 0.0 for s in self.seeds)
+
+    @staticmethod
+    def _lim_or_none(s_lim: LimitSensitivities) -> LimitSensitivities | None:
+        return s_lim if s_lim.any() else None
+
+    def input_columns(self, tangents: Mapping[str, Any] | None, name: str) -> tuple[float, ...]:
+        """Sensitivity columns of the input ``name``: zero for ``f, p, moment`` (inputs do not
+        depend on them, open loop), then ``tangents[name][k]`` per direction."""
+        nt = self.nd - NQ
+        if not tangents or not nt or name not in tangents:
+            return self._zero
+        x = tuple(float(v) for v in tangents[name][:nt])
+        return (0.0,) * NQ + x + (0.0,) * (nt - len(x))
 
     # ------------------------------------------------------------ initial state
     def initial_state(self) -> ActuatorState:
         """State at the start time (depends on the parameters only)."""
-        nq = NQ
+        nq = self.nd
         wn = self.motor_lim.wn
         omega = 2.0 * math.pi * self.f
         phase0 = float(self.eff["phase0"])
+        s_phase0 = self.dseed("phase0")
         if self.start_at_rest:
-            motor = FollowerState.at_rest(phase0, nq)
+            motor = FollowerState.at_rest(phase0, nq, s_y=s_phase0)
         else:
-            s_w = np.zeros(nq)
-            s_w[IQ["f"]] = 2.0 * math.pi
-            motor = FollowerState.steady_ramp(phase0, omega, wn, nq, s_v=s_w)
+            s_w = tuple(2.0 * math.pi * x for x in self.dseed("f"))
+            motor = FollowerState.steady_ramp(phase0, omega, wn, nq, s_y=s_phase0, s_v=s_w,
+                                              s_wn=self.dseed("motor_wn"))
 
         arm = None
         if self.mode == 0:
             start = self.params.vec("magnet0_")
-            arm = tuple(FollowerState.at_rest(start[i], nq) for i in range(3))
+            arm = tuple(FollowerState.at_rest(start[i], nq, s_y=self.dseed(f"magnet0_{c}"))
+                        for i, c in enumerate(_XYZ))
             axis = unit(self.params.vec("axis0_"), "axis0")
             ref = perpendicular_unit(axis, ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)))
         else:
@@ -373,22 +436,27 @@ class RpmActuatorModel:
             if self.mode == 1:
                 start = self.params.vec("robot0_") + self.p * self.offset_dir
                 axes = []
+                dp = self.dseed("p")
                 for i in range(3):
-                    s_y = np.zeros(nq)
-                    s_y[IQ["p"]] = self.offset_dir[i]
+                    e_i = float(self.offset_dir[i])
+                    s_y = tuple(e_i * x + y for x, y in zip(dp, self.dseed(f"robot0_{_XYZ[i]}")))
                     v = self.travel_speed if i == 0 else 0.0
                     if self.start_at_rest or v == 0.0:
                         axes.append(FollowerState.at_rest(start[i], nq, s_y=s_y))
                     else:
                         axes.append(FollowerState.steady_ramp(start[i], v, self.arm_lim.wn, nq,
-                                                              s_y=s_y))
+                                                              s_y=s_y, s_v=self._s_travel,
+                                                              s_wn=self.dseed("arm_wn")))
                 arm = tuple(axes)
         return ActuatorState(motor=motor, arm=arm, axis=axis, ref=ref, axis_rate=np.zeros(3))
 
     # --------------------------------------------------------------------- step
-    def step(self, state: ActuatorState, inputs: ActuatorInputs, h: float
-             ) -> tuple[ActuatorState, list[str]]:
+    def step(self, state: ActuatorState, inputs: ActuatorInputs, h: float,
+             tangents: Mapping[str, Any] | None = None) -> tuple[ActuatorState, list[str]]:
         """Advance by one communication step; the inputs are held over it.
+
+        The state's sensitivity columns are advanced by the exact derivative of the same
+        update (see the README, "Tangents").
 
         Parameters
         ----------
@@ -396,6 +464,9 @@ class RpmActuatorModel:
         inputs : ActuatorInputs
         h : float
             Step length [s], > 0.
+        tangents : mapping, optional
+            Input name -> sequence of its tangents ``d(input)/dλ_k``, one per direction
+            (missing names and ``None``: zero).
 
         Returns
         -------
@@ -430,23 +501,28 @@ class RpmActuatorModel:
         if abs(w_target) > mlim.v_max:
             warn_once("f_cmd", f"f_cmd = {f_target!r} Hz exceeds the motor speed limit "
                       f"({mlim.v_max / (2 * math.pi):.6g} Hz at the magnet); clipped")
+        s_target = (tuple(2.0 * math.pi * x for x in self.input_columns(tangents, "f_cmd"))
+                    if self.use_f_cmd and tangents else self._motor_s_target)
+        s_lim = self._motor_s_lim
         motor, _, _ = advance(state.motor, velocity_profile(state.motor.v, w_target, mlim,
-                                                            self._motor_s_target), h, mlim.wn)
+                                                            s_target, s_lim), h, mlim.wn,
+                              None if s_lim is None else s_lim.wn)
 
         # manipulator ------------------------------------------------------
         arm = state.arm
         if self.mode in (0, 1):
-            arm = self._step_arm(state.arm, u, h, warn_once)
+            arm = self._step_arm(state.arm, u, h, warn_once, tangents)
         else:
             pos = [u[name] + x for name, x in zip(_ROBOT_NAMES, self._offset_pos)]
             self._check_workspace(pos, "robot_* + p*offset (absolute magnet position)")
 
         # spin axis --------------------------------------------------------
         axis, ref, axis_rate = state.axis, state.ref, state.axis_rate
+        tans = (None, None, None)
         if self.mode == 0:
-            axis, ref, axis_rate = self._step_axis(state, inputs, h)
+            axis, ref, axis_rate, tans = self._step_axis(state, inputs, h, tangents)
 
-        new = ActuatorState(motor, arm, axis, ref, axis_rate, state.n_steps + 1, warned)
+        new = ActuatorState(motor, arm, axis, ref, axis_rate, state.n_steps + 1, warned, *tans)
         return new, warnings
 
     def _check_workspace(self, pos, what: str) -> None:
@@ -455,27 +531,41 @@ class RpmActuatorModel:
                 raise WorkspaceError(f"{what}: {c} = {float(x)!r} m is outside the workspace "
                                      f"[ws_{c}min, ws_{c}max] = [{lo!r}, {hi!r}]")
 
-    def _step_arm(self, arm, u: Mapping[str, float], h: float, warn_once):
+    def _step_arm(self, arm, u: Mapping[str, float], h: float, warn_once, tangents=None):
         lim = self.arm_lim
+        s_lim = self._arm_s_lim
+        s_wn = None if s_lim is None else s_lim.wn
         new = []
         for i, c in enumerate(_XYZ):
             st = arm[i]
             lo, hi = self._ws[i]
             if self.mode == 1:
-                segs = velocity_profile(st.v, self.travel_speed if i == 0 else 0.0, lim)
+                s_t = self._s_travel if i == 0 else self._zero
+                if not any(s_t) and not any(st.s_v) and s_lim is None:
+                    s_t = None  # nothing to carry (the profile as without sensitivities)
+                segs = velocity_profile(st.v, self.travel_speed if i == 0 else 0.0, lim, s_t,
+                                        s_lim)
             elif self.cmd_kind == 0:
                 vc = u[_VEL_CMD_NAMES[i]]
                 if abs(vc) > lim.v_max:
                     warn_once(f"vel_cmd_{c}", f"vel_cmd_{c} = {vc!r} m/s exceeds arm_v_max = "
                               f"{lim.v_max!r} m/s; clipped")
-                segs = velocity_profile(st.v, vc, lim)
+                s_t = self.input_columns(tangents, _VEL_CMD_NAMES[i])
+                if not any(s_t) and not any(st.s_v) and s_lim is None:
+                    s_t = None
+                segs = velocity_profile(st.v, vc, lim, s_t, s_lim)
             else:
                 xc = u[_POS_CMD_NAMES[i]]
                 if not lo <= xc <= hi:
                     raise WorkspaceError(f"pos_cmd_{c} = {xc!r} m is outside the workspace "
                                          f"[ws_{c}min, ws_{c}max] = [{lo!r}, {hi!r}]")
-                segs = position_profile(st.r, st.v, xc, lim)
-            st_new, rmin, rmax = advance(st, segs, h, lim.wn)
+                s_t = self.input_columns(tangents, _POS_CMD_NAMES[i])
+                if (any(s_t) or any(st.s_r) or any(st.s_v) or any(st.s_e) or any(st.s_ed)
+                        or s_lim is not None):
+                    segs = position_profile(st.r, st.v, xc, lim, (st.s_r, st.s_v, s_t, s_lim))
+                else:
+                    segs = position_profile(st.r, st.v, xc, lim)
+            st_new, rmin, rmax = advance(st, segs, h, lim.wn, s_wn)
             for val in (rmin, rmax, st_new.y):
                 if not lo <= val <= hi:
                     raise WorkspaceError(f"magnet {self._arm_reference(i, u)} would reach "
@@ -493,7 +583,7 @@ class RpmActuatorModel:
             return f"reference {c} driven by vel_cmd_{c} = {u[_VEL_CMD_NAMES[i]]!r} m/s"
         return f"reference {c} towards pos_cmd_{c} = {u[_POS_CMD_NAMES[i]]!r} m (braking overshoot)"
 
-    def _step_axis(self, state: ActuatorState, inputs: ActuatorInputs, h: float):
+    def _step_axis(self, state: ActuatorState, inputs: ActuatorInputs, h: float, tangents=None):
         a, ref = state.axis, state.ref
         try:
             if self.axis_from_field:
@@ -510,8 +600,12 @@ class RpmActuatorModel:
         sin_t = norm3(cross)
         cos_t = float(a @ target)
         theta = math.atan2(sin_t, cos_t)
+        s_t = self._target_tangents(state, inputs, target, tangents)
+        carry = s_t is not None or state.s_axis is not None or any(self._s_tau)
         if theta == 0.0:
-            return a, ref, np.zeros(3)
+            tans = (self._axis_tangents(a, ref, target, sin_t, cos_t, theta, h, state, s_t)
+                    if carry else (None, None, None))
+            return a, ref, np.zeros(3), tans
         n = cross / sin_t if sin_t > 1e-12 else ref.copy()  # antipodal: turn about û
         step = theta * -math.expm1(-h / self.axis_tau)
         rot = n * step
@@ -519,7 +613,100 @@ class RpmActuatorModel:
         ref_new = rodrigues(ref, rot)
         ref_new = unit(ref_new - a_new * float(a_new @ ref_new))
         rate = n * ((theta - step) / self.axis_tau)
-        return a_new, ref_new, rate
+        tans = (self._axis_tangents(a, ref, target, sin_t, cos_t, theta, h, state, s_t)
+                if carry else (None, None, None))
+        return a_new, ref_new, rate, tans
+
+    def _target_tangents(self, state: ActuatorState, inputs: ActuatorInputs, target, tangents):
+        """Sensitivity columns of the spin-axis target (rows: columns; None when all zero)."""
+        def cols(prefix: str) -> NDArray[np.float64]:
+            return np.array([self.input_columns(tangents, prefix + c) for c in _XYZ]).T
+
+        if self.axis_from_field:
+            # t = unit(H ŵ), H = 3 r̂ r̂ᵀ − I, r = robot − magnet, ŵ = unit(field_axis)
+            r_l = cols("robot_") - np.array([s.s_y for s in state.arm]).T
+            fa = inputs.vec("field_axis_")
+            fa_l = cols("field_axis_")
+            if not (r_l.any() or fa_l.any()):
+                return None
+            rv = inputs.vec("robot_") - np.array([s.y for s in state.arm])
+            nr, nf = norm3(rv), norm3(fa)
+            rh, w = rv / nr, fa / nf
+            rh_l = (r_l - np.outer(r_l @ rh, rh)) / nr
+            w_l = (fa_l - np.outer(fa_l @ w, w)) / nf
+            rw = float(rh @ w)
+            g = 3.0 * rh * rw - w
+            g_l = 3.0 * (rh_l * rw + np.outer(rh_l @ w + w_l @ rh, rh)) - w_l
+            return (g_l - np.outer(g_l @ target, target)) / norm3(g)
+        c = inputs.vec("axis_cmd_")
+        c_l = cols("axis_cmd_")
+        if not c_l.any():
+            return None
+        return (c_l - np.outer(c_l @ target, target)) / norm3(c)
+
+    def _axis_tangents(self, a, ref, t, sin_t, cos_t, theta, h, state, t_l):
+        """Sensitivity columns of ``(axis, ref, axis_rate)`` after the geodesic lag step.
+
+        The exact derivative of :meth:`_step_axis`: with ``b = (t − a cos θ)/sin θ``,
+        ``n = a × b``, ``σ = θ c``, ``c = 1 − e^{−h/τ}``: ``a⁺ = a cos σ + b sin σ``,
+        ``û⁺ = unit(P⊥a⁺ R(nσ) û)``, ``w_axis = n (θ − σ)/τ``.  Near ``θ = 0`` (``sin θ <
+        1e-7``) the limit ``a⁺ ≈ a + c (t − a)``: ``a⁺_λ = (1 − c) a_λ + c t_λ``, rotation
+        vector ``c a × (t_λ − a_λ)``.  Rows: columns.
+        """
+        nd, tau = self.nd, self.axis_tau
+        Z = np.zeros((nd, 3))
+        a_l = Z if state.s_axis is None else np.array(state.s_axis)
+        u_l = Z if state.s_ref is None else np.array(state.s_ref)
+        t_l = Z if t_l is None else t_l
+        ex = math.exp(-h / tau)
+        c = -math.expm1(-h / tau)
+        c_l = -(h / (tau * tau)) * ex * np.array(self._s_tau)  # dc/dλ
+        tau_l = np.array(self._s_tau)
+        if sin_t < 1e-7 and cos_t > 0.0:  # θ → 0: the linearised slerp
+            d = t_l - a_l
+            an_l = (1.0 - c) * a_l + c * t_l
+            rho_l = c * np.cross(a, d)                 # rotation vector
+            rr_l = u_l + np.cross(rho_l, ref)          # R(ρ) û
+            # the re-orthonormalisation P⊥a⁺ then unit (at a⁺ = a, û ⊥ a)
+            w_l = rr_l - np.outer(an_l @ ref + rr_l @ a, a)
+            un_l = w_l - np.outer(w_l @ ref, ref)
+            rate_l = ((1.0 - c) / tau) * np.cross(a, d)
+            return tuple(map(tuple, an_l)), tuple(map(tuple, un_l)), tuple(map(tuple, rate_l))
+        if sin_t <= 1e-12:  # antipodal: the turn axis û is a choice, not a function
+            n = ref
+            b = np.cross(n, a)
+            th_l = np.zeros(nd)
+            b_l = np.cross(u_l, a) + np.cross(n, a_l)
+            n_l = u_l
+        else:
+            b = (t - a * cos_t) / sin_t
+            n = np.cross(a, b)
+            th_l = -(a_l @ t + t_l @ a) / sin_t
+            b_l = (t_l - a_l * cos_t + np.outer(th_l, a * sin_t - b * cos_t)) / sin_t
+            n_l = np.cross(a_l, b) + np.cross(a, b_l)
+        sg = theta * c
+        sg_l = th_l * c + theta * c_l
+        cs, ss = math.cos(sg), math.sin(sg)
+        a_new = a * cs + b * ss
+        ar_l = a_l * cs + b_l * ss + np.outer(sg_l, b * cs - a * ss)
+        a_new = a_new / norm3(a_new)
+        an_l = ar_l - np.outer(ar_l @ a_new, a_new)
+        # R(nσ) û = û cos σ + (n × û) sin σ + n (n·û)(1 − cos σ)
+        nu = float(n @ ref)
+        nxu = np.cross(n, ref)
+        rr = ref * cs + nxu * ss + n * nu * (1.0 - cs)
+        rr_l = (u_l * cs + np.outer(sg_l, nxu * cs - ref * ss + n * nu * ss)
+                + (np.cross(n_l, ref) + np.cross(n, u_l)) * ss
+                + (n_l * nu + np.outer(n_l @ ref + u_l @ n, n)) * (1.0 - cs))
+        ar = float(a_new @ rr)
+        w = rr - a_new * ar
+        w_l = rr_l - an_l * ar - np.outer(an_l @ rr + rr_l @ a_new, a_new)
+        nw = norm3(w)
+        un = w / nw
+        un_l = (w_l - np.outer(w_l @ un, un)) / nw
+        rate_l = (n_l * ((theta - sg) / tau) + np.outer((th_l - sg_l) / tau, n)
+                  - np.outer((theta - sg) * tau_l / (tau * tau), n))
+        return tuple(map(tuple, an_l)), tuple(map(tuple, un_l)), tuple(map(tuple, rate_l))
 
     # ------------------------------------------------------------------ outputs
     def outputs(self, state: ActuatorState) -> dict[str, float]:
@@ -539,6 +726,21 @@ class RpmActuatorModel:
 
         Plain-float arithmetic on the 3-vectors, with the same operations in the same
         order as the vector formulas in the comments (bit for bit).
+        """
+        return self.all_output_values(state)[0]
+
+    def tangent_values(self, state: ActuatorState) -> list[float]:
+        """The tangent outputs ``tan{k}_magnet_*`` (:data:`TANGENT_OUTPUT_NAMES`, all ``N_TAN``
+        directions; those beyond ``tangent_params`` are 0)."""
+        return self.all_output_values(state)[1]
+
+    def all_output_values(self, state: ActuatorState) -> tuple[list[float], list[float]]:
+        """:meth:`output_values` and :meth:`tangent_values` in one evaluation.
+
+        Each sensitivity column ``j`` gives the 12 derivatives of the magnet outputs:
+        ``y_λ`` (position, velocity: the followers' ``s_y, s_ẏ``; ideal modes ``ê ∂p``),
+        ``M_λ = dM/dφ φ_λ + M/‖M‖ ∂‖M‖ + ‖M‖ (cos φ û_λ + sin φ (â_λ × û + â × û_λ))``,
+        ``w_λ = â φ̇_λ + φ̇ â_λ + w_axis,λ``.
         """
         arm = state.arm
         if arm is not None:
@@ -570,14 +772,39 @@ class RpmActuatorModel:
         for row, mi in zip(s_mom, mom):
             row[jm] += mi / moment                                         # ... + M/‖M‖ e_moment
         s_w = [[x * y for y in s_rate] for x in a]                         # â ⊗ s_φ̇
+        if self.nd > NQ:  # the moment seeds and the axis / reference tangents of the directions
+            dmo = self.dseed("moment")
+            for j in range(NQ, self.nd):
+                if dmo[j]:
+                    for row, mi in zip(s_mom, mom):
+                        row[j] += mi / moment * dmo[j]
+            if state.s_axis is not None:
+                for j in range(NQ, self.nd):
+                    al, ul = state.s_axis[j], state.s_ref[j]
+                    if not (any(al) or any(ul) or any(state.s_axis_rate[j])):
+                        continue
+                    al0, al1, al2 = al
+                    ul0, ul1, ul2 = ul
+                    # â_λ × û + â × û_λ
+                    vl = (al1 * b2 - al2 * b1 + a1 * ul2 - a2 * ul1,
+                          al2 * b0 - al0 * b2 + a2 * ul0 - a0 * ul2,
+                          al0 * b1 - al1 * b0 + a0 * ul1 - a1 * ul0)
+                    for i in range(3):
+                        s_mom[i][j] += moment * (c * ul[i] + s * vl[i])
+                        s_w[i][j] += rate * al[i] + state.s_axis_rate[j][i]
 
         out = [*pos, *vel, *mom, *w]
-        for column in zip(*s_pos, *s_vel, *s_mom, *s_w):  # one parameter at a time
+        cols = list(zip(*s_pos, *s_vel, *s_mom, *s_w))  # one column at a time
+        for column in cols[:NQ]:
             out += column
         out += acc
         out += a
         out += (phi, rate, self.gear * rate, self.gear * m.ydd(self.motor_lim.wn), self._b_ref)
-        return out
+        tan: list[float] = []
+        for column in cols[NQ:]:
+            tan += column
+        tan += [0.0] * (len(TANGENT_OUTPUT_NAMES) - len(tan))
+        return out, tan
 
     # -------------------------------------------------------------- convenience
     def simulate(self, t_end: float, h: float,
