@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import threading
 import time as _time
@@ -279,6 +280,10 @@ def _nonfinite(names: list[str], values) -> tuple[str, Any] | None:
     return None
 
 
+#: an output of a tangent direction, ``tan<k>_<variable>`` (fmus/TANGENTS.md)
+_TANGENT = re.compile(r"tan\d+_")
+
+
 def check_step(scenario: Scenario, step: float | None = None) -> int:
     """The number of macro steps of ``scenario`` with the communication step ``step`` (default
     ``experiment.step``); a :class:`ScenarioError` naming the step if it is not a positive finite
@@ -418,7 +423,9 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
                                    svars))
         # what to record
         if scenario.outputs.variables is None:
-            rec = {n: u.outputs() for n, u in units.items()}
+            # every output but the tangent directions (fmus/TANGENTS.md), which a study records
+            # by naming them in outputs.variables
+            rec = {n: [v for v in u.outputs() if not _TANGENT.match(v)] for n, u in units.items()}
         else:
             rec = {}
             for ref in scenario.outputs.variables:
