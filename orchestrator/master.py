@@ -284,6 +284,12 @@ def _nonfinite(names: list[str], values) -> tuple[str, Any] | None:
 _TANGENT = re.compile(r"tan\d+_")
 
 
+def recorded_by_default(outputs: list[str]) -> list[str]:
+    """The outputs a run records when the scenario names none: every output but the tangent
+    directions (fmus/TANGENTS.md), which a study records by naming them in outputs.variables."""
+    return [v for v in outputs if not _TANGENT.match(v)]
+
+
 def check_step(scenario: Scenario, step: float | None = None) -> int:
     """The number of macro steps of ``scenario`` with the communication step ``step`` (default
     ``experiment.step``); a :class:`ScenarioError` naming the step if it is not a positive finite
@@ -423,9 +429,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
                                    svars))
         # what to record
         if scenario.outputs.variables is None:
-            # every output but the tangent directions (fmus/TANGENTS.md), which a study records
-            # by naming them in outputs.variables
-            rec = {n: [v for v in u.outputs() if not _TANGENT.match(v)] for n, u in units.items()}
+            rec = {n: recorded_by_default(u.outputs()) for n, u in units.items()}
         else:
             rec = {}
             for ref in scenario.outputs.variables:

@@ -193,7 +193,7 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
             kw["timeout"] = lim
         tasks.append((point, sc, kw, paths))
     n_done = [len(have)]
-    if progress and have:
+    if progress:  # announced before the first run: 0/N (or what a resumed study has)
         progress(n_done[0], n)
 
     def done(j: int, res) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixcosim.master import _link_position_mode, _used_connections, fmu_file, run_scenario
+from helixcosim.master import _link_position_mode, _used_connections, fmu_file, recorded_by_default, run_scenario
 from helixcosim.scenario import load_scenario
 from helixcosim.units import FmuUnit
 
@@ -206,8 +206,9 @@ class Cosim:
                     g[1].append(c.dst_var)
             for src, (svars, dvars) in by_src.items():
                 self.links[dst].append((self.units[src].getter(svars), self.units[dst].setter(dvars)))
-        self.names = ["time"] + [f"{n}.{v}" for n, u in self.units.items() for v in u.outputs()]
-        self.rec = [u.getter(u.outputs()) for u in self.units.values()]
+        outs = {n: recorded_by_default(u.outputs()) for n, u in self.units.items()}
+        self.names = ["time"] + [f"{n}.{v}" for n, vs in outs.items() for v in vs]
+        self.rec = [u.getter(outs[n]) for n, u in self.units.items()]
 
     def row(self, k: int) -> list[float]:
         t = self.t0 + k * self.h
