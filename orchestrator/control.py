@@ -54,6 +54,7 @@ from .linearise import ActuatorSettings, linearise, steady_state
 from .pathmetrics import path_metrics
 from .refpath import ControllerError, reference
 from .units import VarInfo
+from . import controltangents as _tan
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
@@ -91,14 +92,16 @@ def _wrap_system(sys, dt: float, name: str):
                                   f"but the unit steps every {dt!r} s (set the component's every so that "
                                   "every * h = dt, or give a continuous system)")
         A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
-        state = {"x": np.zeros(A.shape[0])}
+        state = {"x": np.zeros(A.shape[0]), "matrices": (A, B, C, D)}
 
         def step(u: np.ndarray) -> np.ndarray:
             x = state["x"]
+            state["x_before"], state["u"] = x, u
             y = C @ x + D @ u
             state["x"] = A @ x + B @ u
             return y
 
+        step.state = state
         return step, lambda: state.update(x=np.zeros(A.shape[0])), A.shape[0]
     if isinstance(sys, ct.NonlinearIOSystem):
         n = sys.nstates
@@ -232,6 +235,8 @@ class ControllerUnit:
         for k, d in _OUTPUTS.items():
             self.variables[k] = VarInfo(k, vr, "Real", "output", "discrete", d, 0.0)
             vr += 1
+        for var in _tan.tangent_variables(vr, _INPUTS, _OUTPUTS):
+            self.variables[var.name] = var
         self._defaults = {k: v.start for k, v in self.variables.items()}
         self.reset()
 
@@ -240,7 +245,7 @@ class ControllerUnit:
 
     # -- Unit interface
     def outputs(self) -> list[str]:
-        return list(_OUTPUTS)
+        return list(_OUTPUTS) + [f"tan{k}_{n}" for k in range(_tan.N_TAN) for n in _tan.TAN_OUTPUTS]
 
     def reset(self) -> None:
         self.values: dict[str, Any] = dict(self._defaults)
@@ -248,6 +253,10 @@ class ControllerUnit:
         self._step = None
         self._h: float | None = None
         self._started = False
+        self._seeds: list[str] = [""] * _tan.N_TAN
+        self._dM: list[tuple[np.ndarray, ...] | None] = [None] * _tan.N_TAN
+        self._tx: np.ndarray | None = None      # (N_TAN, nstates) core state tangents
+        self._clip = {"yaw": False, "pitch": False, "vel": [False] * 3}
 
     def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
         for k, v in start_values.items():
@@ -265,8 +274,114 @@ class ControllerUnit:
             sys = sys(float(v["dt"]), dict(v))
         _check_io(sys, self._in, self._out, self.name)
         self.core = sys
-        self._step, self._reset_core, _ = _wrap_system(sys, float(v["dt"]), self.name)
+        self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
         self._set_commands(float(v["est_x"]), 0.0, 0.0, np.zeros(0), hold=True)
+        self._init_tangents(nx)
+
+    # -- tangents (helixcosim.controltangents)
+    def _init_tangents(self, nx: int) -> None:
+        """Check the ``tan{k}_param`` seeds and differentiate the design for them."""
+        v = self.values
+        self._tx = np.zeros((_tan.N_TAN, nx))
+        for k in range(_tan.N_TAN):
+            name = v[f"tan{k}_param"]
+            if not isinstance(name, str):
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r} must be a string")
+            self._seeds[k], self._dM[k] = name, None
+            if not name:
+                continue
+            var = self.variables.get(name)
+            if var is None or var.causality != "parameter" or var.type != "Real":
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r} is not a Real parameter of "
+                                      f"{self.model}")
+            if name in _tan.NOT_SEEDS:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r} cannot seed a tangent "
+                                      f"direction: {_tan.NOT_SEEDS[name]}")
+            if getattr(self._step, "state", None) is None:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r}: tangents need an LTI core "
+                                      f"system, and {type(self.core).__name__} is not one")
+            sys = self._system
+            if callable(sys) and not hasattr(sys, "ninputs"):
+                dt = float(v["dt"])
+
+                def build(values, sys=sys, dt=dt):
+                    step = _wrap_system(sys(dt, dict(values)), dt, self.name)[0]
+                    return step.state["matrices"]
+
+                self._dM[k] = _tan.design_derivatives(build, dict(v), name, self.name)
+
+    def _tangents_active(self) -> list[int]:
+        v = self.values
+        return [k for k in range(_tan.N_TAN)
+                if self._seeds[k] or any(v[f"tan{k}_{n}"] != 0.0 for n in _tan.TAN_INPUTS)]
+
+    def _step_tangents(self, x: float, hold: bool) -> None:
+        """The output tangents of this step (after :meth:`_set_commands`; see the module
+        :mod:`helixcosim.controltangents`)."""
+        v = self.values
+        active = self._tangents_active()
+        if not active:
+            return
+        state = getattr(self._step, "state", None)
+        if state is None:
+            raise ControllerError(f"{self.name}: tangents need an LTI core system, and "
+                                  f"{type(self.core).__name__} is not one")
+        A, B, C, D = state["matrices"]
+        kind = int(v["ref_kind"])
+        slope, dhead = _tan.reference_slopes(x, kind, v["amplitude"], v["wavelength"], v["x_start"])
+        _, _, head = self._ref(x)
+        ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
+        for k in active:
+            seed = self._seeds[k]
+            t = {n: float(v[f"tan{k}_{n}"]) for n in _tan.TAN_INPUTS}
+            one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
+            tu_all = {"e_y": t["est_y"] - slope * t["est_x"] - one("y_ref"),
+                      "e_z": t["est_z"] - one("z_ref"),
+                      "beta": (-t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
+                      "gamma_err": (ax * t["axis_y"] - ay * t["axis_x"]) / (ax * ax + ay * ay)
+                      - dhead * t["est_x"],
+                      "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
+            if hold:
+                ty = np.zeros(len(self._out))
+            else:
+                tu = np.array([tu_all[n] for n in self._in])
+                tx = self._tx[k]
+                ty = C @ tx + D @ tu
+                txn = A @ tx + B @ tu
+                if self._dM[k] is not None:
+                    dA, dB, dC, dD = self._dM[k]
+                    xb, ub = state["x_before"], state["u"]
+                    ty = ty + dC @ xb + dD @ ub
+                    txn = txn + dA @ xb + dB @ ub
+                self._tx[k] = txn
+                if not bool(v["closed_loop"]):
+                    ty = np.zeros_like(ty)
+            tcmd = dict(zip(self._out, ty))
+            t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
+            t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
+            t_yaw = dhead * t["est_x"] + t_dyaw
+            t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
+            ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
+            out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
+                   "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
+                   "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
+                   "field_axis_z": math.cos(pa) * t_pa}
+            if hold:
+                vel = [0.0, 0.0, 0.0]
+            elif not bool(v["closed_loop"]):
+                vel = [one("v_ff"), 0.0, 0.0]
+            else:
+                kf = float(v["k_follow"])
+                dk = one("k_follow")
+                vel = [one("v_ff") + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
+                       dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
+                       + (0.0 if self._clip["vel_y"] else float(tcmd.get("vel_y", 0.0))),
+                       dk * (v["est_z"] + v["p"] - v["magnet_z"])
+                       + kf * (t["est_z"] + one("p") - t["magnet_z"])
+                       + (0.0 if self._clip["vel_z"] else float(tcmd.get("vel_z", 0.0)))]
+            for i, c in enumerate("xyz"):
+                out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
+            v.update({f"tan{k}_{n}": val for n, val in out.items()})
 
     def setter(self, names: Sequence[str]) -> Callable:
         return lambda values, time=None: self.values.update(zip(names, values))
@@ -297,9 +412,11 @@ class ControllerUnit:
         sat_a = 0
         dyaw = float(cmd.get("yaw", 0.0))
         pitch = float(cmd.get("pitch", 0.0))
-        if abs(dyaw) > amax:
+        clip = self._clip = {"yaw": abs(dyaw) > amax, "pitch": abs(pitch) > amax, "vel": [False] * 3,
+                             "vel_y": False, "vel_z": False}
+        if clip["yaw"]:
             dyaw, sat_a = math.copysign(amax, dyaw), sat_a + 1
-        if abs(pitch) > amax:
+        if clip["pitch"]:
             pitch, sat_a = math.copysign(amax, pitch), sat_a + 1
         yaw = head + dyaw
         # the axis the actuator really produces carries the plan's misalignment
@@ -321,6 +438,7 @@ class ControllerUnit:
         for i, c in enumerate("xyz"):
             if abs(vel[i]) > vmax:
                 vel[i], sat_v = math.copysign(vmax, vel[i]), sat_v + 1
+                clip["vel"][i] = True
             v[f"vel_cmd_{c}"] = vel[i]
         v["sat_angle"] = v["sat_angle"] + sat_a
         v["sat_vel"] = v["sat_vel"] + sat_v
@@ -356,6 +474,7 @@ class ControllerUnit:
             raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
         self._set_commands(float(v["est_x"]), s["e_y"], s["e_z"],
                            y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
+        self._step_tangents(float(v["est_x"]), hold=False)
 
 
 # ------------------------------------------------------------------ built-in units

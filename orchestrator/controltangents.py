@@ -1,0 +1,105 @@
+"""Tangents through a controller unit (issue 17, ``fmus/TANGENTS.md``).
+
+The controller unit (:class:`helixcosim.control.ControllerUnit`) carries, beside its values,
+their derivatives along ``N_TAN`` directions λ_k:
+
+* inputs ``tan{k}_<input>`` for the tracked position and axis and the magnet position;
+* outputs ``tan{k}_<output>`` for the commands (magnet velocity, field axis, its two angles);
+* ``tan{k}_param`` (String) naming one of the unit's own parameters that seeds direction k.
+
+What is differentiated, step by step, exactly as :meth:`ControllerUnit.do_step` computes:
+
+* the signals: e_y = y − y_ref(x), e_z = z − z_ref, β = −asin(a_z) (clip: 0), γ_err =
+  atan2(a_y, a_x) − heading(x), with the reference's slope and curvature in closed form;
+* the core system, which must be LTI (its discrete A, B, C, D): t_y = C t_x + D t_u + (dC x +
+  dD u), t_x⁺ = A t_x + B t_u + (dA x + dB u).  A seed that changes the design (gains, design
+  points, p) gets dA … dD by central differences of the whole design, sampling included, at a
+  relative step of 1e-6 (exact to rounding where the realisation is affine in λ, as the PID's
+  gains are; the LQR's design point to about 1e-9).  A nonlinear core refuses tangents;
+* the commands: the field axis (cos θ cos ψ, cos θ sin ψ, sin θ) of ψ = heading(x) + δψ + bias,
+  θ = δθ + bias, and the magnet velocity k (est + p e_z − magnet) (+ v_ff); a clipped command has
+  tangent 0 (the derivative of the branch taken), as have the commands held before the first
+  frame and the open loop's constant travel (except along v_ff).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from .refpath import ControllerError
+from .units import VarInfo
+
+__all__ = ["N_TAN", "TAN_INPUTS", "TAN_OUTPUTS", "tangent_variables", "reference_slopes",
+           "design_derivatives"]
+
+#: tangent directions per unit (the same build constant as the FMUs', fmus/TANGENTS.md)
+N_TAN = 4
+#: the controller's Real inputs that carry tangents
+TAN_INPUTS = ("est_x", "est_y", "est_z", "axis_x", "axis_y", "axis_z", "magnet_x", "magnet_y", "magnet_z")
+#: the outputs whose tangents it publishes
+TAN_OUTPUTS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z", "field_axis_x", "field_axis_y", "field_axis_z",
+               "u_yaw", "u_pitch")
+#: own parameters whose effect on the commands is differentiated in closed form (any parameter
+#: may also change the core system's design: that part goes through :func:`design_derivatives`)
+ANALYTIC = ("k_follow", "v_ff", "p", "bias_yaw", "bias_pitch", "y_ref", "z_ref")
+#: parameters that cannot seed a direction, and why
+NOT_SEEDS = {"closed_loop": "a switch", "ref_kind": "a choice", "dt": "the sample time",
+             "max_angle": "a clip (the derivative of the branch taken is 0 or 1)",
+             "arm_v_max": "a clip (the derivative of the branch taken is 0 or 1)",
+             "decouple": "a switch", "amplitude": "not differentiated yet",
+             "wavelength": "not differentiated yet", "x_start": "not differentiated yet"}
+
+
+def tangent_variables(vr: int, inputs: Mapping[str, str], outputs: Mapping[str, str]) -> list[VarInfo]:
+    """The tangent variables from value reference ``vr`` on."""
+    out = []
+    for k in range(N_TAN):
+        out.append(VarInfo(f"tan{k}_param", vr, "String", "parameter", "fixed",
+                           f"tangent direction {k}: the name of this unit's own Real parameter it "
+                           "differentiates with respect to, or '' (the direction comes in through "
+                           "the input tangents)", ""))
+        vr += 1
+        for n in TAN_INPUTS:
+            out.append(VarInfo(f"tan{k}_{n}", vr, "Real", "input", "discrete",
+                               f"d({n})/dλ_{k} ({inputs[n]} per unit of the parameter named by "
+                               f"tan{k}_param)", 0.0))
+            vr += 1
+        for n in TAN_OUTPUTS:
+            out.append(VarInfo(f"tan{k}_{n}", vr, "Real", "output", "discrete",
+                               f"d({n})/dλ_{k} ({outputs[n]} per unit of the parameter named by "
+                               f"tan{k}_param)", 0.0))
+            vr += 1
+    return out
+
+
+def reference_slopes(x: float, kind: int, amplitude: float, wavelength: float,
+                     x_start: float) -> tuple[float, float]:
+    """(dy_ref/dx, d heading/dx) of :func:`helixcosim.refpath.reference` at ``x`` [1, 1/m]."""
+    if kind == 0:
+        return 0.0, 0.0
+    k = 2 * math.pi / wavelength
+    s = amplitude * k * math.cos(k * (x - x_start))
+    ds = -amplitude * k * k * math.sin(k * (x - x_start))
+    return s, ds / (1.0 + s * s)
+
+
+def design_derivatives(build: Callable[[dict], tuple[np.ndarray, ...]], values: Mapping[str, Any],
+                       name: str, unit: str) -> tuple[np.ndarray, ...] | None:
+    """d(A, B, C, D)/dλ of the sampled core system for the parameter ``name`` by central
+    differences of ``build(values)`` at λ (1 ± 1e-6) (step 1e-6 where λ = 0); None when the
+    design does not depend on it."""
+    lam = float(values[name])
+    d = 1e-6 * max(abs(lam), 1.0)
+    d = (lam + d) - lam
+    plus = build({**values, name: lam + d})
+    minus = build({**values, name: lam - d})
+    if any(a.shape != b.shape for a, b in zip(plus, minus)):
+        raise ControllerError(f"{unit}: the controller's realisation changes its size with {name} "
+                              f"near {lam!r} (e.g. a derivative term switched on at 0): {name} cannot "
+                              "seed a tangent direction here")
+    out = tuple((a - b) / (2 * d) for a, b in zip(plus, minus))
+    if all(not np.any(m) for m in out):
+        return None
+    return out

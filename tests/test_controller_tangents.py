@@ -1,0 +1,126 @@
+"""Tangents through the controller unit (issue 17, fmus/TANGENTS.md): the unit's output tangents
+against central differences of the same unit run with its inputs moved along their tangents or
+its own parameter perturbed."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helixcosim.control import ControllerError, LqrUnit, PidUnit
+from helixcosim.controltangents import N_TAN, TAN_INPUTS, TAN_OUTPUTS
+
+N, H = 60, 1 / 60
+
+
+def inputs_at(i: int, sine: bool) -> dict[str, float]:
+    """A smooth trajectory of the unit's inputs: a robot swimming along x, wandering in y and z,
+    its axis turning a little, the magnet following above it."""
+    t = i * H
+    x = 1e-3 * t
+    y = 4e-4 * np.sin(3.1 * t) + 1e-4
+    z = -2e-4 * np.cos(2.3 * t)
+    psi, th = 0.05 * np.sin(1.7 * t), -0.04 * np.cos(1.3 * t)
+    a = np.array([np.cos(th) * np.cos(psi), np.cos(th) * np.sin(psi), np.sin(th)])
+    return {"est_x": x, "est_y": y + (5e-4 * np.sin(2 * np.pi * x / 0.05) if sine else 0.0), "est_z": z,
+            "axis_x": a[0], "axis_y": a[1], "axis_z": a[2],
+            "magnet_x": x - 3e-4 * np.sin(t), "magnet_y": y + 2e-4 * np.cos(t), "magnet_z": 0.082 + 1e-4 * t}
+
+
+def direction_at(i: int, rng_seed: int = 0) -> dict[str, float]:
+    """Input tangents that vary smoothly with time (fixed by the seed)."""
+    rng = np.random.default_rng(rng_seed)
+    w = rng.normal(size=(len(TAN_INPUTS), 2))
+    t = i * H
+    return {n: float(w[j, 0] + w[j, 1] * np.sin(2.0 * t + j)) for j, n in enumerate(TAN_INPUTS)}
+
+
+def run(cls, params, delta=0.0, seed_name="", with_tangents=True, sine=False):
+    u = cls("controller")
+    start = {"dt": H, **params}
+    if sine:
+        start.update(ref_kind=1, amplitude=5e-4, wavelength=0.05)
+    if with_tangents:
+        start["tan0_param"] = seed_name
+    u.initialize(start, 0.0)
+    outs = []
+    for i in range(N):
+        vals = inputs_at(i, sine)
+        d = direction_at(i)
+        if delta:
+            vals = {n: vals[n] + delta * d[n] for n in TAN_INPUTS}
+        u.set(list(vals), list(vals.values()))
+        u.set(["est_valid"], [True])
+        if with_tangents and not seed_name:
+            u.set([f"tan0_{n}" for n in TAN_INPUTS], [d[n] for n in TAN_INPUTS])
+        u.do_step(i * H, H)
+        outs.append(u.get(list(TAN_OUTPUTS) + [f"tan0_{n}" for n in TAN_OUTPUTS]))
+    return np.array(outs)
+
+
+def check(tangent, fd, what, tol=1e-6):
+    scale = np.abs(fd).max(axis=0)
+    err = np.abs(tangent - fd)
+    bad = err > tol * np.maximum(scale, 1e-30) + 1e-13
+    assert not bad.any(), (what, (err / np.maximum(scale, 1e-30)).max(axis=0))
+    return float((err.max(axis=0) / np.maximum(scale, 1e-30)).max())
+
+
+@pytest.mark.parametrize("cls", [PidUnit, LqrUnit])
+@pytest.mark.parametrize("sine", [False, True])
+def test_input_tangents_match_differences(cls, sine):
+    base = run(cls, {}, sine=sine)
+    d = 1e-7
+    plus = run(cls, {}, delta=d, with_tangents=False, sine=sine)
+    minus = run(cls, {}, delta=-d, with_tangents=False, sine=sine)
+    fd = (plus[:, :len(TAN_OUTPUTS)] - minus[:, :len(TAN_OUTPUTS)]) / (2 * d)
+    tangent = base[:, len(TAN_OUTPUTS):]
+    assert np.abs(tangent).max() > 0
+    check(tangent, fd, f"{cls.__name__} inputs")
+    # a tangent off by a factor would be caught
+    with pytest.raises(AssertionError):
+        check(tangent * (1 + 1e-4), fd, "scaled")
+
+
+@pytest.mark.parametrize("cls,name", [(PidUnit, "kp"), (PidUnit, "ki"), (PidUnit, "kh"),
+                                      (PidUnit, "k_follow"), (PidUnit, "v_ff"), (PidUnit, "p"),
+                                      (PidUnit, "bias_yaw"), (PidUnit, "bias_pitch"), (PidUnit, "y_ref"),
+                                      (PidUnit, "z_ref"), (LqrUnit, "design_eta1"), (LqrUnit, "p")])
+def test_parameter_seeds_match_differences(cls, name):
+    u0 = cls("c")
+    lam = float(u0.values[name])
+    d = 1e-6 * max(abs(lam), 1e-3)
+    base = run(cls, {}, seed_name=name)
+    plus = run(cls, {name: lam + d}, with_tangents=False)
+    minus = run(cls, {name: lam - d}, with_tangents=False)
+    fd = (plus[:, :len(TAN_OUTPUTS)] - minus[:, :len(TAN_OUTPUTS)]) / (2 * d)
+    tangent = base[:, len(TAN_OUTPUTS):]
+    assert np.abs(fd).max() > 0, "the parameter changes nothing in this run"
+    check(tangent, fd, f"{cls.__name__} {name}", tol=1e-6 if name != "design_eta1" else 1e-5)
+
+
+def test_clipped_commands_have_zero_tangent():
+    """With a tiny max_angle every angle command is clipped: the angle tangents are then only
+    the reference heading's (zero on a line), the derivative of the branch taken."""
+    out = run(PidUnit, {"max_angle": 1e-9})
+    t = dict(zip(TAN_OUTPUTS, out[:, len(TAN_OUTPUTS):].T))
+    assert np.all(t["u_pitch"] == 0.0) and np.all(t["u_yaw"] == 0.0)
+
+
+@pytest.mark.parametrize("name,msg", [("nosuch", "is not a Real parameter"),
+                                      ("closed_loop", "is not a Real parameter"),
+                                      ("max_angle", "cannot seed a tangent direction: a clip"),
+                                      ("ref_kind", "is not a Real parameter")])
+def test_bad_seed_is_refused(name, msg):
+    u = PidUnit("c")
+    with pytest.raises(ControllerError, match=msg):
+        u.initialize({"dt": H, "tan1_param": name}, 0.0)
+
+
+def test_tangent_variables_declared_per_direction():
+    u = PidUnit("c")
+    for k in range(N_TAN):
+        assert u.variables[f"tan{k}_param"].type == "String"
+        for n in TAN_INPUTS:
+            assert u.variables[f"tan{k}_{n}"].causality == "input"
+        for n in TAN_OUTPUTS:
+            assert f"tan{k}_{n}" in u.outputs()
