@@ -83,6 +83,9 @@ class RunResult:
     wall_time: float = 0.0
     mode: str = "cosim"
     point: dict[str, Any] = field(default_factory=dict)
+    #: value connections across which the scenario's tangents are not carried (a unit without
+    #: tangent directions): the tangents after them are partial derivatives, not total ones
+    tangent_breaks: list[str] = field(default_factory=list)
 
     def write(self, out: Path, summary: dict | None = None) -> dict[str, Path]:
         """Write ``results.csv``, ``results.npz`` (binary, one array per column) and
@@ -106,6 +109,8 @@ class RunResult:
         meta = {"scenario": self.scenario.name, "source": self.scenario.source, "mode": self.mode,
                 "complete": self.complete, "error": self.error, "wall_time_s": self.wall_time,
                 "point": self.point, "n_samples": int(len(self.columns.get("time", [])))}
+        if self.scenario.tangents:
+            meta.update(tangents=list(self.scenario.tangents), tangent_breaks=self.tangent_breaks)
         if summary is None:
             try:
                 from .analysis import summary as _summary
@@ -175,6 +180,44 @@ def _used_connections(scenario: Scenario, starts: dict[str, dict[str, Any]]) -> 
     return tuple(c for c in scenario.connections
                  if not (c.dst_unit == "plant" and c.dst_var.startswith("dmagnet_")
                          and c.dst_var.rsplit("_d", 1)[-1] in off))
+
+
+def _tangent_wiring(scenario: Scenario, units: dict[str, Unit],
+                    starts: dict[str, dict[str, Any]]) -> tuple[tuple, list[str]]:
+    """For ``scenario.tangents`` (fmus/TANGENTS.md): set ``tan<k>_param`` on the unit that owns
+    parameter k (in ``starts``) and return the tangent connections ``tan<k>_<src>`` ->
+    ``tan<k>_<dst>`` beside every value connection whose two ends both carry direction k, and
+    the value connections that do not (they break the tangent chain: named in the results)."""
+    from .scenario import Connection
+    if not scenario.tangents:
+        return (), []
+    links, breaks = [], []
+    for k, ref in enumerate(scenario.tangents):
+        unit, var = ref.split(".", 1)
+        u = units[unit]
+        info = u.variables.get(var)
+        if info is None or info.causality != "parameter" or info.type != "Real":
+            raise ScenarioError(f"tangents[{k}]: {ref!r}: {u.model} has no Real parameter {var!r}")
+        if f"tan{k}_param" not in u.variables:
+            raise ScenarioError(f"tangents[{k}]: {ref!r}: {u.model} carries no tangent directions "
+                                "(tan<k>_param; see fmus/TANGENTS.md)")
+        starts.setdefault(unit, {})[f"tan{k}_param"] = var
+    for c in scenario.connections:
+        if _TANGENT.match(c.src_var) or c.src_var.startswith("dmagnet_"):
+            continue
+        src, dst = units[c.src_unit], units[c.dst_unit]
+        ok = True
+        for k in range(len(scenario.tangents)):
+            s_info = src.variables.get(f"tan{k}_{c.src_var}")
+            d_info = dst.variables.get(f"tan{k}_{c.dst_var}")
+            if s_info is not None and s_info.causality == "output" and d_info is not None \
+                    and d_info.causality == "input":
+                links.append(Connection(f"{c.src_unit}.tan{k}_{c.src_var}", f"{c.dst_unit}.tan{k}_{c.dst_var}"))
+            elif src.variables[c.src_var].type == "Real" and dst.variables[c.dst_var].type == "Real":
+                ok = False
+        if not ok:
+            breaks.append(f"{c.src} -> {c.dst}")
+    return tuple(links), breaks
 
 
 def _check_names(scenario: Scenario, units: dict[str, Unit]) -> None:
@@ -356,6 +399,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     cur = monitor.where if monitor is not None else [0, 0, 0]
     sink = getattr(monitor, "row", None) if monitor is not None else None
     units: dict[str, Unit] = {}
+    tangent_breaks: list[str] = []
     rows: list[list[float]] = []
     names: list[str] = []
     error = None
@@ -408,6 +452,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
                                         f"{type(exc).__name__}: {exc}") from None
             is_fmu[uindex[n]] = isinstance(units[n], FmuUnit)
         _check_names(scenario, units)
+        tangent_links, tangent_breaks = _tangent_wiring(scenario, units, starts)
         order = [units[n] for n in ex.order]
         every = {n: scenario.components[n].every for n in units}
         for n, u in units.items():
@@ -416,7 +461,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
 
         # connections into each unit, grouped by source: (getter, setter)
         links: dict[str, list] = {n: [] for n in units}
-        connections = _used_connections(scenario, starts)
+        connections = _used_connections(scenario, starts) + tangent_links
         for dst in units:
             by_src: dict[str, tuple[list[str], list[str]]] = {}
             for c in connections:
@@ -435,6 +480,11 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
             for ref in scenario.outputs.variables:
                 unit, var = ref.split(".", 1)
                 rec.setdefault(unit, []).append(var)
+        for n, u in units.items():  # and the tangents of the directions the scenario asks for
+            more = [v for v in u.outputs() if _TANGENT.match(v)
+                    and int(v[3:v.index("_")]) < len(scenario.tangents) and v not in rec.get(n, ())]
+            if more:
+                rec.setdefault(n, []).extend(more)
         rec_get = [(uindex[n], units[n].getter(vs)) for n, vs in rec.items()]
         names = ["time"] + [f"{n}.{v}" for n, vs in rec.items() for v in vs]
         # where each unit's outputs come from: None (initialisation) or the step index its last
@@ -550,4 +600,4 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
         arr = np.array(rows, dtype=float)
         cols = {n: arr[:, i] for i, n in enumerate(names)}
     return RunResult(scenario, cols, error is None, error, _time.perf_counter() - t_wall,
-                     "inprocess" if inprocess else "cosim", dict(point or {}))
+                     "inprocess" if inprocess else "cosim", dict(point or {}), tangent_breaks)

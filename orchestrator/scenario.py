@@ -32,6 +32,8 @@ __all__ = ["ScenarioError", "Experiment", "Component", "Connection", "Event", "O
 DEFAULT_SCENARIO = "fig2"
 #: the most communication steps one run may take (a step far too small for the run is a typo)
 MAX_STEPS = 1e8
+#: tangent directions per unit (fmus/TANGENTS.md)
+N_TANGENTS = 4
 #: the most runs a sweep may have unless its scenario sets ``experiment.max_runs``
 MAX_RUNS = 1e5
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -129,6 +131,9 @@ class Scenario:
     outputs: Outputs = Outputs()
     sweep: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)
     source: str = "<dict>"
+    #: the study parameters "unit.parameter" carried as tangents along every connection, one
+    #: direction each (fmus/TANGENTS.md; at most :data:`N_TANGENTS`)
+    tangents: tuple[str, ...] = ()
 
     def runs(self) -> list[tuple[dict[str, Any], "Scenario"]]:
         """The sweep's cartesian product: (point, scenario with those parameters) per run."""
@@ -145,7 +150,7 @@ class Scenario:
                 comps[unit] = Component(c.name, c.fmu, c.every, {**c.parameters, var: val})
             out.append((point, Scenario(self.name, self.description, self.experiment, comps,
                                         self.connections, self.events, self.outputs, {},
-                                        self.source)))
+                                        self.source, self.tangents)))
         return out
 
 
@@ -222,7 +227,7 @@ def _merge(base: dict, over: Mapping) -> dict:
 def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int = 0) -> Scenario:
     """Build a :class:`Scenario` from a TOML-like mapping (validated; see the module doc)."""
     top = {"name", "description", "extends", "experiment", "components", "default_wiring",
-           "connections", "events", "outputs", "sweep"}
+           "connections", "events", "outputs", "sweep", "tangents"}
     _check_keys(data, top, "")
     if "extends" in data:
         if _depth > 5:
@@ -346,6 +351,13 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         for j, v in enumerate(vals):
             _number(v, f"sweep.{k}[{j}]")
         sweep[k] = tuple(vals)
+    tangents = data.get("tangents", [])
+    if not isinstance(tangents, list) or len(tangents) > N_TANGENTS:
+        raise _fail("tangents", tangents, f"must be a list of at most {N_TANGENTS} 'unit.parameter' names")
+    for i, ref in enumerate(tangents):
+        _ref(ref, f"tangents[{i}]", comps)
+    if len(set(tangents)) != len(tangents):
+        raise _fail("tangents", tangents, "names a parameter twice")
     n_runs = math.prod(len(v) for v in sweep.values())
     max_runs = _number(ex.get("max_runs", MAX_RUNS), "experiment.max_runs", positive=True)
     if sweep and n_runs > max_runs:
@@ -356,7 +368,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     return Scenario(name, desc, Experiment(start, stop, step, algo, tuple(order), timeout, initial_inputs,
                                                  max_steps),
                     comps, tuple(conns), tuple(sorted(events, key=lambda e: e.time)),
-                    Outputs(variables, decimate), sweep, source)
+                    Outputs(variables, decimate), sweep, source, tuple(tangents))
 
 
 def builtin_scenarios() -> list[str]:

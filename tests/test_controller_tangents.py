@@ -124,3 +124,31 @@ def test_tangent_variables_declared_per_direction():
             assert u.variables[f"tan{k}_{n}"].causality == "input"
         for n in TAN_OUTPUTS:
             assert f"tan{k}_{n}" in u.outputs()
+
+
+def test_master_wires_tangents_and_names_what_breaks_them(fmu_dir):
+    """A scenario's ``tangents`` set tan<k>_param on the owner, wire tan<k>_* beside every value
+    connection whose two ends carry them, record them, and name the connections that do not."""
+    import dataclasses
+
+    from helixcosim.master import run_scenario
+    from helixcosim.scenario import ScenarioError, load_scenario, parse_scenario
+
+    sc = load_scenario("line")
+    sc = dataclasses.replace(sc, experiment=dataclasses.replace(sc.experiment, stop=0.3),
+                             tangents=("controller.design_eta1",))
+    res = run_scenario(sc, fmu_dir=fmu_dir)
+    assert res.complete, res.error
+    assert np.abs(res.columns["controller.tan0_u_yaw"]).max() > 0   # the seed reaches the commands
+    assert "tracker.tan0_est_y" in res.columns and "controller.tan1_u_yaw" not in res.columns
+    # tracker -> controller carries tangents; a unit without directions is named, not ignored
+    assert not any(b.startswith("tracker.") for b in res.tangent_breaks)
+    carried = {"plant", "actuator"} - {b.split(".")[0] for b in res.tangent_breaks}
+    for unit in carried:   # once a unit has directions, none of its connections may be listed
+        assert not any(b.startswith(unit + ".") or ("-> " + unit + ".") in b for b in res.tangent_breaks)
+    bad = dataclasses.replace(sc, tangents=("controller.closed_loop",))
+    with pytest.raises(ScenarioError, match="no Real parameter 'closed_loop'"):
+        run_scenario(bad, fmu_dir=fmu_dir)
+    with pytest.raises(ScenarioError, match="tangents: .* at most 4"):
+        parse_scenario({"name": "t", "components": {"plant": {"fmu": "HelixPlant"}},
+                        "tangents": ["plant.eta1"] * 5})
