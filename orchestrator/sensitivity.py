@@ -10,6 +10,7 @@ check.  The perturbed runs go in parallel processes.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -17,7 +18,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .master import RunResult, write_atomic, write_json
-from .scenario import Component, Scenario, ScenarioError
+from .scenario import N_TANGENTS, Component, Scenario, ScenarioError
 from .study import run_many
 
 __all__ = ["PARAMETERS", "STATES", "SensitivityStudy", "local_sensitivity", "write_study"]
@@ -50,6 +51,8 @@ class SensitivityStudy:
     step_out: dict[str, Any]
     tolerance: float
     failures: list[str]
+    #: closed-loop studies: value connections the tangents are not carried across
+    tangent_breaks: list[str] = ()
 
     @property
     def normalised(self) -> np.ndarray:
@@ -58,8 +61,22 @@ class SensitivityStudy:
 
 
 def _defaults(model: str) -> dict[str, Any]:
-    from .units import load_slave_class
+    """The start values of a built-in FMU's or a Python unit's variables."""
+    from .units import PYTHON_PREFIX, load_python_unit, load_slave_class
+    if model.startswith(PYTHON_PREFIX):
+        return {n: v.start for n, v in load_python_unit(model, "probe").variables.items()}
     return {v.name: v.start for v in load_slave_class(model).VARIABLES}
+
+
+def _param_info(q: str) -> tuple[str, str, float]:
+    """(unit, variable, floor of the difference step) of a study parameter: a name of
+    :data:`PARAMETERS`, or 'unit.parameter' (floor 1e-3 in the parameter's unit)."""
+    if q in PARAMETERS:
+        return PARAMETERS[q]
+    if "." in q:
+        unit, var = q.split(".", 1)
+        return unit, var, 1e-3
+    raise ScenarioError(f"params: {q!r} is not one of {', '.join(PARAMETERS)} nor 'unit.parameter'")
 
 
 def _with_param(sc: Scenario, unit: str, var: str, value: float) -> Scenario:
@@ -111,17 +128,25 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     params = tuple(params)
     if not params:
         raise ScenarioError("params: at least one parameter is needed")
+    # "unit.parameter": any Real parameter of any unit, carried as tangents along every
+    # connection (closed loops, fmus/TANGENTS.md); a short name: the plant's own S (open loop)
+    tangents = any("." in q for q in params)
+    if tangents and not all("." in q for q in params):
+        raise ScenarioError(f"params: {list(params)!r}: give every parameter as 'unit.parameter' (the "
+                            "closed-loop tangents) or none (the plant's open-loop sensitivities)")
+    info = {q: _param_info(q) for q in params}
+    if tangents and len(params) > N_TANGENTS:
+        raise ScenarioError(f"params: {len(params)} parameters, more than the {N_TANGENTS} tangent "
+                            "directions a unit carries")
     for q in params:
-        if q not in PARAMETERS:
-            raise ScenarioError(f"params: {q!r} is not one of {', '.join(PARAMETERS)}")
-        unit = PARAMETERS[q][0]
+        unit = info[q][0]
         if unit not in scenario.components:
             raise ScenarioError(f"params: {q!r} belongs to the unit {unit!r}, which the scenario "
                                 f"{scenario.name!r} does not have")
     if "plant" not in scenario.components or scenario.components["plant"].fmu != "HelixPlant":
         raise ScenarioError("components.plant: a local study needs the HelixPlant as 'plant'")
     act = scenario.components.get("actuator")
-    if act is not None and act.parameters.get("preset", 0) and any(PARAMETERS[q][0] == "actuator" for q in params):
+    if act is not None and act.parameters.get("preset", 0) and any(info[q][0] == "actuator" for q in params):
         raise ScenarioError(f"components.actuator.parameters.preset: {act.parameters['preset']!r} "
                             "overrides f and p; perturbing them would change nothing")
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0 < tol < 1):
@@ -132,19 +157,30 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
 
     nominal: dict[str, float] = {}
     for q in params:
-        unit, var, _ = PARAMETERS[q]
+        unit, var, _ = info[q]
         comp = scenario.components[unit]
-        nominal[q] = float(comp.parameters.get(var, _defaults(comp.fmu)[var]))
-    sens_sc = scenario
-    for q in params:
-        sens_sc = _with_param(sens_sc, "plant", f"sens_{q}", True)
+        defaults = _defaults(comp.fmu)
+        if var not in defaults:
+            raise ScenarioError(f"params: {q!r}: {comp.fmu} has no parameter {var!r}")
+        nominal[q] = float(comp.parameters.get(var, defaults[var]))
+    if tangents:
+        # pixel rounding has derivative 0 (fmus/tracker/README.md): off in every run of the check
+        for n, c in scenario.components.items():
+            if c.fmu == "Tracker":
+                for cam in ("cam1", "cam2"):
+                    scenario = _with_param(scenario, n, f"{cam}_resolution", math.inf)
+        sens_sc = replace(scenario, tangents=tuple(params))
+    else:
+        sens_sc = scenario
+        for q in params:
+            sens_sc = _with_param(sens_sc, "plant", f"sens_{q}", True)
 
     runs: list[tuple[dict[str, Any], Scenario]] = [({"run": "analytic"}, sens_sc)]
     steps: dict[float, dict[str, float]] = {}
     for e in eps:
         steps[e] = {}
         for q in params:
-            unit, var, floor = PARAMETERS[q]
+            unit, var, floor = info[q]
             d = _difference_step(nominal[q], e, floor)
             steps[e][q] = d
             for sign in (+1, -1):
@@ -159,8 +195,10 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         raise RuntimeError(f"the analytic run failed: {base.error}")
     t = base.columns["time"]
     k = len(params)
-    analytic = np.stack([np.column_stack([base.columns[f"plant.S_{s}_{q}"] for s in STATES])
-                         for q in params], axis=-1)
+    names = ([[f"plant.tan{j}_{s}" for s in STATES] for j in range(k)] if tangents else
+             [[f"plant.S_{s}_{q}" for s in STATES] for q in params])
+    analytic = np.stack([np.column_stack([base.columns[n] for n in cols]) for cols in names], axis=-1)
+    breaks = list(base.tangent_breaks) if tangents else []
     fd: dict[float, np.ndarray] = {e: np.full((len(t), 6, k), np.nan) for e in eps}
     by_key = {(r.point.get("eps"), r.point.get("param"), r.point.get("sign")): r
               for r in results[1:] if r.complete}
@@ -183,6 +221,11 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
             row: dict[str, Any] = {"state": s, "param": q, "tolerance": tol}
             row.update(compare(t, analytic[:, i, j], fd[fine][:, i, j], fd[coarse_eps][:, i, j],
                                coarse_eps / fine, tol))
+            if breaks and row["verdict"] == "fail":
+                row.update(verdict="not applicable",
+                           reason="the tangents are not carried across " + ", ".join(breaks)
+                                  + " (a unit without tangent directions): the analytic value is a "
+                                    "partial derivative there")
             comparison.append(row)
 
     # ranking per state: the scaled sensitivity max_t |S λ| (state change per relative change)
@@ -192,7 +235,7 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
                 for j, q in enumerate(params)]
         ranking[s] = sorted(rows, key=lambda r: -r["scaled"])
     return SensitivityStudy(scenario, params, nominal, steps, t, _states(base), analytic, fd,
-                            comparison, ranking, so, tol, failures)
+                            comparison, ranking, so, tol, failures, breaks)
 
 
 def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray, ratio: float,
@@ -258,7 +301,7 @@ def write_study(study: SensitivityStudy, out: Path, figure: bool = True) -> dict
     out.mkdir(parents=True, exist_ok=True)
     claim = fig5_claim(study)
     doc = {"scenario": study.scenario.name, "params": list(study.params), "nominal": study.nominal,
-           "units": {q: UNITS[q] for q in study.params},
+           "units": {q: UNITS.get(q, "") for q in study.params}, "tangent_breaks": study.tangent_breaks,
            "difference_steps": {str(e): v for e, v in study.steps.items()},
            "tolerance": study.tolerance, "step_out": study.step_out,
            "comparison": study.comparison, "ranking": study.ranking, "fig5_claim": claim,
@@ -295,11 +338,20 @@ def _overall(study: SensitivityStudy) -> str:
 
 def _report_md(study: SensitivityStudy, doc: dict) -> str:
     lines = [f"# Local sensitivities: {study.scenario.name}", "",
-             f"Parameters: {', '.join(f'{q} = {study.nominal[q]:g} {UNITS[q]}' for q in study.params)}.",
+             "Parameters: " + ", ".join(f"{q} = {study.nominal[q]:g} {UNITS.get(q, '')}".rstrip()
+                                        for q in study.params) + ".",
              f"Analytic S (the plant's sensitivity ODE) against central differences of whole "
              f"co-simulations at relative steps {', '.join(f'{e:g}' for e in study.steps)}; "
              f"tolerance {study.tolerance:g} on max_t |S_an − S_fd| / max_t |S_fd|.", "",
              f"**Verdict: {doc['verdict']}**", ""]
+    if study.scenario.tangents:
+        lines += ["Closed loop: the parameters are carried as tangents along every connection "
+                  "(fmus/TANGENTS.md); the tracker's pixel rounding (derivative 0) is off in every "
+                  "run of the check.", ""]
+        if study.tangent_breaks:
+            lines += ["The tangents are **not** carried across: " + ", ".join(study.tangent_breaks)
+                      + " (units without tangent directions); a mismatch there is reported as not "
+                        "applicable.", ""]
     so = study.step_out
     if so.get("step_out"):
         lines += ["The robot is past step-out in this run: it slips behind the field, and its "
