@@ -1,8 +1,12 @@
-"""Benchmark (issue 5): the co-simulation with the plant's analytic sensitivities for four
+"""Benchmark (issues 5 and 17): the co-simulation with analytic sensitivities for four
 parameters against the nominal co-simulation and the central-difference estimate (9 runs),
 side by side in one run (best of ``--repeat``, interleaved).  Target: analytic <= 2x nominal.
 
-Usage: python benchmarks/bench_sensitivity.py [--scenario fig5] [--stop 10] [--repeat 3]
+Open loop (default): the plant's S for f, p, eta1, eta2 on fig5.  ``--closed-loop``: the
+tangents of plant.eta_gel, plant.E_gel, actuator.moment and controller.design_eta1 carried
+along every connection of the ``line`` loop (fmus/TANGENTS.md).
+
+Usage: python benchmarks/bench_sensitivity.py [--closed-loop] [--scenario NAME] [--stop 10] [--repeat 3]
 """
 from __future__ import annotations
 
@@ -13,29 +17,36 @@ from dataclasses import replace
 from helixcosim.fileio import write_json
 from helixcosim.master import fmu_file, run_scenario
 from helixcosim.scenario import load_scenario
-from helixcosim.sensitivity import PARAMETERS, _difference_step, _with_param
+from helixcosim.sensitivity import _defaults, _difference_step, _param_info, _with_param
 
 PARAMS = ("f", "p", "eta1", "eta2")
+CLOSED = ("plant.eta_gel", "plant.E_gel", "actuator.moment", "controller.design_eta1")
 
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="fig5")
+    ap.add_argument("--scenario", default=None, help="default fig5, or line with --closed-loop")
+    ap.add_argument("--closed-loop", action="store_true", help="the closed-loop tangents on line")
     ap.add_argument("--stop", type=float, default=10.0, help="simulated time [s] (default 10)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario or ("line" if args.closed_loop else "fig5"))
     sc = replace(sc, experiment=replace(sc.experiment, stop=args.stop))
     for c in sc.components.values():
-        fmu_file(c.fmu)
-    analytic = sc
-    for q in PARAMS:
-        analytic = _with_param(analytic, "plant", f"sens_{q}", True)
+        if not c.fmu.startswith("python:"):
+            fmu_file(c.fmu)
+    params = CLOSED if args.closed_loop else PARAMS
+    if args.closed_loop:
+        analytic = replace(sc, tangents=params)
+    else:
+        analytic = sc
+        for q in PARAMS:
+            analytic = _with_param(analytic, "plant", f"sens_{q}", True)
     fd_runs = [sc]
-    for q in PARAMS:
-        unit, var, floor = PARAMETERS[q]
-        v = float(sc.components[unit].parameters.get(var, {"eta2": 10.0}.get(q, 0.0)))
+    for q in params:
+        unit, var, floor = _param_info(q)
+        v = float(sc.components[unit].parameters.get(var, _defaults(sc.components[unit].fmu)[var]))
         d = _difference_step(v, 1e-5, floor)
         fd_runs += [_with_param(sc, unit, var, v + d), _with_param(sc, unit, var, v - d)]
     run_scenario(sc)  # warm-up
@@ -53,7 +64,7 @@ def main(argv: list[str] | None = None) -> dict:
             run_scenario(r)
         best["central differences (9 runs)"] = min(best["central differences (9 runs)"],
                                                    time.perf_counter() - t0)
-    out = {"scenario": sc.name, "simulated_s": args.stop, "wall_s": best}
+    out = {"scenario": sc.name, "simulated_s": args.stop, "params": list(params), "wall_s": best}
     print(f"{'case':30s} {'wall [s]':>9s} {'x nominal':>10s}")
     for k, v in best.items():
         print(f"{k:30s} {v:9.3f} {v / best['nominal']:10.2f}")

@@ -1,0 +1,37 @@
+"""Sensitivities through the closed loop (issue 17): the tangents carried along every connection
+(tracker -> controller -> actuator -> plant -> tracker, fmus/TANGENTS.md) against central
+differences of whole closed-loop FMU co-simulations (tracker noise on, the same seed in every
+run, pixel rounding off), with the LQR and with the PID."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from helixcosim.scenario import load_scenario
+from helixcosim.sensitivity import local_sensitivity
+
+
+def short_line(controller: str, stop: float = 1.0):
+    """``line`` for ``stop`` s with the oil/gel interface 2 mm ahead of the CoM: the robot
+    straddles it, so the gel's parameters act from the start."""
+    sc = load_scenario("line")
+    comps = dict(sc.components)
+    plant = comps["plant"]
+    comps["plant"] = dataclasses.replace(plant, parameters={**plant.parameters, "interface_x": 0.027})
+    ctrl = comps["controller"]
+    comps["controller"] = dataclasses.replace(ctrl, fmu=f"python:helixcosim.control:{controller}")
+    return dataclasses.replace(sc, components=comps,
+                               experiment=dataclasses.replace(sc.experiment, stop=stop))
+
+
+@pytest.mark.parametrize("controller,gain", [("LqrUnit", "design_eta1"), ("PidUnit", "kp")])
+def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, controller, gain):
+    params = ["plant.eta_gel", "plant.E_gel", "actuator.moment", f"controller.{gain}"]
+    st = local_sensitivity(short_line(controller), params, workers=2, fmu_dir=fmu_dir, tol=1e-6)
+    assert st.tangent_breaks == []           # the chain is closed: every unit carries tangents
+    bad = [r for r in st.comparison if r["verdict"] != "pass"]
+    assert not bad, bad
+    # the loop matters: each parameter moves the robot
+    for j, q in enumerate(params):
+        assert abs(st.analytic[:, :, j]).max() > 0, q
