@@ -40,13 +40,18 @@ def declared(fmu: Path) -> dict[str, tuple[str, ...] | None]:
     return out
 
 
-def perturbed(v, large: bool) -> object:
+#: per FMU, two valid values of its String parameters tan{k}_param (fmus/TANGENTS.md): own Real
+#: parameters it accepts as a tangent direction's seed
+STRING_VALUES = {"Tracker": ("cam1_sigma", "cam2_fov"), "RpmActuator": ("p", "f")}
+
+
+def perturbed(v, large: bool, model: str = "Tracker") -> object:
     if v.type == "Boolean":
         return not (str(v.start).lower() in ("true", "1"))
     if v.type == "Integer":
         return int(v.start) + 1
-    if v.type == "String":  # the Tracker's tan{k}_param: a valid direction (fmus/TANGENTS.md)
-        return "cam1_sigma" if large else "cam2_fov"
+    if v.type == "String":  # tan{k}_param: a valid direction (fmus/TANGENTS.md)
+        return STRING_VALUES[model][0 if large else 1]
     x = float(v.start)
     if large:
         return -0.5 * x if x != 0.0 else 1e-2
@@ -99,7 +104,7 @@ def moved_by(fmu: Path) -> tuple[dict[str, set[str]], list[str]]:
         moved = {o.name: set() for o in p.outputs}
         for k in knowns:
             for large in (False, True):
-                got = p.read({k.name: perturbed(k, large)})
+                got = p.read({k.name: perturbed(k, large, fmu.stem)})
                 for o, a, b in zip(p.outputs, base, got):
                     if not (a == b or (np.isnan(a) and np.isnan(b))):
                         moved[o.name].add(k.name)

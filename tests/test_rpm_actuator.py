@@ -27,7 +27,9 @@ from helixcosim.rpmactuator import (MU0, ActuatorInputs, ActuatorParameterError,
                          field_axis_for_spin_axis, h_matrix, parabola_response, ramp_response,
                          spin_axis_for_field_axis)
 from helixcosim.rpmactuator.follower import advance, position_profile
-from helixcosim.rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, STATE_OUTPUTS
+from helixcosim.rpmactuator.interface import (INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS,
+                                              STATE_OUTPUTS, TANGENT_INPUTS, TANGENT_OUTPUTS,
+                                              TANGENT_PARAMETERS)
 
 DEFAULTS = {s.name: s.start for s in PARAMETERS}
 GEAR = DEFAULTS["gear_ratio"]
@@ -478,9 +480,21 @@ def test_interface_contract(unzipped):
             assert (v.causality, v.unit) == ("output", unit)
     for q, _ in SENSITIVITY_PARAMETERS:
         assert all(vars_[f"d{o}_d{q}"].causality == "output" for o in CONTRACT)
-    assert len([v for v in md.modelVariables if v.causality == "output"]) == len(OUTPUTS)
+    assert [v.name for v in md.modelVariables if v.causality == "output"] == [
+        s.name for s in OUTPUTS + TANGENT_OUTPUTS]
     assert all(not u.dependencies for u in md.outputs)  # no direct feedthrough
-    assert {v.name for v in md.modelVariables if v.causality == "input"} == {s.name for s in INPUTS}
+    assert [v.name for v in md.modelVariables if v.causality == "input"] == [
+        s.name for s in INPUTS + TANGENT_INPUTS]
+    # the tangent variables (fmus/TANGENTS.md): a String seed per direction, no unit on the rest
+    for s in TANGENT_PARAMETERS:
+        v = vars_[s.name]
+        assert (v.causality, v.variability, v.type, v.start) == ("parameter", "fixed", "String", "")
+    for s in TANGENT_INPUTS + TANGENT_OUTPUTS:
+        v = vars_[s.name]
+        assert (v.type, v.unit) == ("Real", None) and "per unit of the parameter named by" in (
+            v.description)
+    assert [v.name for v in md.modelVariables][:len(PARAMETERS) + len(INPUTS) + len(OUTPUTS)] == [
+        s.name for s in PARAMETERS + INPUTS + OUTPUTS]  # value references kept: tangents last
     assert md.coSimulation.canGetAndSetFMUstate
 
 

@@ -2,7 +2,8 @@
 
 A thin wrapper: the variables come from :mod:`rpmactuator.interface`, the
 physics from :class:`rpmactuator.model.RpmActuatorModel`.  All outputs are
-computed in ``do_step`` (no direct feedthrough).  See the README for the
+computed in ``do_step`` (no direct feedthrough), the tangent outputs
+``tan{k}_magnet_*`` too (``fmus/TANGENTS.md``).  See the README for the
 equations and the modes.
 """
 from __future__ import annotations
@@ -19,13 +20,41 @@ except ImportError:  # in process (helixcosim's InProcessUnit): the installed pa
     from helixcosim import fmuglue as glue
     from helixcosim import rpmactuator as physics
 
-INPUTS, OUTPUTS, PARAMETERS = physics.interface.INPUTS, physics.interface.OUTPUTS, physics.interface.PARAMETERS
-(OUTPUT_NAMES, ActuatorInputError, ActuatorInputs, ActuatorParameterError, ActuatorParams,
- RpmActuatorModel) = (physics.model.OUTPUT_NAMES, physics.model.ActuatorInputError,
-                      physics.model.ActuatorInputs, physics.model.ActuatorParameterError,
-                      physics.model.ActuatorParams, physics.model.RpmActuatorModel)
+_ifc = physics.interface
+INPUTS, OUTPUTS, PARAMETERS = _ifc.INPUTS, _ifc.OUTPUTS, _ifc.PARAMETERS
+N_TAN = _ifc.N_TAN
+(OUTPUT_NAMES, TANGENT_OUTPUT_NAMES, ActuatorInputError, ActuatorInputs, ActuatorParameterError,
+ ActuatorParams, RpmActuatorModel, tangent_param_problems) = (
+    physics.model.OUTPUT_NAMES, physics.model.TANGENT_OUTPUT_NAMES,
+    physics.model.ActuatorInputError, physics.model.ActuatorInputs,
+    physics.model.ActuatorParameterError, physics.model.ActuatorParams,
+    physics.model.RpmActuatorModel, physics.model.tangent_param_problems)
 
 _INPUT_NAMES = tuple(s.name for s in INPUTS)
+_TANGENT_PARAM_NAMES = tuple(s.name for s in _ifc.TANGENT_PARAMETERS)  # tan0_param .. tan3_param
+#: per input, its tangent variables of the directions 0 .. N_TAN-1
+_TANGENT_INPUTS = tuple((u, tuple(_ifc.tangent_name(k, u) for k in range(N_TAN)))
+                        for u in _INPUT_NAMES)
+_TANGENT_INPUT_NAMES = tuple(s.name for s in _ifc.TANGENT_INPUTS)
+
+
+def _variables() -> tuple[glue.Var, ...]:
+    # the tangent variables come after the others, so that the value references of the
+    # variables that existed before them are unchanged
+    return (
+        *(glue.Var(s.name, "parameter", s.unit, s.description, s.start, s.type)
+          for s in PARAMETERS),
+        *(glue.Var(s.name, "input", s.unit, s.description, s.start, s.type) for s in INPUTS),
+        *(glue.Var(s.name, "output", s.unit, s.description, s.start, s.type, depends=())
+          for s in OUTPUTS),
+        *(glue.Var(s.name, "parameter", s.unit, s.description, s.start, s.type)
+          for s in _ifc.TANGENT_PARAMETERS),
+        *(glue.Var(s.name, "input", s.unit, s.description, s.start, s.type)
+          for s in _ifc.TANGENT_INPUTS),
+        # computed in do_step like the values (no direct feedthrough)
+        *(glue.Var(s.name, "output", s.unit, s.description, s.start, s.type, depends=())
+          for s in _ifc.TANGENT_OUTPUTS),
+    )
 
 
 class RpmActuator(glue.TableSlave):
@@ -33,15 +62,12 @@ class RpmActuator(glue.TableSlave):
 
     description = ("Rotating permanent magnet (N45 35x20 mm, 18.89 A.m2) on a geared, "
                    "position-controlled motor and a Cartesian manipulator; outputs the magnet "
-                   "pose, moment, spin and their exact derivatives w.r.t. f, p and moment")
+                   "pose, moment, spin and their exact derivatives w.r.t. f, p and moment, and "
+                   "tangents along 4 directions (fmus/TANGENTS.md)")
     default_experiment = pythonfmu.DefaultExperiment(start_time=0.0, stop_time=10.0,
                                                      step_size=0.01)
-    VARIABLES = (
-        *(glue.Var(s.name, "parameter", s.unit, s.description, s.start, s.type) for s in PARAMETERS),
-        *(glue.Var(s.name, "input", s.unit, s.description, s.start, s.type) for s in INPUTS),
-        *(glue.Var(s.name, "output", s.unit, s.description, s.start, s.type, depends=())
-          for s in OUTPUTS),
-    )
+    VARIABLES = _variables()
+    # the state's followers carry the tangent columns; the held input tangents are in self.v
     STATE_ATTRIBUTES = ("model", "state", "n_steps", "time")
 
     def __init__(self, **kwargs) -> None:
@@ -51,15 +77,20 @@ class RpmActuator(glue.TableSlave):
         self.n_steps = 0
         self.time = 0.0
 
+    def _tangent_params(self) -> tuple[str, ...]:
+        return tuple(self.v[n] for n in _TANGENT_PARAM_NAMES)
+
     def check_parameters(self) -> list[str]:
         try:
-            return ActuatorParams.from_mapping(self.v).problems()
+            problems = ActuatorParams.from_mapping(self.v).problems()
         except (TypeError, ValueError) as exc:
-            return [str(exc)]
+            problems = [str(exc)]
+        return problems + tangent_param_problems(self._tangent_params())
 
     def setup(self) -> None:
         try:
-            self.model = RpmActuatorModel(ActuatorParams.from_mapping(self.v))
+            self.model = RpmActuatorModel(ActuatorParams.from_mapping(self.v),
+                                          self._tangent_params())
         except ActuatorParameterError as exc:
             raise glue.FmuInputError(str(exc)) from None
         preset = self.v["preset"]
@@ -73,11 +104,19 @@ class RpmActuator(glue.TableSlave):
         self.time = 0.0
         self._publish()
 
+    def _input_tangents(self) -> dict[str, list[float]] | None:
+        """The held input tangents, input -> [d u/dλ_k for k], or None when all are 0."""
+        v = self.v
+        if not any(v[n] for n in _TANGENT_INPUT_NAMES):
+            return None
+        return {u: [v[n] for n in names] for u, names in _TANGENT_INPUTS}
+
     def step(self, t: float, h: float) -> None:
-        self.check_finite(_INPUT_NAMES)
+        self.check_finite(_INPUT_NAMES + _TANGENT_INPUT_NAMES)
         try:
             # the table holds every input as a float, checked finite just above
-            state, warnings = self.model.step(self.state, ActuatorInputs(self.v), h)
+            state, warnings = self.model.step(self.state, ActuatorInputs(self.v), h,
+                                              self._input_tangents())
         except ActuatorInputError as exc:
             raise glue.FmuInputError(str(exc)) from None
         for msg in warnings:
@@ -88,10 +127,11 @@ class RpmActuator(glue.TableSlave):
         self._publish()
 
     def _publish(self) -> None:
-        values = self.model.output_values(self.state)
-        if not math.isfinite(sum(values)):  # a sum of finite values is finite unless it overflows
-            for i, (name, value) in enumerate(zip(OUTPUT_NAMES, values)):
-                if not math.isfinite(value):  # publish those before it, as one by one would
-                    self.v.update(zip(OUTPUT_NAMES[:i], values[:i]))
-                    raise FloatingPointError(f"output {name} = {value!r} is not finite")
-        self.v.update(zip(OUTPUT_NAMES, values))
+        values, tangents = self.model.all_output_values(self.state)
+        for names, vals in ((OUTPUT_NAMES, values), (TANGENT_OUTPUT_NAMES, tangents)):
+            if not math.isfinite(sum(vals)):  # a sum of finite values is finite unless it overflows
+                for i, (name, value) in enumerate(zip(names, vals)):
+                    if not math.isfinite(value):  # publish those before it, as one by one would
+                        self.v.update(zip(names[:i], vals[:i]))
+                        raise FloatingPointError(f"output {name} = {value!r} is not finite")
+            self.v.update(zip(names, vals))

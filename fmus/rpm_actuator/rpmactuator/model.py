@@ -62,6 +62,7 @@ __all__ = [
     "ActuatorState",
     "RpmActuatorModel",
     "TANGENT_OUTPUT_NAMES",
+    "tangent_param_problems",
 ]
 
 _XYZ = ("x", "y", "z")
@@ -306,6 +307,24 @@ class ActuatorState(NamedTuple):
     s_axis_rate: tuple | None = None
 
 
+def tangent_param_problems(tangent_params: "tuple[str, ...] | list[str]") -> list[str]:
+    """What is wrong with the seeds ``tangent_params`` (one ``tan{k}_param`` per direction),
+    each problem naming the variable and its value (empty when fine)."""
+    problems = []
+    for k, name in enumerate(tangent_params):
+        if name != "" and name not in TANGENT_SEEDS:
+            typ = _PARAM_TYPES.get(name)
+            why = ("is not a parameter of RpmActuator" if typ is None else
+                   f"is {'an' if typ == 'Integer' else 'a'} {typ} parameter, not a Real one"
+                   if typ != "Real" else "is a Real parameter the tangents do not "
+                   "support (see the README)")
+            problems.append(f"tan{k}_param = {name!r} {why}; expected \"\" or one of "
+                            f"{', '.join(TANGENT_SEEDS)}")
+    if len(tangent_params) > N_TAN:
+        problems.append(f"{len(tangent_params)} tangent directions, at most {N_TAN}")
+    return problems
+
+
 class RpmActuatorModel:
     """The actuator for one set of parameters.
 
@@ -322,18 +341,7 @@ class RpmActuatorModel:
 
     def __init__(self, params: ActuatorParams, tangent_params: "tuple[str, ...] | list[str]" = ()
                  ) -> None:
-        problems = params.problems()
-        for k, name in enumerate(tangent_params):
-            if name != "" and name not in TANGENT_SEEDS:
-                typ = _PARAM_TYPES.get(name)
-                why = ("is not a parameter of RpmActuator" if typ is None else
-                       f"is {'an' if typ == 'Integer' else 'a'} {typ} parameter, not a Real one"
-                       if typ != "Real" else "is a Real parameter the tangents do not "
-                       "support (see the README)")
-                problems.append(f"tan{k}_param = {name!r} {why}; expected \"\" or one of "
-                                f"{', '.join(TANGENT_SEEDS)}")
-        if len(tangent_params) > N_TAN:
-            problems.append(f"{len(tangent_params)} tangent directions, at most {N_TAN}")
+        problems = params.problems() + tangent_param_problems(tangent_params)
         if problems:
             raise ActuatorParameterError("; ".join(problems))
         self.tangent_params = tuple(tangent_params)
