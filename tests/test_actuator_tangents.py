@@ -24,10 +24,15 @@ INPUT_NAMES = [s.name for s in INPUTS]
 RTOL = 1e-6
 
 
+#: amplitude of vel_cmd_y: not 0.01, with which the first step's ramp from rest (arm_a_max = 1,
+#: h = 0.01) would last exactly one step, a branch boundary (test_ramp_of_exactly_one_step)
+VEL_Y = 0.0097
+
+
 def _inputs(t: float, mode_case: str) -> dict[str, float]:
     """Time-varying inputs (smooth, away from every clip and branch switch)."""
     u = {"f_cmd": 2.0 + 0.5 * math.sin(3.0 * t),
-         "vel_cmd_x": 0.02 * math.sin(4.0 * t), "vel_cmd_y": 0.01 * math.cos(5.0 * t),
+         "vel_cmd_x": 0.02 * math.sin(4.0 * t), "vel_cmd_y": VEL_Y * math.cos(5.0 * t),
          "vel_cmd_z": -0.015 * math.sin(2.0 * t),
          "pos_cmd_x": 0.01 + 0.004 * math.sin(2.0 * t), "pos_cmd_y": -0.006,
          "pos_cmd_z": 0.075 + 0.003 * math.cos(3.0 * t),
@@ -82,7 +87,9 @@ _SCALE = {"f_cmd": 0.3, "pos_c": 0.002, "vel_c": 0.005, "axis_": 0.2, "field": 0
 
 MODES = {
     "m0_vel_axiscmd": dict(mode=0, cmd_kind=0, use_f_cmd=True),
-    "m0_pos_field": dict(mode=0, cmd_kind=1, axis_from_field=True, magnet0_x=0.01,
+    # magnet0_x off pos_cmd_x(0) = 0.01: a start at rest on the target is a boundary
+    # (test_start_at_rest_on_the_target)
+    "m0_pos_field": dict(mode=0, cmd_kind=1, axis_from_field=True, magnet0_x=0.012,
                          magnet0_y=-0.006, magnet0_z=0.075),
     "m0_vel_field_rest": dict(mode=0, cmd_kind=0, axis_from_field=True, start_at_rest=True),
     "m1": dict(mode=1, f=2.0),
@@ -114,12 +121,15 @@ PARAM_SEEDS = ["f", "p", "moment", "phase0", "motor_wn", "motor_acc_max", "gear_
 
 
 #: cases that do not agree yet (measured max |tangent − FD| / max |FD|); left for the next slice
+#: (the former arm_a_max and magnet0_x ones were boundaries hit by the test's inputs: see
+#: test_ramp_of_exactly_one_step and test_start_at_rest_on_the_target)
 KNOWN_OPEN = {
-    ("m0_vel_axiscmd", "arm_a_max"): "1.25e-3 (magnet_vy at step 9)",
-    ("m0_vel_field_rest", "arm_a_max"): "8.5e-4",
-    ("m0_pos_field", "magnet0_x"): "2.8e-4 (position profile)",
-    ("m0_pos_field", "commands"): "6e-5 (position profile)",
-    ("m0_pos_field", "all"): "2e-5 (position profile)",
+    # the y axis rests on its constant target pos_cmd_y = -0.006 = magnet0_y (each step a
+    # vanishing profile under the pos_cmd_y tangent); not decided whether this is that boundary.
+    # A real error, not tested yet: with magnet0_y = -0.005 (a 1 mm profile in motion,
+    # re-planned every step) the pos_cmd_y tangent is 7e-3 off magnet_vy, the same at
+    # delta = 1e-6 and 1e-7 (so not the differences' error)
+    ("m0_pos_field", "all"): "~3.6e-6 (position profile, pos_cmd_y)",
 }
 
 
@@ -198,3 +208,45 @@ def test_bad_tangent_param_is_refused():
                        ("offset_x", "do not support")):
         with pytest.raises(ActuatorParameterError, match=f"tan1_param = '{name}'.*{word}"):
             RpmActuatorModel(ActuatorParams.from_mapping({}), ("", name))
+
+
+def _seed_run(params, seed, x):
+    return run({**params, seed: x})[0]
+
+
+def test_ramp_of_exactly_one_step():
+    """vel_cmd_y(0) = 0.01 from rest with arm_a_max = 1 and h = 0.01: the first ramp lasts exactly
+    one step, a kink in arm_a_max (central differences average its two sides, 1e-3 off).  The
+    tangent is the derivative of the branch taken, the ramp ending within the step, i.e. of a
+    larger arm_a_max: it equals the one-sided second-order difference from above."""
+    global VEL_Y
+    saved, VEL_Y = VEL_Y, 0.01
+    try:
+        params = MODES["m0_vel_axiscmd"]
+        _, tan, _ = run(params, ("", "arm_a_max"))
+        x0, dx = 1.0, 1e-6
+        y0, y1, y2 = (_seed_run(params, "arm_a_max", x0 + i * dx) for i in range(3))
+        above = (-3.0 * y0 + 4.0 * y1 - y2) / (2.0 * dx)
+        compare(tan[:, 12:24], above, "ramp of one step, from above", y1, dx)
+        below = (3.0 * y0 - 4.0 * _seed_run(params, "arm_a_max", x0 - dx)
+                 + _seed_run(params, "arm_a_max", x0 - 2 * dx)) / (2.0 * dx)
+        with pytest.raises(AssertionError):  # the other side is another derivative
+            compare(tan[:, 12:24], below, "ramp of one step, from below", y1, dx)
+    finally:
+        VEL_Y = saved
+
+
+def test_start_at_rest_on_the_target():
+    """magnet0_x = pos_cmd_x(0): the arm starts at rest on its target.  Moving magnet0_x by δ
+    starts a bang-bang profile of length 2 sqrt(δ/a_max), whose effect is O(δ^1.5): the map is
+    differentiable with the tangent of the reference's jump to the target (the limit), and
+    central differences converge to it only like sqrt(δ) (2.8e-4 relative at δ = 1e-8 m)."""
+    params = {**MODES["m0_pos_field"], "magnet0_x": 0.01}
+    _, tan, _ = run(params, ("", "magnet0_x"))
+    errs = []
+    for dx in (1e-6, 1e-8, 1e-10):
+        fd = (_seed_run(params, "magnet0_x", 0.01 + dx)
+              - _seed_run(params, "magnet0_x", 0.01 - dx)) / (2 * dx)
+        errs.append(float(np.max(np.abs(tan[:, 12:24] - fd)) / np.max(np.abs(fd))))
+    RESULTS["start on the target"] = errs[-1]
+    assert errs[0] < 5e-2 and errs[1] < errs[0] / 5 and errs[2] < errs[1] / 5, errs
