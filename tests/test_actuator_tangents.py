@@ -127,7 +127,7 @@ KNOWN_OPEN = {
     # the y axis rests on its constant target pos_cmd_y = -0.006 = magnet0_y (each step a
     # vanishing profile under the pos_cmd_y tangent); not decided whether this is that boundary.
     # A real error, not tested yet: with magnet0_y = -0.005 (a 1 mm profile in motion,
-    # re-planned every step) the pos_cmd_y tangent is 7e-3 off magnet_vy, the same at
+    # re-planned every step) the pos_cmd_y tangent is 6.8e-3 off (magnet_mz), the same at
     # delta = 1e-6 and 1e-7 (so not the differences' error)
     ("m0_pos_field", "all"): "~3.6e-6 (position profile, pos_cmd_y)",
 }
