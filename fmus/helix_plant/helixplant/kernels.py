@@ -27,7 +27,9 @@ __all__ = ["NZ", "ITH", "N_AUX", "N_PR", "ModelArrays", "SensIndex", "library_pa
 NZ = 20
 ITH = 15
 K_MU = 1e-7  # mu0 / (4 pi) [T m / A]
-ABI_VERSION = 2
+ABI_VERSION = 3
+#: most magnet-derivative columns :func:`advance` takes (HP_MAX_NQ)
+MAX_NQ = 8
 
 # integer flags (FL_SATCACHE: bit k set = Minv_sat[k] holds the inverse wholly in medium k + 1)
 FL_POSMODE, FL_FORCE, FL_PRINTED, FL_GEL, FL_SATCACHE = 0, 1, 2, 3, 4
@@ -84,7 +86,7 @@ def _load() -> ctypes.CDLL:
     lib.hp_rhs.restype = ci
     lib.hp_rhs.argtypes = [vp, vp, vp, vp, vp, ci, ci, vp, vp, vp]
     lib.hp_advance.restype = ci
-    lib.hp_advance.argtypes = [vp, vp, vp, i64, i64, cd] + [vp] * 8 + [vp, vp]
+    lib.hp_advance.argtypes = [vp, vp, vp, i64, i64, cd] + [vp] * 4 + [i64] + [vp] * 4 + [vp, vp]
     lib.hp_resistance_body.restype = ci
     lib.hp_resistance_body.argtypes = [vp, vp, cd, vp]
     lib.hp_rotation.restype = None
@@ -170,13 +172,16 @@ class _Scratch(threading.local):
         self.g = np.zeros(6)
         self.J = np.zeros((6, NZ))
         self.aux = np.zeros(N_AUX)
-        self.mag = np.zeros(48)   # pos, vel, M0, Om (3 each), dpos, dvel, dM0, dOm (3 x 3 each)
+        # pos, vel, M0, Om (3 each), dpos, dvel, dM0, dOm (3 x nq each, nq <= MAX_NQ)
+        self.mag = np.zeros(12 + 12 * MAX_NQ)
         self.S = np.zeros(48)     # S (6 x k, row-major; grown when k > 8)
         base = self.u.ctypes.data
         self.px, self.ppm, self.pM, self.pOm = base, base + 48, base + 72, base + 96
         self.pg, self.pJ, self.paux = self.g.ctypes.data, self.J.ctypes.data, self.aux.ctypes.data
         m = self.mag.ctypes.data
-        self.pmag = [m + 8 * o for o in (0, 3, 6, 9, 12, 21, 30, 39)]
+        self.pmag = [m + 8 * o for o in (0, 3, 6, 9)]
+        #: nq -> the addresses of dpos, dvel, dM0, dOm in mag
+        self.pdmag = {q: [m + 8 * (12 + 3 * q * j) for j in range(4)] for q in range(MAX_NQ + 1)}
         self.pS = self.S.ctypes.data
         self.done = ctypes.c_int64(0)
         self.pdone = ctypes.addressof(self.done)
@@ -243,7 +248,9 @@ class SensIndex(tuple):
 
 def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tuple[int, int]:
     """``n`` RK4 steps of ``dt`` of [x, S] in place, the magnet moving uniformly from the step
-    start.  ``sens`` = (act_q, act_col, pl_zcol, pl_col).  Returns (status, substeps done)."""
+    start.  ``dpos``, ``dvel``, ``dM0``, ``dOm``: (3, nq), nq <= :data:`MAX_NQ` magnet-derivative
+    columns (``act_q`` indexes them).  ``sens`` = (act_q, act_col, pl_zcol, pl_col).
+    Returns (status, substeps done)."""
     ma = _model(ma)
     _out(x, 6, "x")
     if not (isinstance(S, np.ndarray) and S.ndim == 2 and S.shape[0] == 6):
@@ -253,18 +260,22 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
     sens = sens if isinstance(sens, SensIndex) else SensIndex(sens)  # (kept alive for the call)
     s = _SCR
     mag = s.mag
+    nq = np.size(dpos) // 3
+    if not 0 <= nq <= MAX_NQ:
+        raise ValueError(f"advance: {nq} magnet-derivative columns, at most {MAX_NQ}")
+    w = 3 * nq
     try:
         mag[0:3] = pos
         mag[3:6] = vel
         mag[6:9] = M0
         mag[9:12] = Om
-        mag[12:21] = np.ravel(dpos)
-        mag[21:30] = np.ravel(dvel)
-        mag[30:39] = np.ravel(dM0)
-        mag[39:48] = np.ravel(dOm)
+        mag[12:12 + w] = np.ravel(dpos)
+        mag[12 + w:12 + 2 * w] = np.ravel(dvel)
+        mag[12 + 2 * w:12 + 3 * w] = np.ravel(dM0)
+        mag[12 + 3 * w:12 + 4 * w] = np.ravel(dOm)
     except ValueError:
         raise _size_error((("pos", pos, 3), ("vel", vel, 3), ("M0", M0, 3), ("Om", Om, 3),
-                           ("dpos", dpos, 9), ("dvel", dvel, 9), ("dM0", dM0, 9), ("dOm", dOm, 9))) or \
+                           ("dpos", dpos, w), ("dvel", dvel, w), ("dM0", dM0, w), ("dOm", dOm, w))) or \
             ValueError("advance: the magnet state must be numeric") from None
     if s.S.size < 6 * k:  # more columns than the scratch holds (a parameter listed twice)
         s.S = np.zeros(6 * k)
@@ -273,7 +284,8 @@ def advance(x, S, n, dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens, ma) -> tu
     u[0:6] = x
     Sc = s.S[: 6 * k].reshape(6, k)  # contiguous, at the buffer's start
     Sc[...] = S
-    status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, sens.ref, s.pdone)
+    status = _LIB.hp_advance(ma.ref, s.px, s.pS, k, int(n), float(dt), *s.pmag, nq, *s.pdmag[nq],
+                             sens.ref, s.pdone)
     x[:] = u[0:6]
     S[...] = Sc
     if status == ERR_ARGS:

@@ -705,11 +705,13 @@ void hp_left_jacobian(const double *phi, double *out)
     }
 }
 
-/* The magnet after tau s of uniform motion and spin: p_m, M, and with want_d
- * d(p_m, M, Omega)/d(f, p, moment) into dU (9 x 3): dM = Rot dM0 - tau [M]x J_l(tau Omega) dOm. */
+/* The magnet after tau s of uniform motion and spin: p_m, M, and with want_d the nq columns of
+ * d(p_m, M, Omega) (e.g. d/d(f, p, moment), then one per tangent direction) into dU (9 x nq):
+ * dM = Rot dM0 - tau [M]x J_l(tau Omega) dOm.  Every column is computed alone, so a column's
+ * values do not depend on how many others there are. */
 static void magnet_at(double tau, const double *pos, const double *vel, const double *M0,
                       const double *Om, const double *dpos, const double *dvel, const double *dM0,
-                      const double *dOm, int want_d, double *pm, double *M, double *dU)
+                      const double *dOm, int nq, int want_d, double *pm, double *M, double *dU)
 {
     double phi[3], Rot[9];
     for (int i = 0; i < 3; i++) phi[i] = Om[i] * tau;
@@ -717,24 +719,25 @@ static void magnet_at(double tau, const double *pos, const double *vel, const do
     mv(3, 3, Rot, 3, M0, M);
     for (int i = 0; i < 3; i++) pm[i] = pos[i] + vel[i] * tau;
     if (!want_d) return;
-    for (int p = 0; p < 9; p++) dU[p] = dpos[p] + tau * dvel[p];
-    double dMt[9];
-    mm(3, 3, 3, Rot, 3, dM0, 3, dMt);
+    int w = 3 * nq;
+    for (int p = 0; p < w; p++) dU[p] = dpos[p] + tau * dvel[p];
+    double dMt[3 * HP_MAX_NQ];
+    mm(3, 3, nq, Rot, 3, dM0, nq, dMt);
     if (tau != 0.0) {
-        double SM[9], Jl[9], T[9], T2[9];
+        double SM[9], Jl[9], T[9], T2[3 * HP_MAX_NQ];
         skew(M, SM);
         hp_left_jacobian(phi, Jl);
         mm(3, 3, 3, SM, 3, Jl, 3, T);
-        mm(3, 3, 3, T, 3, dOm, 3, T2);
-        for (int p = 0; p < 9; p++) dMt[p] = dMt[p] - tau * T2[p];
+        mm(3, 3, nq, T, 3, dOm, nq, T2);
+        for (int p = 0; p < w; p++) dMt[p] = dMt[p] - tau * T2[p];
     }
-    memcpy(dU + 9, dMt, sizeof dMt);
-    memcpy(dU + 18, dOm, sizeof(double) * 9);
+    memcpy(dU + w, dMt, sizeof(double) * (size_t)w);
+    memcpy(dU + 2 * w, dOm, sizeof(double) * (size_t)w);
 }
 
 /* gx = g(x), gS = A S + B (S: 6 x k). */
 static int aug(const hp_model *ma, const double *x, const double *S, int64_t k, const double *pm,
-               const double *M, const double *Om, const double *dU, const hp_sens *sens,
+               const double *M, const double *Om, const double *dU, int nq, const hp_sens *sens,
                double *gx, double *gS, double *J, double *work)
 {
     int want = k > 0;
@@ -742,10 +745,10 @@ static int aug(const hp_model *ma, const double *x, const double *S, int64_t k, 
     if (st != HP_OK || !want) return st;
     mm(6, 6, (int)k, J, NZ, S, (int)k, gS);
     if (sens->n_act > 0) {
-        double Ju[18];
-        mm(6, 9, 3, J + 6, NZ, dU, 3, Ju);
+        double Ju[6 * HP_MAX_NQ];
+        mm(6, 9, nq, J + 6, NZ, dU, nq, Ju);
         for (int64_t i = 0; i < sens->n_act; i++)
-            for (int r = 0; r < 6; r++) gS[r * k + sens->act_col[i]] += Ju[r * 3 + sens->act_q[i]];
+            for (int r = 0; r < 6; r++) gS[r * k + sens->act_col[i]] += Ju[r * nq + sens->act_q[i]];
     }
     for (int64_t i = 0; i < sens->n_pl; i++)
         for (int r = 0; r < 6; r++) gS[r * k + sens->pl_col[i]] += J[r * NZ + sens->pl_zcol[i]];
@@ -754,47 +757,48 @@ static int aug(const hp_model *ma, const double *x, const double *S, int64_t k, 
 
 int hp_advance(const hp_model *ma, double *x, double *S, int64_t k, int64_t n, double dt,
                const double *pos, const double *vel, const double *M0, const double *Om,
-               const double *dpos, const double *dvel, const double *dM0, const double *dOm,
-               const hp_sens *sens, int64_t *done)
+               int64_t nq, const double *dpos, const double *dvel, const double *dM0,
+               const double *dOm, const hp_sens *sens, int64_t *done)
 {
     *done = 0;
-    if (!ma || ma->n_pts < 1 || k < 0 || n < 0) return HP_ERR_ARGS;
+    if (!ma || ma->n_pts < 1 || k < 0 || n < 0 || nq < 0 || nq > HP_MAX_NQ) return HP_ERR_ARGS;
     for (int64_t i = 0; i < sens->n_act; i++)
-        if (sens->act_q[i] < 0 || sens->act_q[i] > 2 || sens->act_col[i] < 0 || sens->act_col[i] >= k)
+        if (sens->act_q[i] < 0 || sens->act_q[i] >= nq || sens->act_col[i] < 0 || sens->act_col[i] >= k)
             return HP_ERR_ARGS;
     for (int64_t i = 0; i < sens->n_pl; i++)
         if (sens->pl_zcol[i] < 0 || sens->pl_zcol[i] >= NZ || sens->pl_col[i] < 0 || sens->pl_col[i] >= k)
             return HP_ERR_ARGS;
     int want_d = sens->n_act > 0;
+    int q = (int)nq;
     size_t ks = (size_t)(6 * k);
     double *buf = malloc(sizeof(double) * (2 * (size_t)ma->n_pts + 6 * ks + 1));
     if (!buf) return HP_ERR_NOMEM;
     double *work = buf, *k1s = buf + 2 * ma->n_pts, *k2s = k1s + ks, *k3s = k2s + ks,
            *k4s = k3s + ks, *Ss = k4s + ks;
-    double J[6 * NZ], pm0[3], M_0[3], dU0[27] = {0}, pmh[3], M_h[3], dUh[27] = {0};
-    double pm1[3], M_1[3], dU1[27] = {0}, k1x[6], k2x[6], k3x[6], k4x[6], xs[6];
+    double J[6 * NZ], pm0[3], M_0[3], dU0[9 * HP_MAX_NQ] = {0}, pmh[3], M_h[3], dUh[9 * HP_MAX_NQ] = {0};
+    double pm1[3], M_1[3], dU1[9 * HP_MAX_NQ] = {0}, k1x[6], k2x[6], k3x[6], k4x[6], xs[6];
     int st = HP_OK;
-    magnet_at(0.0, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pm1, M_1, dU1);
+    magnet_at(0.0, pos, vel, M0, Om, dpos, dvel, dM0, dOm, q, want_d, pm1, M_1, dU1);
     for (int64_t step = 0; step < n; step++) {
         double t0 = step * dt;
         memcpy(pm0, pm1, sizeof pm0);
         memcpy(M_0, M_1, sizeof M_0);
         memcpy(dU0, dU1, sizeof dU0);
-        magnet_at(t0 + 0.5 * dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pmh, M_h, dUh);
-        magnet_at(t0 + dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, want_d, pm1, M_1, dU1);
-        st = aug(ma, x, S, k, pm0, M_0, Om, dU0, sens, k1x, k1s, J, work);
+        magnet_at(t0 + 0.5 * dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, q, want_d, pmh, M_h, dUh);
+        magnet_at(t0 + dt, pos, vel, M0, Om, dpos, dvel, dM0, dOm, q, want_d, pm1, M_1, dU1);
+        st = aug(ma, x, S, k, pm0, M_0, Om, dU0, q, sens, k1x, k1s, J, work);
         if (st != HP_OK) break;
         for (int i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * dt * k1x[i];
         for (size_t p = 0; p < ks; p++) Ss[p] = S[p] + 0.5 * dt * k1s[p];
-        st = aug(ma, xs, Ss, k, pmh, M_h, Om, dUh, sens, k2x, k2s, J, work);
+        st = aug(ma, xs, Ss, k, pmh, M_h, Om, dUh, q, sens, k2x, k2s, J, work);
         if (st != HP_OK) break;
         for (int i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * dt * k2x[i];
         for (size_t p = 0; p < ks; p++) Ss[p] = S[p] + 0.5 * dt * k2s[p];
-        st = aug(ma, xs, Ss, k, pmh, M_h, Om, dUh, sens, k3x, k3s, J, work);
+        st = aug(ma, xs, Ss, k, pmh, M_h, Om, dUh, q, sens, k3x, k3s, J, work);
         if (st != HP_OK) break;
         for (int i = 0; i < 6; i++) xs[i] = x[i] + dt * k3x[i];
         for (size_t p = 0; p < ks; p++) Ss[p] = S[p] + dt * k3s[p];
-        st = aug(ma, xs, Ss, k, pm1, M_1, Om, dU1, sens, k4x, k4s, J, work);
+        st = aug(ma, xs, Ss, k, pm1, M_1, Om, dU1, q, sens, k4x, k4s, J, work);
         if (st != HP_OK) break;
         for (int i = 0; i < 6; i++) x[i] += dt / 6.0 * (k1x[i] + 2.0 * k2x[i] + 2.0 * k3x[i] + k4x[i]);
         for (size_t p = 0; p < ks; p++) S[p] += dt / 6.0 * (k1s[p] + 2.0 * k2s[p] + 2.0 * k3s[p] + k4s[p]);

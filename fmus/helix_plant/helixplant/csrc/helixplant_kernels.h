@@ -23,7 +23,9 @@ extern "C" {
 #define HP_N_PR 9
 #define HP_N_FLAGS 5
 #define HP_N_AUX 42
-#define HP_ABI_VERSION 2
+#define HP_ABI_VERSION 3
+/* most magnet-derivative columns hp_advance takes (nq) */
+#define HP_MAX_NQ 8
 
 /* integer flags */
 /* HP_FL_SATCACHE: bit k set = Minv_sat[k] holds the inverse resistance wholly in medium k + 1 */
@@ -58,8 +60,9 @@ typedef struct {
     int64_t n_pts;
 } hp_model;
 
-/* The sensitivity columns: actuator parameter act_q[i] feeds column act_col[i] through
- * dg/du dU; plant parameter z column pl_zcol[i] feeds column pl_col[i]. */
+/* The sensitivity columns: magnet-derivative column act_q[i] (0 <= act_q[i] < nq) feeds
+ * column act_col[i] through dg/du dU; plant parameter z column pl_zcol[i] feeds column
+ * pl_col[i] (a column may have both: the contributions add). */
 typedef struct {
     const int64_t *act_q, *act_col, *pl_zcol, *pl_col;
     int64_t n_act, n_pl;
@@ -72,11 +75,13 @@ int hp_rhs(const hp_model *ma, const double *x, const double *pm, const double *
            const double *Om, int want_jac, int want_aux, double *g, double *J, double *aux);
 
 /* n RK4 steps of dt of [x, S] (S: 6 x k) in place, the magnet moving uniformly from the
- * step start; dpos, dvel, dM0, dOm: 3 x 3 (columns f, p, moment).  *done = substeps done. */
+ * step start; dpos, dvel, dM0, dOm: 3 x nq row-major, nq <= HP_MAX_NQ magnet-derivative
+ * columns (the plant FMU: f, p, moment, then one per tangent direction).
+ * *done = substeps done. */
 int hp_advance(const hp_model *ma, double *x, double *S, int64_t k, int64_t n, double dt,
                const double *pos, const double *vel, const double *M0, const double *Om,
-               const double *dpos, const double *dvel, const double *dM0, const double *dOm,
-               const hp_sens *sens, int64_t *done);
+               int64_t nq, const double *dpos, const double *dvel, const double *dM0,
+               const double *dOm, const hp_sens *sens, int64_t *done);
 
 /* The body-frame 6 x 6 resistance matrix about the reference point (the CoM) at state x, for
  * the robot spinning about its axis at spin [rad/s] (only the gel depends on it). */
