@@ -9,12 +9,13 @@ from .geometry import HelixGeometry, discretise
 from .drag import local_coefficients, purcell_abd
 from .model import (ACTUATOR_PARAMS, PLANT_PARAMS, SENS_PARAMS, STATE_NAMES, EulerSingularityError,
                     PlantModel, PlantParams)
-from .simulate import MagnetState, PlantIntegrator, axial_magnet, radial_magnet, simulate
+from .simulate import (MAGNET_INPUTS, N_TAN, TANGENT_SEEDS, MagnetState, PlantIntegrator, axial_magnet,
+                       radial_magnet, simulate, tangent_magnet, tangent_problems)
 from . import gel
 
 __all__ = [
     "HelixGeometry", "discretise", "local_coefficients", "purcell_abd", "ACTUATOR_PARAMS",
     "PLANT_PARAMS", "SENS_PARAMS", "STATE_NAMES", "EulerSingularityError", "PlantModel",
     "PlantParams", "MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate",
-    "gel",
+    "gel", "N_TAN", "TANGENT_SEEDS", "MAGNET_INPUTS", "tangent_magnet", "tangent_problems",
 ]

@@ -11,6 +11,11 @@ at the step start: p_m(τ) = p_m0 + v τ, M(τ) = exp(τ[Ω]x) M0; the derivativ
 the magnet state with respect to the actuator parameters follow the same law.
 For uniform motion the result therefore does not depend on the communication
 step (as long as ``max_step`` divides it).
+
+Tangent directions (``fmus/TANGENTS.md``, issue 17): :data:`N_TAN` further columns T_k of the
+same augmented system, T_k' = A T_k + J_u u_k(t) + J_θ e_θ, each an actuator-type column whose
+magnet derivatives are the direction's input tangents u_k (moved within the step like the
+magnet) plus, when the direction is one of :data:`TANGENT_SEEDS`, that parameter's θ column.
 """
 from __future__ import annotations
 
@@ -23,9 +28,16 @@ from .magnet import left_jacobian_so3, rotation_matrix_axis_angle
 from . import kernels as K
 from .model import ACTUATOR_PARAMS, ITH, PLANT_PARAMS, SENS_PARAMS, PlantModel, cross
 
-__all__ = ["MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate"]
+__all__ = ["MagnetState", "PlantIntegrator", "axial_magnet", "radial_magnet", "simulate", "N_TAN",
+           "TANGENT_SEEDS", "MAGNET_INPUTS", "tangent_magnet", "tangent_problems"]
 
 NQ = len(ACTUATOR_PARAMS)
+#: number of tangent directions (a build constant, ``fmus/TANGENTS.md``)
+N_TAN = 4
+#: the plant parameters a tangent direction may be (the kernel's θ)
+TANGENT_SEEDS = PLANT_PARAMS
+#: the magnet inputs in the order of a direction's input tangents (``tan{k}_magnet_<name>``)
+MAGNET_INPUTS = ("x", "y", "z", "vx", "vy", "vz", "mx", "my", "mz", "wx", "wy", "wz")
 
 
 @dataclass
@@ -109,6 +121,37 @@ def radial_magnet(f: float, p: float, moment: float, robot_x0: float = 0.0, spee
     return st
 
 
+def tangent_magnet(mag: MagnetState, d) -> MagnetState:
+    """``mag`` with the derivative columns of the :data:`N_TAN` tangent directions: ``d`` is
+    (N_TAN, 12), row k = d(magnet input)/dλ_k in :data:`MAGNET_INPUTS` order (position, velocity,
+    moment, spin).  :meth:`MagnetState.advanced` moves these columns like any other."""
+    d = np.asarray(d, dtype=float)
+    if d.shape != (N_TAN, 12):
+        raise ValueError(f"the input tangents must have shape ({N_TAN}, 12), not {d.shape}")
+    return MagnetState(mag.pos, mag.vel, mag.moment, mag.spin, d[:, 0:3].T.copy(),
+                       d[:, 3:6].T.copy(), d[:, 6:9].T.copy(), d[:, 9:12].T.copy())
+
+
+def tangent_problems(names, all_reals=()) -> list[str]:
+    """Problems with the directions' ``tan{k}_param`` values (empty when all are valid): each
+    must be ``""`` or one of :data:`TANGENT_SEEDS`; ``all_reals`` (the FMU's other Real
+    parameters) only sharpen the message."""
+    out = []
+    allowed = ", ".join(TANGENT_SEEDS)
+    for k, name in enumerate(names):
+        if not isinstance(name, str):
+            out.append(f"tan{k}_param = {name!r} must be a string")
+        elif name == "" or name in TANGENT_SEEDS:
+            continue
+        elif name in all_reals:
+            out.append(f"tan{k}_param = {name!r} is a Real parameter of the HelixPlant the plant "
+                       f"does not differentiate with respect to: expected empty or one of {allowed}")
+        else:
+            out.append(f"tan{k}_param = {name!r} is not a Real parameter of the HelixPlant: "
+                       f"expected empty or one of {allowed}")
+    return out
+
+
 class PlantIntegrator:
     """The plant's state and sensitivities, advanced by fixed-step RK4.
 
@@ -119,9 +162,13 @@ class PlantIntegrator:
         Initial state; S(t0) = 0 (Eq. 15).
     active : sequence of str
         The parameters of :data:`SENS_PARAMS` whose sensitivities are integrated.
+    tangent_params : sequence of :data:`N_TAN` str
+        Per tangent direction: the plant parameter (one of :data:`TANGENT_SEEDS`) it is, or
+        ``""`` (it reaches the plant only through the input tangents).  The state tangents are
+        ``T`` (6, N_TAN), zero at t0.
     """
 
-    def __init__(self, model: PlantModel, x0, active=()):
+    def __init__(self, model: PlantModel, x0, active=(), tangent_params=("",) * N_TAN):
         unknown = [a for a in active if a not in SENS_PARAMS]
         if unknown:
             raise ValueError(f"unknown sensitivity parameter {unknown[0]!r}; known: {SENS_PARAMS}")
@@ -139,24 +186,86 @@ class PlantIntegrator:
         self._sens = K.SensIndex((ints([q for _, q in self._act_cols]), ints([i for i, _ in self._act_cols]),
                                   ints([c for _, c in self._plant_cols]), ints([i for i, _ in self._plant_cols])))
         self.n_rhs = 0
+        self.tangent_params = tuple(tangent_params)
+        if len(self.tangent_params) != N_TAN:
+            raise ValueError(f"tangent_params must name {N_TAN} directions, got "
+                             f"{len(self.tangent_params)}")
+        problems = tangent_problems(self.tangent_params)
+        if problems:
+            raise ValueError("; ".join(problems))
+        #: per direction, the z column of its seed (None: no seed)
+        self._tan_seed = tuple(ITH + PLANT_PARAMS.index(p) if p else None
+                               for p in self.tangent_params)
+        self.T = np.zeros((6, N_TAN))
+        self._tan_sens: dict[tuple[int, ...], K.SensIndex] = {}
 
-    def advance(self, h: float, mag: MagnetState, n: int | None = None) -> None:
+    def _tangent_sens(self, dirs: tuple[int, ...]) -> K.SensIndex:
+        """The kernel's column index with the tangent directions ``dirs`` appended: direction
+        dirs[j] is S column len(active) + j, magnet-derivative column NQ + j, and its seed's θ
+        column if it has one."""
+        sens = self._tan_sens.get(dirs)
+        if sens is None:
+            k0 = len(self.active)
+            ints = lambda v: np.array(v, dtype=np.int64)  # noqa: E731
+            act = self._act_cols + [(k0 + j, NQ + j) for j in range(len(dirs))]
+            pl = self._plant_cols + [(k0 + j, self._tan_seed[d]) for j, d in enumerate(dirs)
+                                     if self._tan_seed[d] is not None]
+            sens = K.SensIndex((ints([q for _, q in act]), ints([i for i, _ in act]),
+                                ints([c for _, c in pl]), ints([i for i, _ in pl])))
+            self._tan_sens[dirs] = sens
+        return sens
+
+    def active_directions(self, tan: MagnetState | None) -> tuple[int, ...]:
+        """The directions whose columns must be integrated: seeded, with a non-zero input tangent
+        or a non-zero state tangent (the others stay exactly zero)."""
+        out = []
+        for d in range(N_TAN):
+            if (self._tan_seed[d] is not None or np.any(self.T[:, d] != 0.0)
+                    or (tan is not None and (np.any(tan.d_pos[:, d] != 0.0) or np.any(tan.d_vel[:, d] != 0.0)
+                                             or np.any(tan.d_moment[:, d] != 0.0)
+                                             or np.any(tan.d_spin[:, d] != 0.0)))):
+                out.append(d)
+        return tuple(out)
+
+    def advance(self, h: float, mag: MagnetState, n: int | None = None,
+                tan: MagnetState | None = None) -> None:
         """Advance by ``h`` seconds with the magnet at ``mag`` at the step start.
 
-        ``n`` RK4 substeps (default ``ceil(h / max_step)``) run in the compiled kernel
-        :func:`helixplant.kernels.advance`; on failure the state stays as it was."""
+        ``tan``: the tangent directions' magnet derivatives at the step start (d_* of shape
+        (3, N_TAN), see :func:`tangent_magnet`; None: all zero).  ``n`` RK4 substeps (default
+        ``ceil(h / max_step)``) run in the compiled kernel :func:`helixplant.kernels.advance`;
+        on failure the state stays as it was."""
         if n is None:
             n = max(1, math.ceil(h / self.model.params.max_step - 1e-9))
-        x, S = self.x.copy(), np.ascontiguousarray(self.S.copy())
+        dirs = self.active_directions(tan)
         c = np.ascontiguousarray
+        x = self.x.copy()
+        D = (mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin)
+        if dirs:
+            k0 = len(self.active)
+            S = c(np.hstack([self.S, self.T[:, dirs]]))
+            cols = list(dirs)
+            if tan is None:
+                D = tuple(np.hstack([a, np.zeros((3, len(dirs)))]) for a in D)
+            else:
+                D = tuple(np.hstack([a, b[:, cols]]) for a, b in
+                          zip(D, (tan.d_pos, tan.d_vel, tan.d_moment, tan.d_spin)))
+            sens = self._tangent_sens(dirs)
+        else:
+            S = c(self.S.copy())
+            sens = self._sens
         status, done = K.advance(x, S, n, h / n, c(mag.pos, float), c(mag.vel, float),
-                                 c(mag.moment, float), c(mag.spin, float), c(mag.d_pos, float),
-                                 c(mag.d_vel, float), c(mag.d_moment, float), c(mag.d_spin, float),
-                                 self._sens, self.model.arrays)
+                                 c(mag.moment, float), c(mag.spin, float),
+                                 *(c(a, float) for a in D), sens, self.model.arrays)
         self.n_rhs += 4 * (done + (status != K.OK))
         if status != K.OK:
             self.model.raise_status(status, x, mag.pos)
-        self.x, self.S = x, S
+        if dirs:
+            T = self.T.copy()
+            T[:, dirs] = S[:, k0:]
+            self.x, self.S, self.T = x, c(S[:, :k0]), T
+        else:
+            self.x, self.S = x, S
 
     def outputs(self, mag: MagnetState) -> dict:
         """Diagnostics at the current state with the magnet at ``mag``."""
