@@ -84,6 +84,12 @@ def test_fmu_is_valid(plant):
     for n in STATE_NAMES + ("S_x_f", "S_gamma_eta2", "spin_rate", "Bx", "tail_fraction"):
         assert n in names
     for v in md.modelVariables:
+        if v.name.startswith("tan"):  # fmus/TANGENTS.md: no unit attribute; the unit in words
+            assert v.unit is None, v.name
+            k = v.name[3]
+            assert v.name == f"tan{k}_param" and v.type == "String" or (
+                f"per unit of the parameter named by tan{k}_param" in v.description), v.name
+            continue
         assert v.description and v.description.endswith("]"), v.name  # unit in the description
     assert md.defaultExperiment is not None
 

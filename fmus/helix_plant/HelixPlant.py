@@ -19,6 +19,7 @@ except ImportError:  # in process (helixcosim's InProcessUnit): the installed pa
     from helixcosim import helixplant as physics
 
 K = physics.kernels
+N_TAN, TANGENT_SEEDS = physics.N_TAN, physics.TANGENT_SEEDS
 (ACTUATOR_PARAMS, SENS_PARAMS, STATE_NAMES, HelixGeometry, MagnetState, PlantIntegrator, PlantModel,
  PlantParams) = (physics.ACTUATOR_PARAMS, physics.SENS_PARAMS, physics.STATE_NAMES,
                  physics.HelixGeometry, physics.MagnetState, physics.PlantIntegrator,
@@ -132,6 +133,20 @@ def _variables() -> tuple[Var, ...]:
                init_depends=())]
     vs += [Var(f"S_{s}_{q}", "output", "1", f"sensitivity d{s}/d{q} [{STATE_UNITS[s]}/{SENS_UNITS[q]}]", 0.0,
                init_depends=()) for s in STATE_NAMES for q in SENS_PARAMS]
+    # tangent directions (fmus/TANGENTS.md): appended, so the value references above stay
+    vs += [Var(f"tan{k}_param", "parameter", "",
+               f"name of the HelixPlant's own Real parameter that the study parameter λ_{k} is "
+               f"(one of {', '.join(TANGENT_SEEDS)}), or empty when λ_{k} belongs to another unit "
+               f"and reaches the plant only through the input tangents tan{k}_magnet_*", "",
+               type="String") for k in range(N_TAN)]
+    vs += [Var(f"tan{k}_{n}", "input", "",
+               f"d({n})/dλ_{k}, tangent of the input (held over the step like the value and moved "
+               f"with the magnet within it), in {u} per unit of the parameter named by tan{k}_param",
+               0.0) for k in range(N_TAN) for n, u, _, _ in MAGNET]
+    vs += [Var(f"tan{k}_{s}", "output", "",
+               f"d({s})/dλ_{k}, the state tangent (the exact derivative of the RK4 map), in "
+               f"{STATE_UNITS[s]} per unit of the parameter named by tan{k}_param", 0.0,
+               init_depends=()) for k in range(N_TAN) for s in STATE_NAMES]
     return tuple(vs)
 
 
@@ -142,13 +157,15 @@ class HelixPlant(glue.TableSlave):
     description = ("6-DOF resistive-force-theory model of a magnetic helical microrobot swimming "
                    "across a fluid/fluid or fluid/gel interface, with its forward sensitivity ODE")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=0.01)
-    STATE_ATTRIBUTES = ("_x", "_S", "_mag", "_n_rhs")
+    STATE_ATTRIBUTES = ("_x", "_S", "_T", "_mag", "_tmag", "_n_rhs")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._x = None
         self._S = None
         self._mag = None
+        self._T = None
+        self._tmag = None  # the internal magnet's tangent columns (internal_magnet only)
         self._n_rhs = 0
         self._integ = None
         self._jac_buffers = (np.empty(6), np.zeros((6, K.NZ)), np.zeros(K.N_AUX))
@@ -182,6 +199,8 @@ class HelixPlant(glue.TableSlave):
         for n in (f"{s}0" for s in STATE_NAMES):
             if not math.isfinite(self.v[n]):
                 problems.append(f"{n} = {self.v[n]!r} must be finite")
+        problems += physics.tangent_problems([self.v[f"tan{k}_param"] for k in range(N_TAN)],
+                                             _REAL_PARAMETERS)
         if not problems and abs(math.cos(self.v["beta0"])) < 1e-6:
             problems.append(f"beta0 = {self.v['beta0']!r} is at the Euler-angle singularity")
         return problems
@@ -190,13 +209,15 @@ class HelixPlant(glue.TableSlave):
         self._refined_warned = False
         model = PlantModel(self.plant_params())
         active = [q for q in SENS_PARAMS if self.v[f"sens_{q}"]]
-        self._integ = PlantIntegrator(model, [self.v[f"{s}0"] for s in STATE_NAMES], active)
-        self._x, self._S = self._integ.x, self._integ.S
+        self._integ = PlantIntegrator(model, [self.v[f"{s}0"] for s in STATE_NAMES], active,
+                                      [self.v[f"tan{k}_param"] for k in range(N_TAN)])
+        self._x, self._S, self._T = self._integ.x, self._integ.S, self._integ.T
         if self.v["internal_magnet"]:
             self._mag = self._read_magnet()  # the plant moves this magnet itself: it must be valid
+            self._tmag = self._read_tangents(self._mag)  # and its input tangents with it
             self._publish(self._mag)
             return
-        self._mag = None
+        self._mag = self._tmag = None
         try:
             mag = self._read_magnet()
         except glue.FmuInputError:
@@ -236,6 +257,15 @@ class HelixPlant(glue.TableSlave):
             zero = np.zeros(3)
             mag = MagnetState(far, zero, zero, mag.spin)  # and no derivatives
         return mag
+
+    def _read_tangents(self, mag: MagnetState) -> MagnetState | None:
+        """The directions' input tangents as magnet-derivative columns (None when all are zero,
+        or when a zero moment means no magnet: then the plant does not see the inputs)."""
+        self.check_finite(_TAN_INPUT_NAMES)
+        d = np.array(self.values(_TAN_INPUT_NAMES), dtype=float)
+        if not np.any(d != 0.0) or float(mag.moment @ mag.moment) == 0.0:
+            return None
+        return physics.tangent_magnet(mag, d.reshape(N_TAN, 12))
 
     def _substeps(self, t: float, h: float, mag: MagnetState) -> int:
         """The RK4 substeps for this step: ceil(h / max_step), refined when the dynamics are
@@ -284,20 +314,26 @@ class HelixPlant(glue.TableSlave):
             f"(a smaller communication step or a larger max_substeps would follow it)")
 
     def step(self, t: float, h: float) -> None:
-        mag = self._mag if self._mag is not None else self._read_magnet()
+        if self._mag is not None:
+            mag, tan = self._mag, self._tmag
+        else:
+            mag = self._read_magnet()
+            tan = self._read_tangents(mag)
         n = self._substeps(t, h, mag)
         integ = self._integ
-        integ.x, integ.S, integ.n_rhs = self._x, self._S, self._n_rhs
-        integ.advance(h, mag, n)
+        integ.x, integ.S, integ.T, integ.n_rhs = self._x, self._S, self._T, self._n_rhs
+        integ.advance(h, mag, n, tan)
         # the internal magnet carries its derivatives on; for the outputs the state suffices
         end = mag.advanced(h, derivatives=self._mag is not None)
         if self._mag is not None:
             self._mag = end
-        self._x, self._S, self._n_rhs = integ.x, integ.S, integ.n_rhs
+            self._tmag = tan.advanced(h) if tan is not None else None
+        self._x, self._S, self._T, self._n_rhs = integ.x, integ.S, integ.T, integ.n_rhs
         self._publish(end)
 
     def _publish_state(self) -> None:
         self.v.update(zip(STATE_NAMES, self._x.tolist()))
+        self.v.update(zip(_TAN_OUTPUT_NAMES, self._T.T.ravel().tolist()))
 
     def _publish(self, mag: MagnetState) -> None:
         out = self._integ.outputs(mag)
@@ -311,6 +347,7 @@ class HelixPlant(glue.TableSlave):
         v["n_rhs"] = int(self._n_rhs)
         for j, q in enumerate(self._integ.active):
             v.update(zip(_S_NAMES[q], self._S[:, j].tolist()))
+        v.update(zip(_TAN_OUTPUT_NAMES, self._T.T.ravel().tolist()))
 
 
 #: output names in the order _publish packs them
@@ -318,3 +355,8 @@ _VECTOR_OUTPUTS = (STATE_NAMES + ("vx", "vy", "vz", "wx", "wy", "wz", "axis_x", 
                                   "Bx", "By", "Bz", "field_rate_x", "field_rate_y", "field_rate_z",
                                   "Fm_x", "Fm_y", "Fm_z"))
 _S_NAMES = {q: tuple(f"S_{s}_{q}" for s in STATE_NAMES) for q in SENS_PARAMS}
+#: the directions' input tangents, k-major in MAGNET order, and their state tangents, k-major
+_TAN_INPUT_NAMES = tuple(f"tan{k}_{n}" for k in range(N_TAN) for n in MAGNET_NAMES)
+_TAN_OUTPUT_NAMES = tuple(f"tan{k}_{s}" for k in range(N_TAN) for s in STATE_NAMES)
+#: the Real parameters (for the message refusing one as a tangent direction)
+_REAL_PARAMETERS = frozenset(n for n, *_ in GEOMETRY + REALS + INITIAL)

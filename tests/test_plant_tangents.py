@@ -1,0 +1,285 @@
+"""The HelixPlant's tangent directions (fmus/TANGENTS.md, issue 17) against central differences.
+
+The pure integrator is driven over 50 communication steps with magnet inputs u(t) that change
+from step to step (position, velocity, moment and spin all vary, held over each step and moved
+uniformly within it as the plant moves any magnet input), and with time-varying input tangents
+u_k(t).  Direction k's state tangents T_k must equal central differences of whole runs of the
+plant alone whose inputs are u + δ u_k, step by step, and whose seed parameter (if any) is
+θ + δ.  Four directions run at once: "" with input tangents, eta2 alone (E_gel in the gel),
+eta2 with input tangents, and "" without input tangents (which must stay exactly zero).
+The runs that give the differences integrate no tangents, so the test cannot pass by construction.
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+from helixcosim.helixplant import (MAGNET_INPUTS, N_TAN, SENS_PARAMS, STATE_NAMES, MagnetState,
+                                   PlantIntegrator, PlantModel, PlantParams, tangent_magnet)
+
+STEPS, H = 50, 0.02
+RTOL = 1e-6
+MAGNET = tuple(f"magnet_{n}" for n in MAGNET_INPUTS)
+
+#: (position_mode, medium case); "one" = the robot wholly in medium 2, "interface" = straddling
+CASES = {
+    "pm1_one_medium": dict(position_mode=1, interface_point=(-0.05, 0.0, 0.0)),
+    "pm1_interface": dict(position_mode=1, interface_point=(0.0, 0.0, 0.0), interface_width=1e-3),
+    "pm0_one_medium": dict(position_mode=0, interface_point=(-0.05, 0.0, 0.0)),
+    "pm0_interface": dict(position_mode=0, interface_point=(0.002, 0.0, 0.0), interface_width=1e-3),
+    "gel_interface": dict(position_mode=1, interface_point=(0.0, 0.0, 0.0), interface_width=1e-3,
+                          medium2_model="gel"),
+}
+
+
+def params(case: str, **theta) -> PlantParams:
+    kw = {"eta1": 5.0, "eta2": 10.0, "n_segments": 48, **CASES[case]}
+    kw.update(theta)
+    return PlantParams(**kw)
+
+
+def seeds(case: str) -> tuple[str, ...]:
+    second = "E_gel" if CASES[case].get("medium2_model") == "gel" else "eta2"
+    return ("", second, second, "")
+
+
+def magnet_inputs(t: float, mode: int) -> np.ndarray:
+    """The 12 magnet inputs at the start of the step at t: a magnet spinning near 4 Hz above
+    the robot (offset in mode 1, absolute in mode 0), wandering and changing its strength."""
+    w = -2 * np.pi * (4.0 + 0.5 * np.sin(3.0 * t))
+    ang = 2 * np.pi * 4.0 * t
+    pos = np.array([0.003 * np.sin(2.0 * t), 0.002 * np.cos(1.3 * t), 0.07 + 0.004 * np.sin(t)])
+    if mode == 0:
+        pos[0] += 0.8e-3 * t
+    vel = np.array([0.006 * np.cos(2.0 * t), -0.0026 * np.sin(1.3 * t), 0.004 * np.cos(t)])
+    m = 18.89 * (1.0 + 0.1 * np.sin(5.0 * t))
+    moment = m * np.array([0.05 * np.sin(t), np.cos(ang), -np.sin(ang)])
+    spin = np.array([w, 0.3 * np.sin(2.0 * t), 0.2 * np.cos(t)])
+    return np.concatenate([pos, vel, moment, spin])
+
+
+def input_tangents(t: float) -> np.ndarray:
+    """(N_TAN, 12): directions 0 and 2 have input tangents of every kind, 1 and 3 none."""
+    d = np.zeros((N_TAN, 12))
+    d[0] = [1e-3 * np.cos(t), 5e-4, -2e-3 * np.sin(2 * t), 1e-3, 0.0, 2e-3 * np.cos(t),
+            0.3 * np.sin(3 * t), 0.5, -0.2, 2.0 * np.cos(t), 0.1, -0.3 * np.sin(t)]
+    d[2] = [-5e-4, 1e-3 * np.sin(t), 1e-3, 0.0, 1e-3 * np.cos(2 * t), 0.0,
+            0.2, -0.4 * np.cos(t), 0.1 * np.sin(t), -1.5, 0.2 * np.cos(3 * t), 0.0]
+    return d
+
+
+def mag_of(u: np.ndarray) -> MagnetState:
+    return MagnetState(u[0:3].copy(), u[3:6].copy(), u[6:9].copy(), u[9:12].copy())
+
+
+def run(p: PlantParams, tangent_params=("",) * N_TAN, delta: float = 0.0, direction: int = -1,
+        with_tangents: bool = True, active=()):
+    """The states (STEPS + 1, 6) and tangents (STEPS + 1, 6, N_TAN) of a run whose inputs are
+    u + delta u_direction (the tangents integrated only with ``with_tangents``)."""
+    integ = PlantIntegrator(PlantModel(p), np.zeros(6), active,
+                            tangent_params if with_tangents else ("",) * N_TAN)
+    xs, Ts, Ss = [integ.x.copy()], [integ.T.copy()], [integ.S.copy()]
+    for i in range(STEPS):
+        t = i * H
+        u = magnet_inputs(t, p.position_mode)
+        d = input_tangents(t)
+        if direction >= 0:
+            u = u + delta * d[direction]
+        mag = mag_of(u)
+        integ.advance(H, mag, tan=tangent_magnet(mag, d) if with_tangents else None)
+        xs.append(integ.x.copy())
+        Ts.append(integ.T.copy())
+        Ss.append(integ.S.copy())
+    return np.array(xs), np.array(Ts), np.array(Ss)
+
+
+def central(case: str, k: int, seed: str) -> np.ndarray:
+    """d x / d λ_k by central differences of runs without tangents (STEPS + 1, 6)."""
+    base = params(case)
+    delta_u = 1e-4  # the input tangents are O(1e-3) m, O(0.3) A m², O(1) rad/s per unit λ
+    delta = delta_u
+    if seed:
+        delta = 1e-6 * getattr(base, seed)  # truncation ~ (δ/θ)²: 5e-7 at 1e-5, 5e-9 here
+    direction = k if np.any(input_tangents(0.0)[k] != 0) else -1
+    out = []
+    for s in (1.0, -1.0):
+        p = params(case, **({seed: getattr(base, seed) + s * delta} if seed else {}))
+        out.append(run(p, delta=s * delta, direction=direction, with_tangents=False)[0])
+    return (out[0] - out[1]) / (2.0 * delta)
+
+
+def rel_error(tan: np.ndarray, fd: np.ndarray) -> float:
+    """max over the run of |tan - fd| per state component, over that component's largest |fd|."""
+    scale = np.abs(fd).max(axis=0)
+    assert np.all(scale > 0), scale
+    return float((np.abs(tan - fd).max(axis=0) / scale).max())
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_state_tangents_equal_central_differences(case):
+    p = params(case)
+    sd = seeds(case)
+    x, T, _ = run(p, sd)
+    x_plain, T_plain, _ = run(p, with_tangents=False)
+    assert np.array_equal(x, x_plain)  # the tangents do not touch the state
+    assert np.all(T_plain == 0.0)
+    assert np.all(T[:, :, 3] == 0.0)  # "" without input tangents: exactly zero
+    for k in range(3):
+        fd = central(case, k, sd[k])
+        err = rel_error(T[:, :, k], fd)
+        print(f"{case} direction {k} ({sd[k]!r}{' + inputs' if k != 1 else ''}): "
+              f"max relative deviation {err:.2e}")
+        assert err < RTOL, (case, k, err)
+    # the seed and the inputs add up: direction 2 (seed + inputs) = the seed alone (1) + inputs
+    _, T_in, _ = run(p, ("", "", "", ""))  # direction 2's inputs without its seed
+    np.testing.assert_allclose(T[:, :, 2], T[:, :, 1] + T_in[:, :, 2],
+                               atol=1e-12 * np.abs(T[:, :, 2]).max())
+
+
+def test_the_tangents_are_not_trivially_small():
+    """The differences compared above are large: the inputs and the seed really move the robot."""
+    _, T, _ = run(params("pm1_interface"), seeds("pm1_interface"))
+    assert np.abs(T[-1, :3, 0]).max() > 3e-5  # m per unit λ_0 (measured 5.1e-5)
+    assert np.abs(T[-1, :3, 1]).max() > 3e-5  # m per Pa s (measured 5.2e-5)
+    assert np.abs(T[-1, 3, 0]).max() > 0.05  # rad per unit λ_0 (measured 0.13)
+
+
+def test_sensitivities_are_unchanged_by_the_tangents():
+    """The S columns (dmagnet_* chain rule and θ columns) are bit-identical with tangents on."""
+    p = params("pm1_interface")
+    active = SENS_PARAMS
+
+    def go(with_tangents):
+        integ = PlantIntegrator(PlantModel(p), np.zeros(6), active,
+                                ("", "eta1", "m_head", "") if with_tangents else ("",) * N_TAN)
+        out = []
+        for i in range(10):
+            u = magnet_inputs(i * H, 1)
+            mag = mag_of(u)
+            rng = np.random.default_rng(i)
+            mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin = (rng.normal(size=(3, 3)) for _ in range(4))
+            integ.advance(H, mag, tan=tangent_magnet(mag, input_tangents(i * H)) if with_tangents else None)
+            out.append(integ.S.copy())
+        return np.array(out), integ
+    S0, _ = go(False)
+    S1, integ = go(True)
+    assert np.array_equal(S0, S1)
+    # and a seeded direction with no inputs equals the S column of the same parameter
+    # (direction 1 has no input tangents)
+    assert np.array_equal(integ.T[:, 1], integ.S[:, SENS_PARAMS.index("eta1")])
+
+
+def test_bad_tangent_parameter_is_refused_by_the_integrator():
+    with pytest.raises(ValueError, match="tan2_param = 'rho1'"):
+        PlantIntegrator(PlantModel(PlantParams()), np.zeros(6), (), ("", "", "rho1", ""))
+
+
+# ----------------------------------------------------------------------------- through the FMU
+class _Run:
+    def __init__(self, unzip: Path, start: dict) -> None:
+        md = read_model_description(str(unzip))
+        self.vr = {v.name: v for v in md.modelVariables}
+        self.messages: list[str] = []
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip),
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+        cb = fmi2CallbackFunctions()
+        self._logger = fmi2CallbackLoggerTYPE(
+            lambda env, inst, status, cat, msg: self.messages.append((status, msg.decode())))
+        cb.logger = self._logger
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._cb = cb
+        self.fmu.instantiate(callbacks=cb, loggingOn=True)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for name, value in start.items():
+            var = self.vr[name]
+            if var.type == "String":
+                self.fmu.setString([var.valueReference], [value])
+            elif var.type in ("Integer", "Boolean"):
+                (self.fmu.setInteger if var.type == "Integer" else self.fmu.setBoolean)(
+                    [var.valueReference], [value])
+            else:
+                self.fmu.setReal([var.valueReference], [float(value)])
+
+    def set(self, values: dict) -> None:
+        self.fmu.setReal([self.vr[n].valueReference for n in values], list(values.values()))
+
+    def get(self, names) -> list[float]:
+        return self.fmu.getReal([self.vr[n].valueReference for n in names])
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+@pytest.fixture(scope="module")
+def unzip(fmu_path, tmp_path_factory):
+    path = extract(str(fmu_path("HelixPlant")), str(tmp_path_factory.mktemp("plant_tan")))
+    yield Path(path)
+    shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.mark.parametrize("case", ["pm0_interface", "gel_interface"])
+def test_fmu_tangents_equal_the_pure_integrator(unzip, case):
+    p = params(case)
+    sd = seeds(case)
+    x, T, S = run(p, sd, active=("f", "eta2"))
+    start = {"position_mode": p.position_mode, "interface_x": p.interface_point[0],
+             "interface_width": p.interface_width, "n_segments": p.n_segments,
+             "medium2_model": 1 if p.medium2_model == "gel" else 0, "sens_eta2": True,
+             "sens_f": True, **{f"tan{k}_param": sd[k] for k in range(N_TAN)}}
+    r = _Run(unzip, start)
+    r.fmu.exitInitializationMode()
+    assert r.vr["tan1_param"].type == "String" and r.vr["tan0_x"].unit is None
+    tan_names = [f"tan{k}_{s}" for k in range(N_TAN) for s in STATE_NAMES]
+    s_names = [f"S_{s}_{q}" for s in STATE_NAMES for q in ("f", "eta2")]
+    state = None
+    try:
+        for i in range(STEPS):
+            t = i * H
+            ins = dict(zip(MAGNET, magnet_inputs(t, p.position_mode)))
+            d = input_tangents(t)
+            ins.update({f"tan{k}_{n}": d[k, j] for k in range(N_TAN) for j, n in enumerate(MAGNET)})
+            r.set(ins)
+            if i == 25:  # the tangents are part of the FMU state
+                state = r.fmu.getFMUstate()
+                r.set({n: 7.0 for n in ins if n.startswith("tan")})
+                r.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=H)
+                r.fmu.setFMUstate(state)
+                r.set(ins)
+            r.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=H)
+            np.testing.assert_array_equal(r.get(STATE_NAMES), x[i + 1])
+            got = np.array(r.get(tan_names)).reshape(N_TAN, 6).T
+            np.testing.assert_array_equal(got, T[i + 1], err_msg=f"step {i}")
+            # the S outputs are the pure integrator's with the same columns and no tangents
+            np.testing.assert_array_equal(np.array(r.get(s_names)).reshape(6, 2), S[i + 1])
+        assert np.abs(T[-1, :, 2]).max() > 0 and np.all(T[-1, :, 3] == 0)
+    finally:
+        if state is not None:
+            r.fmu.freeFMUstate(state)
+        r.close()
+
+
+@pytest.mark.parametrize("value,must", [
+    ("rho1", "tan3_param = 'rho1' is a Real parameter of the HelixPlant the plant does not "
+             "differentiate"),
+    ("viscosity", "tan3_param = 'viscosity' is not a Real parameter of the HelixPlant"),
+    ("n_segments", "tan3_param = 'n_segments' is not a Real parameter of the HelixPlant"),
+])
+def test_fmu_refuses_a_bad_tangent_parameter(unzip, value, must):
+    r = _Run(unzip, {"tan3_param": value})
+    from fmpy.fmi1 import FMICallException
+    try:
+        r.fmu.exitInitializationMode()
+    except FMICallException:
+        pass
+    errors = [m for status, m in r.messages if status >= 3]  # fmi2Error
+    assert any(must in m and "initialisation refused" in m for m in errors), r.messages
+    r.fmu.freeInstance()
