@@ -283,3 +283,46 @@ def test_fmu_refuses_a_bad_tangent_parameter(unzip, value, must):
     errors = [m for status, m in r.messages if status >= 3]  # fmi2Error
     assert any(must in m and "initialisation refused" in m for m in errors), r.messages
     r.fmu.freeInstance()
+
+
+def run_internal(p: PlantParams, delta: float = 0.0, with_tangents: bool = True):
+    """The internal_magnet mode: the magnet (and its input tangents) given once at t = 0 and
+    moved by the plant itself, step after step, as the FMU does."""
+    integ = PlantIntegrator(PlantModel(p), np.zeros(6), (), ("", "eta2", "", "") if with_tangents
+                            else ("",) * N_TAN)
+    d = input_tangents(0.0)
+    mag = mag_of(magnet_inputs(0.0, p.position_mode) + delta * d[0])
+    tan = tangent_magnet(mag, d) if with_tangents else None
+    xs, Ts = [], []
+    for _ in range(STEPS):
+        integ.advance(H, mag, tan=tan)
+        mag = mag.advanced(H)
+        tan = tan.advanced(H) if tan is not None else None
+        xs.append(integ.x.copy())
+        Ts.append(integ.T.copy())
+    return np.array(xs), np.array(Ts)
+
+
+def test_internal_magnet_tangents(unzip):
+    p = params("pm1_interface")
+    x, T = run_internal(p)
+    fd = (run_internal(p, 1e-4, False)[0] - run_internal(p, -1e-4, False)[0]) / 2e-4
+    err = rel_error(T[:, :, 0], fd)
+    print(f"internal magnet, direction 0: max relative deviation {err:.2e}")
+    assert err < RTOL
+    start = {"position_mode": 1, "interface_x": 0.0, "interface_width": p.interface_width,
+             "n_segments": p.n_segments, "internal_magnet": True, "tan1_param": "eta2"}
+    r = _Run(unzip, start)
+    d = input_tangents(0.0)
+    r.set(dict(zip(MAGNET, magnet_inputs(0.0, 1))))
+    r.set({f"tan{k}_{n}": d[k, j] for k in range(N_TAN) for j, n in enumerate(MAGNET)})
+    r.fmu.exitInitializationMode()
+    r.set({f"tan0_{n}": 5.0 for n in MAGNET})  # ignored after initialisation, like the magnet
+    tan_names = [f"tan{k}_{s}" for k in range(N_TAN) for s in STATE_NAMES]
+    try:
+        for i in range(STEPS):
+            r.fmu.doStep(currentCommunicationPoint=i * H, communicationStepSize=H)
+            np.testing.assert_array_equal(r.get(STATE_NAMES), x[i])
+            np.testing.assert_array_equal(np.array(r.get(tan_names)).reshape(N_TAN, 6).T, T[i])
+    finally:
+        r.close()
