@@ -163,6 +163,10 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         if var not in defaults:
             raise ScenarioError(f"params: {q!r}: {comp.fmu} has no parameter {var!r}")
         nominal[q] = float(comp.parameters.get(var, defaults[var]))
+    outs = scenario.outputs
+    if outs.variables is not None:  # every run records the plant's states
+        more = tuple(f"plant.{st}" for st in STATES if f"plant.{st}" not in outs.variables)
+        scenario = replace(scenario, outputs=replace(outs, variables=tuple(outs.variables) + more))
     if tangents:
         # pixel rounding has derivative 0 (fmus/tracker/README.md): off in every run of the check
         for n, c in scenario.components.items():
@@ -242,15 +246,17 @@ def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray,
             tol: float) -> dict[str, Any]:
     """Judge one analytic sensitivity ``an(t)`` against its central differences at two steps.
 
-    ``fine`` and ``coarse`` are the differences at steps ε and ``ratio``·ε.  Their truncation
-    error is O(ε²), so ``|coarse − fine| / (ratio² − 1)`` estimates the error of ``fine`` itself
-    (``fd_error``, relative to max_t |fine|).  The verdict is
+    ``fine`` and ``coarse`` are the differences at steps ε and ``ratio``·ε.  Their difference
+    bounds the error of ``fine``, whichever dominates it: truncation (O(ε²): the error is then
+    ``|coarse − fine| / (ratio² − 1)``, reported as ``fd_truncation``) or rounding (O(1/ε): then
+    about ``|coarse − fine| · ratio / (ratio − 1)``).  The larger, ``fd_error`` (relative to
+    max_t |fine|), is what the check can resolve.  The verdict is
 
     - ``pass`` when max_t |an − fine| / max_t |fine| ≤ ``tol``;
-    - ``fail`` when it is larger and the differences resolve the derivative (``fd_error`` below
-      ``tol``): the analytic S is wrong;
-    - ``not applicable`` when it is larger but the differences themselves are coarser than
-      ``tol``, so this check cannot tell (the reason says by how much);
+    - ``fail`` when it is larger and the differences resolve S (``fd_error`` below ``tol``): the
+      analytic S is wrong;
+    - ``not applicable`` when it is larger but the differences are not that good, so this check
+      cannot tell (the reason gives the numbers);
     - ``failed`` when a perturbed run failed.
     """
     if not np.all(np.isfinite(fine)) or not np.all(np.isfinite(coarse)):
@@ -261,13 +267,14 @@ def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray,
     row: dict[str, Any] = {"max_abs_diff": float(diff[imax]), "at_time": float(t[imax]), "scale": scale}
     if scale < 1e-14:
         ok = bool(diff[imax] < 1e-14) and bool(np.max(np.abs(coarse)) < 1e-14)
-        row.update(max_rel_diff=0.0 if ok else None, fd_step_agreement=0.0, fd_error=0.0,
-                   verdict="pass" if ok else "fail", reason="the sensitivity is zero")
+        row.update(max_rel_diff=0.0 if ok else None, fd_step_agreement=0.0, fd_truncation=0.0,
+                   fd_error=0.0, verdict="pass" if ok else "fail", reason="the sensitivity is zero")
         return row
     agreement = float(np.max(np.abs(coarse - fine)) / scale)
-    fd_error = agreement / (ratio * ratio - 1.0)
+    truncation = agreement / (ratio * ratio - 1.0)
+    fd_error = agreement * ratio / (ratio - 1.0)
     rel = float(diff[imax] / scale)
-    row.update(max_rel_diff=rel, fd_step_agreement=agreement, fd_error=fd_error)
+    row.update(max_rel_diff=rel, fd_step_agreement=agreement, fd_truncation=truncation, fd_error=fd_error)
     if rel <= tol:
         row["verdict"] = "pass"
     elif fd_error < tol:
@@ -276,7 +283,8 @@ def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray,
         row.update(verdict="not applicable",
                    reason=f"the differences at the two steps differ by {agreement:.1e} (relative), so "
                           f"they resolve S only to about {fd_error:.1e}, coarser than the tolerance "
-                          f"{tol:g}: this check cannot judge S here")
+                          f"{tol:g}: this check cannot judge S here (a larger --eps lowers rounding "
+                          "noise, a smaller one truncation)")
     return row
 
 
@@ -357,7 +365,7 @@ def _report_md(study: SensitivityStudy, doc: dict) -> str:
         lines += ["The robot is past step-out in this run: it slips behind the field, and its "
                   "sensitivities grow with time. The comparison is still judged wherever the central "
                   "differences at the two steps resolve S to the tolerance.", ""]
-    lines += ["| state | param | max rel diff | at t [s] | FD step agreement | FD error (est.) | verdict |",
+    lines += ["| state | param | max rel diff | at t [s] | FD step agreement | FD error (bound) | verdict |",
               "|---|---|---|---|---|---|---|"]
     for r in study.comparison:
         rel = r.get("max_rel_diff")

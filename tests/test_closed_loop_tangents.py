@@ -28,10 +28,16 @@ def short_line(controller: str, stop: float = 1.0):
 @pytest.mark.parametrize("controller,gain", [("LqrUnit", "design_eta1"), ("PidUnit", "kp")])
 def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, controller, gain):
     params = ["plant.eta_gel", "plant.E_gel", "actuator.moment", f"controller.{gain}"]
-    st = local_sensitivity(short_line(controller), params, workers=2, fmu_dir=fmu_dir, tol=1e-6)
+    # relative steps 1e-4 and 1e-3: the differences' rounding noise grows as 1/ε, and at 1e-5 it
+    # reaches 1.1e-6 for eta_gel (measured; 4.6e-8 at 1e-4), more than the tolerance checked
+    st = local_sensitivity(short_line(controller), params, workers=2, fmu_dir=fmu_dir, tol=1e-6,
+                           eps=(1e-3, 1e-4))
     assert st.tangent_breaks == []           # the chain is closed: every unit carries tangents
-    bad = [r for r in st.comparison if r["verdict"] != "pass"]
+    bad = [(r["state"], r["param"], r["max_rel_diff"], r["verdict"]) for r in st.comparison
+           if r["verdict"] != "pass"]
     assert not bad, bad
+    worst = max(r["max_rel_diff"] for r in st.comparison)
+    assert worst < 1e-6
     # the loop matters: each parameter moves the robot
     for j, q in enumerate(params):
         assert abs(st.analytic[:, :, j]).max() > 0, q

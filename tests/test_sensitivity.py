@@ -80,7 +80,7 @@ def test_past_step_out_is_still_judged(fmu_path):
     assert st.step_out["step_out"]
     assert {r["verdict"] for r in st.comparison} == {"pass"}
     for r in st.comparison:
-        assert r["max_rel_diff"] <= 1e-5 and r["fd_error"] < 1e-6
+        assert r["max_rel_diff"] <= 1e-5 and r["fd_truncation"] < 1e-6
 
 
 def _differences(fun, lam, t, eps):
@@ -103,11 +103,14 @@ def test_verdicts_are_made_only_where_the_differences_resolve_S(case):
     row = compare(t, an, fine, coarse, 10.0, 1e-5)
     assert row["verdict"] == case
     true_error = np.max(np.abs(fine - exact)) / np.max(np.abs(fine))
-    if case != "not applicable":   # round-off (1e-11) dominates both estimates
-        assert row["fd_error"] < 1e-9 and true_error < 1e-9
+    # the bound covers the fine differences' true error whether rounding (small T: 1e-11) or
+    # truncation (large T) dominates
+    assert true_error <= row["fd_error"]
+    if case != "not applicable":
+        assert row["fd_error"] < 1e-8
     else:
         # truncation dominates: the two-step estimate is the fine differences' true error to 2 %
-        assert row["fd_error"] == pytest.approx(true_error, rel=0.02)
+        assert row["fd_truncation"] == pytest.approx(true_error, rel=0.02)
         assert "cannot judge" in row["reason"] and f"{row['fd_error']:.1e}" in row["reason"]
 
 
