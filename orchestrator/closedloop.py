@@ -18,7 +18,7 @@ import numpy as np
 
 from .control import ENV_CONTROLLER, path_metrics
 from .master import RunResult, run_scenario, write_atomic
-from .scenario import ScenarioError, parse_scenario, raw_scenario
+from .scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "main_closed_loop", "plot_study"]
 
@@ -75,6 +75,25 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
     metrics : dict
         ``{"closed": ..., "open": ..., "rms_ratio": open/closed}``.
     """
+    scenarios, data = closed_and_open_scenarios(spec, controller, stop, overrides)
+    runs = {label: run_scenario(sc, inprocess=inprocess) for label, sc in scenarios.items()}
+    ref = _ref_of(data)
+    metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
+                               "reference": ref}
+    for label, r in runs.items():
+        metrics[label] = path_metrics(r.columns, ref) if r.columns else {}
+        metrics[label]["complete"] = r.complete
+        metrics[label]["error"] = r.error
+    c, o = metrics["closed"].get("rms_error"), metrics["open"].get("rms_error")
+    metrics["rms_ratio"] = (o / c) if c and o else None
+    metrics["paper_open_loop_wobble_box_m"] = [0.0221, 0.0072]
+    return runs["closed"], runs["open"], metrics
+
+
+def closed_and_open_scenarios(spec: str = "line", controller: str | None = None, stop: float | None = None,
+                              overrides: dict[str, Any] | None = None) -> tuple[dict[str, Scenario], dict]:
+    """The closed-loop scenario and its open-loop twin (``controller.closed_loop = false``) of
+    :func:`closed_and_open`, and the raw scenario they were parsed from."""
     data = json.loads(json.dumps(_raw(spec)))
     if "controller" not in data.get("components", {}):
         raise ScenarioError(f"components: scenario {spec!r} has no component 'controller' (a "
@@ -87,23 +106,13 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
     for k, v in (overrides or {}).items():
         unit, par = k.split(".", 1)
         data["components"][unit].setdefault("parameters", {})[par] = v
-    runs = {}
+    scenarios = {}
     for label, closed in (("closed", True), ("open", False)):
         d = json.loads(json.dumps(data))
         d["components"]["controller"].setdefault("parameters", {})["closed_loop"] = closed
         d["name"] = f"{d.get('name', Path(spec).stem)}-{label}"
-        runs[label] = run_scenario(parse_scenario(d, str(spec)), inprocess=inprocess)
-    ref = _ref_of(data)
-    metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
-                               "reference": ref}
-    for label, r in runs.items():
-        metrics[label] = path_metrics(r.columns, ref) if r.columns else {}
-        metrics[label]["complete"] = r.complete
-        metrics[label]["error"] = r.error
-    c, o = metrics["closed"].get("rms_error"), metrics["open"].get("rms_error")
-    metrics["rms_ratio"] = (o / c) if c and o else None
-    metrics["paper_open_loop_wobble_box_m"] = [0.0221, 0.0072]
-    return runs["closed"], runs["open"], metrics
+        scenarios[label] = parse_scenario(d, str(spec))
+    return scenarios, data
 
 
 def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Path) -> list[Path]:

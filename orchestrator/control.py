@@ -277,6 +277,7 @@ class ControllerUnit:
         self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
         self._set_commands(float(v["est_x"]), 0.0, 0.0, np.zeros(0), hold=True)
         self._init_tangents(nx)
+        self._step_tangents(float(v["est_x"]), hold=True)  # the held feed-forward's (biases)
 
     # -- tangents (helixcosim.controltangents)
     def _init_tangents(self, nx: int) -> None:
@@ -335,15 +336,17 @@ class ControllerUnit:
             seed = self._seeds[k]
             t = {n: float(v[f"tan{k}_{n}"]) for n in _tan.TAN_INPUTS}
             one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
-            tu_all = {"e_y": t["est_y"] - slope * t["est_x"] - one("y_ref"),
-                      "e_z": t["est_z"] - one("z_ref"),
-                      "beta": (-t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
-                      "gamma_err": (ax * t["axis_y"] - ay * t["axis_x"]) / (ax * ax + ay * ay)
-                      - dhead * t["est_x"],
-                      "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
             if hold:
                 ty = np.zeros(len(self._out))
             else:
+                r2 = ax * ax + ay * ay
+                tu_all = {"e_y": t["est_y"] - slope * t["est_x"] - one("y_ref"),
+                          "e_z": t["est_z"] - one("z_ref"),
+                          "beta": (-t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
+                          # atan2 of a zero vector is 0 whatever the tangent: the branch taken
+                          "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
+                          - dhead * t["est_x"],
+                          "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
                 tu = np.array([tu_all[n] for n in self._in])
                 tx = self._tx[k]
                 ty = C @ tx + D @ tu

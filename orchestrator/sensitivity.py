@@ -68,6 +68,16 @@ def _defaults(model: str) -> dict[str, Any]:
     return {v.name: v.start for v in load_slave_class(model).VARIABLES}
 
 
+def without_pixel_rounding(scenario: Scenario) -> Scenario:
+    """The scenario with every Tracker's pixel rounding off (``cam*_resolution = inf``): rounding
+    has derivative 0 (fmus/tracker/README.md), so a tangent check runs without it."""
+    for n, c in scenario.components.items():
+        if c.fmu == "Tracker":
+            for cam in ("cam1", "cam2"):
+                scenario = _with_param(scenario, n, f"{cam}_resolution", math.inf)
+    return scenario
+
+
 def _param_info(q: str) -> tuple[str, str, float]:
     """(unit, variable, floor of the difference step) of a study parameter: a name of
     :data:`PARAMETERS`, or 'unit.parameter' (floor 1e-3 in the parameter's unit)."""
@@ -168,11 +178,7 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         more = tuple(f"plant.{st}" for st in STATES if f"plant.{st}" not in outs.variables)
         scenario = replace(scenario, outputs=replace(outs, variables=tuple(outs.variables) + more))
     if tangents:
-        # pixel rounding has derivative 0 (fmus/tracker/README.md): off in every run of the check
-        for n, c in scenario.components.items():
-            if c.fmu == "Tracker":
-                for cam in ("cam1", "cam2"):
-                    scenario = _with_param(scenario, n, f"{cam}_resolution", math.inf)
+        scenario = without_pixel_rounding(scenario)
         sens_sc = replace(scenario, tangents=tuple(params))
     else:
         sens_sc = scenario

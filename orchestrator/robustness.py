@@ -1,0 +1,102 @@
+"""How much a controller reduces the path error's sensitivity to each parameter (issue 17):
+the RMS cross-track error's derivative d(RMS)/dλ from the closed loop's tangents, beside the
+open-loop twin's, and their ratio (the robustness figure).
+
+The cross-track distance of :func:`helixcosim.pathmetrics.path_metrics`, d = |((y − y_ref(x))
+cos h(x), z − z_ref)|, is differentiated along the tangents of the plant's x, y, z (with the
+reference's slope and the heading's curvature), and RMS = sqrt(mean d²) gives
+d(RMS)/dλ = mean(d ḋ) / RMS.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .controltangents import reference_slopes
+from .master import run_scenario
+from .refpath import reference
+
+__all__ = ["rms_error_tangent", "robustness", "robustness_markdown"]
+
+
+def rms_error_tangent(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], k: int,
+                      seed: str = "") -> tuple[float, float]:
+    """(RMS cross-track error [m], its derivative along direction ``k`` [m per unit of λ_k]) of a
+    run that recorded ``plant.tan<k>_x/y/z``; ``seed`` is the direction's parameter when it
+    moves the reference itself (``controller.y_ref``, ``controller.z_ref``)."""
+    ref = dict(ref)
+    x, y, z = (np.asarray(columns[f"plant.{c}"], float) for c in "xyz")
+    tx, ty, tz = (np.asarray(columns[f"plant.tan{k}_{c}"], float) for c in "xyz")
+    yr, zr, head = reference(x, **ref)
+    kind = int(ref.get("kind", 0))
+    amp, wl, x0 = (float(ref.get(n, d)) for n, d in (("amplitude", 0.0), ("wavelength", 0.05),
+                                                     ("x_start", 0.0)))
+    slopes = np.array([reference_slopes(float(xi), kind, amp, wl, x0) for xi in x])
+    slope, dhead = slopes[:, 0], slopes[:, 1]
+    c = np.cos(head)
+    ey, ez = y - yr, z - zr
+    t_ey = ty - slope * tx - (1.0 if seed == "controller.y_ref" else 0.0)
+    t_ez = tz - (1.0 if seed == "controller.z_ref" else 0.0)
+    t_c = -np.sin(head) * dhead * tx
+    d2 = (ey * c) ** 2 + ez ** 2
+    t_d2 = 2 * (ey * c) * (t_ey * c + ey * t_c) + 2 * ez * t_ez
+    rms = float(np.sqrt(np.mean(d2)))
+    return rms, float(np.mean(t_d2) / (2 * rms)) if rms > 0 else 0.0
+
+
+def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "plant.E_gel",
+                                                             "actuator.moment", "controller.bias_yaw"),
+               controller: str | None = None, stop: float | None = None, fmu_dir=None) -> dict[str, Any]:
+    """Run ``spec`` closed loop and open loop with the tangents of ``params`` (at most 4) and
+    return, per parameter, its value, d(RMS)/dλ in each loop, the normalised sensitivities
+    (λ/RMS) d(RMS)/dλ and the ratio |open| / |closed| (how much the controller reduces it)."""
+    from .closedloop import _ref_of, closed_and_open_scenarios
+    from .sensitivity import _defaults, without_pixel_rounding
+
+    scenarios, data = closed_and_open_scenarios(spec, controller, stop)
+    ref = _ref_of(data)
+    out: dict[str, Any] = {"scenario": str(spec), "params": list(params), "reference": ref, "loops": {}}
+    for label, sc in scenarios.items():
+        sc = dataclasses.replace(without_pixel_rounding(sc), tangents=tuple(params))
+        res = run_scenario(sc, fmu_dir=fmu_dir)
+        if not res.complete:
+            raise RuntimeError(f"the {label}-loop run failed: {res.error}")
+        rows = {}
+        for k, q in enumerate(params):
+            unit, var = q.split(".", 1)
+            comp = sc.components[unit]
+            lam = float(comp.parameters.get(var, _defaults(comp.fmu)[var]))
+            rms, drms = rms_error_tangent(res.columns, ref, k, q)
+            rows[q] = {"value": lam, "rms_error_m": rms, "d_rms_d_param": drms,
+                       "normalised": drms * lam / rms if rms > 0 and lam != 0 else None}
+        out["loops"][label] = {"rows": rows, "tangent_breaks": res.tangent_breaks,
+                               "controller": sc.components["controller"].fmu}
+    table = []
+    for q in params:
+        c, o = out["loops"]["closed"]["rows"][q], out["loops"]["open"]["rows"][q]
+        ratio = abs(o["d_rms_d_param"]) / abs(c["d_rms_d_param"]) if c["d_rms_d_param"] else None
+        table.append({"param": q, "value": c["value"], "closed_d_rms": c["d_rms_d_param"],
+                      "open_d_rms": o["d_rms_d_param"], "closed_normalised": c["normalised"],
+                      "open_normalised": o["normalised"], "reduction": ratio})
+    out["table"] = table
+    out["rms_error_m"] = {label: next(iter(v["rows"].values()))["rms_error_m"]
+                          for label, v in out["loops"].items()}
+    return out
+
+
+def robustness_markdown(doc: Mapping[str, Any]) -> str:
+    """The table of :func:`robustness` in Markdown."""
+    rms = doc["rms_error_m"]
+    lines = [f"RMS cross-track error: closed {rms['closed'] * 1e3:.3f} mm, open {rms['open'] * 1e3:.3f} mm.", "",
+             "| parameter | value | d(RMS)/dλ closed | d(RMS)/dλ open | (λ/RMS) dRMS/dλ closed | open | open / closed |",
+             "|---|---|---|---|---|---|---|"]
+
+    def g(v):
+        return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3g}"
+    for r in doc["table"]:
+        lines.append(f"| {r['param']} | {r['value']:g} | {g(r['closed_d_rms'])} | {g(r['open_d_rms'])} | "
+                     f"{g(r['closed_normalised'])} | {g(r['open_normalised'])} | {g(r['reduction'])} |")
+    return "\n".join(lines) + "\n"
