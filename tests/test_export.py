@@ -393,3 +393,26 @@ def test_an_ssp_that_would_extract_too_much_is_refused(system_ssp, tmp_path, mon
     monkeypatch.setenv("HELIXCOSIM_MAX_EXTRACT", "lots")
     with pytest.raises(ScenarioError, match="HELIXCOSIM_MAX_EXTRACT: 'lots' must be a positive"):
         load_ssp(system_ssp, tmp_path / "work2")
+
+
+def test_tangents_are_plain_variables_another_master_carries(tmp_path, fmu_path, fmu_dir):
+    """Issue 17: a scenario's tangent direction exported as a container FMU: fmpy, which knows
+    nothing of tangents, carries tan0_* along the container's connections, and the plant's state
+    tangents equal central differences of the container's own runs with the moment perturbed."""
+    for m in ("HelixPlant", "RpmActuator", "Tracker"):
+        fmu_path(m)
+    sc = dataclasses.replace(_short(algorithm="jacobi"), tangents=("actuator.moment",))
+    path = export_fmu(sc, tmp_path / "T.fmu", fmu_dir=fmu_dir)
+    assert validate_fmu(str(path)) == []
+    names = [f"plant.{s}" for s in STATES]
+    r = simulate_fmu(str(path), stop_time=STOP, step_size=H, output=names + [f"plant.tan0_{s}" for s in STATES])
+    moment, d = 18.89, 18.89e-5
+    runs = [simulate_fmu(str(path), stop_time=STOP, step_size=H, output=names,
+                         start_values={"actuator.moment": moment + sign * d}) for sign in (1, -1)]
+    fd = np.column_stack([(runs[0][n] - runs[1][n]) / (2 * d) for n in names])
+    tangent = np.column_stack([r[f"plant.tan0_{s}"] for s in STATES])
+    assert np.abs(tangent).max() > 0
+    assert _relative(tangent, fd) < 1e-6
+    # and the orchestrator's Jacobi run of the same scenario gives the same tangents
+    ours = run_scenario(sc, fmu_dir=fmu_dir)
+    assert _relative(tangent, np.column_stack([ours.columns[f"plant.tan0_{s}"] for s in STATES])) < 1e-12
