@@ -371,6 +371,10 @@ def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
     p.add_argument("--stop", type=float, default=None, help="override the stop time [s]")
     p.add_argument("--cosim", action="store_true", help="run through the FMUs (default: in-process)")
+    p.add_argument("--robustness", default=None, metavar="LIST",
+                   help="instead: the sensitivity of the RMS cross-track error to up to 4 "
+                        "'unit.parameter' names, closed loop vs open loop, from the tangents carried "
+                        "through the FMUs (robustness.md, robustness.json)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=closedloop.main_closed_loop)
     return p

@@ -434,6 +434,9 @@ CLI_CASES = [
     (["gsa", "fig2", "--params", "actuator.f=3:7", "--n", str(2**30)], {}, 2,
      ["the design has 3221225472 runs, more than --max-runs 100000"]),
     (["closed-loop", "--out", "afile"], {"afile": "x"}, 2, ["--out: 'afile' exists and is not a folder"]),
+    (["closed-loop", "--robustness", "eta2"], {}, 2, ["--robustness 'eta2': give 1 to 4 'unit.parameter' names"]),
+    (["closed-loop", "--robustness", "plant.nosuch", "--stop", "0.1"], {}, 2,
+     ["tangents[0]: 'plant.nosuch': HelixPlant has no Real parameter 'nosuch'"]),
     (["closed-loop", "--stop", "-1"], {}, 2, ["experiment.stop: -1.0 must be greater than experiment.start"]),
 ]
 
