@@ -358,7 +358,7 @@ def _report_md(study: SensitivityStudy, doc: dict) -> str:
              f"co-simulations at relative steps {', '.join(f'{e:g}' for e in study.steps)}; "
              f"tolerance {study.tolerance:g} on max_t |S_an − S_fd| / max_t |S_fd|.", "",
              f"**Verdict: {doc['verdict']}**", ""]
-    if study.scenario.tangents:
+    if any("." in q for q in study.params):  # closed-loop tangents
         lines += ["Closed loop: the parameters are carried as tangents along every connection "
                   "(fmus/TANGENTS.md); the tracker's pixel rounding (derivative 0) is off in every "
                   "run of the check.", ""]

@@ -9,7 +9,7 @@ import dataclasses
 import pytest
 
 from helixcosim.scenario import load_scenario
-from helixcosim.sensitivity import local_sensitivity
+from helixcosim.sensitivity import local_sensitivity, write_study
 
 
 def short_line(controller: str, stop: float = 1.0):
@@ -26,7 +26,7 @@ def short_line(controller: str, stop: float = 1.0):
 
 
 @pytest.mark.parametrize("controller,gain", [("LqrUnit", "design_eta1"), ("PidUnit", "kp")])
-def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, controller, gain):
+def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, tmp_path, controller, gain):
     params = ["plant.eta_gel", "plant.E_gel", "actuator.moment", f"controller.{gain}"]
     # relative steps 1e-4 and 1e-3: the differences' rounding noise grows as 1/ε, and at 1e-5 it
     # reaches 1.1e-6 for eta_gel (measured; 4.6e-8 at 1e-4), more than the tolerance checked
@@ -41,3 +41,6 @@ def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, controlle
     # the loop matters: each parameter moves the robot
     for j, q in enumerate(params):
         assert abs(st.analytic[:, :, j]).max() > 0, q
+    paths = write_study(st, tmp_path)
+    report = paths["report"].read_text()
+    assert "Verdict: pass" in report and "Closed loop: the parameters are carried as tangents" in report
