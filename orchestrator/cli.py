@@ -376,8 +376,17 @@ def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
                         "'unit.parameter' names, closed loop vs open loop, from the tangents carried "
                         "through the FMUs (robustness.md, robustness.json)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    p.set_defaults(func=closedloop.main_closed_loop)
+    p.set_defaults(func=_closed_loop_or_robustness)
     return p
+
+
+def _closed_loop_or_robustness(args: argparse.Namespace) -> int:
+    """``closed-loop``: the closed/open study, or with ``--robustness`` the robustness table."""
+    if args.robustness:
+        from .robustness import main_robustness
+        return main_robustness(args)
+    from .closedloop import main_closed_loop
+    return main_closed_loop(args)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -178,8 +178,6 @@ def main_closed_loop(args: argparse.Namespace) -> int:
     from .fileio import check_output_folder
     out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
     check_output_folder(out)  # before the runs (a usage error: exit 2, nothing written)
-    if getattr(args, "robustness", None):
-        return _main_robustness(args, out, prog)
     try:
         closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
                                                  inprocess=not getattr(args, "cosim", False))
@@ -212,31 +210,3 @@ def main_closed_loop(args: argparse.Namespace) -> int:
         print("open/closed RMS ratio: " + (f"{ratio:.1f}" if ratio else "not defined") + f"; wrote {out}")
     return 0 if not failed else 1
 
-
-def _main_robustness(args: argparse.Namespace, out: Path, prog: str) -> int:
-    """``closed-loop --robustness LIST``: the table of :func:`helixcosim.robustness.robustness`
-    into ``out/robustness.json`` and ``robustness.md`` (through the FMUs)."""
-    import sys
-    from .fileio import write_json
-    from .robustness import robustness, robustness_markdown
-    params = [q.strip() for q in args.robustness.split(",") if q.strip()]
-    bad = [q for q in params if "." not in q]
-    if bad or not 1 <= len(params) <= 4:
-        print(f"{prog}: error: --robustness {args.robustness!r}: give 1 to 4 'unit.parameter' names",
-              file=sys.stderr)
-        return 2
-    try:
-        doc = robustness(args.scenario, params, controller=args.controller, stop=args.stop)
-    except ScenarioError as exc:
-        print(f"{prog}: scenario error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return 1
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "robustness.json", doc)
-    text = robustness_markdown(doc)
-    write_atomic(out / "robustness.md", lambda p: p.write_text(text))
-    if not args.quiet:
-        print(text + f"wrote {out / 'robustness.md'}")
-    return 0

@@ -18,8 +18,9 @@ import numpy as np
 from .controltangents import reference_slopes
 from .master import run_scenario
 from .refpath import reference
+from .scenario import ScenarioError
 
-__all__ = ["rms_error_tangent", "robustness", "robustness_markdown"]
+__all__ = ["rms_error_tangent", "robustness", "robustness_markdown", "main_robustness"]
 
 
 def rms_error_tangent(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], k: int,
@@ -100,3 +101,36 @@ def robustness_markdown(doc: Mapping[str, Any]) -> str:
         lines.append(f"| {r['param']} | {r['value']:g} | {g(r['closed_d_rms'])} | {g(r['open_d_rms'])} | "
                      f"{g(r['closed_normalised'])} | {g(r['open_normalised'])} | {g(r['reduction'])} |")
     return "\n".join(lines) + "\n"
+
+
+def main_robustness(args) -> int:
+    """``closed-loop --robustness LIST``: the table of :func:`robustness`
+    into ``out/robustness.json`` and ``robustness.md`` (through the FMUs)."""
+    import sys
+    from pathlib import Path
+
+    from .fileio import check_output_folder, write_atomic, write_json
+    prog = "helixcosim closed-loop"
+    out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
+    check_output_folder(out)  # before the runs (a usage error: exit 2, nothing written)
+    params = [q.strip() for q in args.robustness.split(",") if q.strip()]
+    bad = [q for q in params if "." not in q]
+    if bad or not 1 <= len(params) <= 4:
+        print(f"{prog}: error: --robustness {args.robustness!r}: give 1 to 4 'unit.parameter' names",
+              file=sys.stderr)
+        return 2
+    try:
+        doc = robustness(args.scenario, params, controller=args.controller, stop=args.stop)
+    except ScenarioError as exc:
+        print(f"{prog}: scenario error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "robustness.json", doc)
+    text = robustness_markdown(doc)
+    write_atomic(out / "robustness.md", lambda p: p.write_text(text))
+    if not args.quiet:
+        print(text + f"wrote {out / 'robustness.md'}")
+    return 0

@@ -15,14 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import extract
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from helixcosim.rpmactuator.interface import INPUTS, N_TAN, STATE_OUTPUTS, tangent_name
 from helixcosim.rpmactuator.model import (OUTPUT_NAMES, TANGENT_OUTPUT_NAMES, ActuatorInputs,
                                           ActuatorParams, RpmActuatorModel)
+from fmuinstance import FmuInstance
+from test_actuator_tangents import _inputs
 
 H = 0.01
 N_STEPS = 50
@@ -31,14 +31,8 @@ VALUE_NAMES = [s.name for s in STATE_OUTPUTS]
 
 
 def inputs(t: float) -> dict[str, float]:
-    return {"f_cmd": 2.0 + 0.5 * math.sin(3.0 * t),
-            "vel_cmd_x": 0.02 * math.sin(4.0 * t), "vel_cmd_y": 0.01 * math.cos(5.0 * t),
-            "vel_cmd_z": -0.015 * math.sin(2.0 * t),
-            "pos_cmd_x": 0.01 + 0.004 * math.sin(2.0 * t), "pos_cmd_y": -0.006,
-            "pos_cmd_z": 0.075 + 0.003 * math.cos(3.0 * t),
-            "axis_cmd_x": 1.0, "axis_cmd_y": 0.3 * math.sin(2.0 * t), "axis_cmd_z": 0.2 + 0.1 * t,
-            "field_axis_x": 1.0, "field_axis_y": 0.2 * math.cos(t), "field_axis_z": 0.1,
-            "robot_x": 0.002 * t, "robot_y": 0.001 * math.sin(t), "robot_z": 0.0}
+    """The inputs of the model's own tangent tests (smooth, away from every clip and switch)."""
+    return _inputs(t, "")
 
 
 _RNG = np.random.default_rng(17)
@@ -86,43 +80,9 @@ def pure_run(params: dict, seeds: tuple[str, ...], dirs: tuple[int, ...]):
     return np.array(vals), np.array(tans)
 
 
-class _Run:
-    """One FMU instance, initialised with ``params`` (its log messages in :attr:`messages`)."""
-
-    def __init__(self, unzip: Path, params: dict) -> None:
-        md = read_model_description(str(unzip))
-        self.vr = {v.name: v for v in md.modelVariables}
-        self.messages: list[str] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="act")
-        cb = fmi2CallbackFunctions()
-        self._logger = fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: self.messages.append(msg.decode()))
-        cb.logger = self._logger
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._cb = cb
-        self.fmu.instantiate(callbacks=cb, loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in params.items():
-            var = self.vr[name]
-            ref = [var.valueReference]
-            {"String": lambda: self.fmu.setString(ref, [value]),
-             "Integer": lambda: self.fmu.setInteger(ref, [int(value)]),
-             "Boolean": lambda: self.fmu.setBoolean(ref, [bool(value)]),
-             "Real": lambda: self.fmu.setReal(ref, [float(value)])}[var.type]()
-        self.fmu.exitInitializationMode()
-
-    def set(self, values: dict) -> None:
-        self.fmu.setReal([self.vr[n].valueReference for n in values], list(values.values()))
-
-    def get(self, names) -> np.ndarray:
-        return np.array(self.fmu.getReal([self.vr[n].valueReference for n in names]))
-
-    def close(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+def _Run(unzip, params):
+    """One RpmActuator instance, initialised with ``params``."""
+    return FmuInstance(unzip, params, "act")
 
 
 @pytest.fixture(scope="module")
@@ -190,8 +150,8 @@ def test_fmu_tangents_equal_the_pure_model(unzip, case):
                                        ("offset_x", "do not support")])
 def test_fmu_refuses_a_bad_tangent_parameter(unzip, name, word):
     r = _Run(unzip, {"tan2_param": name})
-    refusal = [m for m in r.messages if "initialisation refused" in m]
-    assert refusal and f"tan2_param = {name!r}" in refusal[0] and word in refusal[0], r.messages
+    refusal = [m for m in r.texts if "initialisation refused" in m]
+    assert refusal and f"tan2_param = {name!r}" in refusal[0] and word in refusal[0], r.texts
     r.fmu.freeInstance()
 
 
@@ -200,5 +160,5 @@ def test_fmu_refuses_non_finite_input_tangents(unzip):
     r.set({"tan3_robot_y": math.nan})
     with pytest.raises(FMICallException):
         r.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
-    assert any("tan3_robot_y = nan is not finite" in m for m in r.messages), r.messages
+    assert any("tan3_robot_y = nan is not finite" in m for m in r.texts), r.texts
     r.fmu.freeInstance()

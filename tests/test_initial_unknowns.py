@@ -42,7 +42,8 @@ def declared(fmu: Path) -> dict[str, tuple[str, ...] | None]:
 
 #: per FMU, two valid values of its String parameters tan{k}_param (fmus/TANGENTS.md): own Real
 #: parameters it accepts as a tangent direction's seed
-STRING_VALUES = {"Tracker": ("cam1_sigma", "cam2_fov"), "RpmActuator": ("p", "f")}
+STRING_VALUES = {"Tracker": ("cam1_sigma", "cam2_fov"), "RpmActuator": ("p", "f"),
+                 "HelixPlant": ("eta1", "eta2")}
 
 
 def perturbed(v, large: bool, model: str = "Tracker") -> object:

@@ -16,12 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy import extract
 
 from helixcosim.helixplant import (MAGNET_INPUTS, N_TAN, SENS_PARAMS, STATE_NAMES, MagnetState,
                                    PlantIntegrator, PlantModel, PlantParams, tangent_magnet)
+from fmuinstance import FmuInstance
 
 STEPS, H = 50, 0.02
 RTOL = 1e-6
@@ -181,42 +180,9 @@ def test_bad_tangent_parameter_is_refused_by_the_integrator():
 
 
 # ----------------------------------------------------------------------------- through the FMU
-class _Run:
-    def __init__(self, unzip: Path, start: dict) -> None:
-        md = read_model_description(str(unzip))
-        self.vr = {v.name: v for v in md.modelVariables}
-        self.messages: list[str] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
-        cb = fmi2CallbackFunctions()
-        self._logger = fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: self.messages.append((status, msg.decode())))
-        cb.logger = self._logger
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._cb = cb
-        self.fmu.instantiate(callbacks=cb, loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in start.items():
-            var = self.vr[name]
-            if var.type == "String":
-                self.fmu.setString([var.valueReference], [value])
-            elif var.type in ("Integer", "Boolean"):
-                (self.fmu.setInteger if var.type == "Integer" else self.fmu.setBoolean)(
-                    [var.valueReference], [value])
-            else:
-                self.fmu.setReal([var.valueReference], [float(value)])
-
-    def set(self, values: dict) -> None:
-        self.fmu.setReal([self.vr[n].valueReference for n in values], list(values.values()))
-
-    def get(self, names) -> list[float]:
-        return self.fmu.getReal([self.vr[n].valueReference for n in names])
-
-    def close(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+def _Run(unzip, start):
+    """One HelixPlant instance in initialisation mode, ``start`` set (the test leaves it)."""
+    return FmuInstance(unzip, start, "plant", initialise=False)
 
 
 @pytest.fixture(scope="module")

@@ -15,12 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy import extract
 
 from helixcosim import camtracker
 from helixcosim.camtracker import N_TAN, StereoTracker, default_parameters
+from fmuinstance import FmuInstance
 
 OUT = ("cam1_x", "cam1_y", "cam2_y", "cam2_z", "est_x", "est_y", "est_z",
        "axis_x", "axis_y", "axis_z")
@@ -214,39 +213,9 @@ def test_bad_tangent_parameter_is_refused(name, must):
 
 
 # ----------------------------------------------------------------------------- through the FMU
-class _Run:
-    def __init__(self, unzip: Path, params: dict) -> None:
-        md = read_model_description(str(unzip))
-        self.vr = {v.name: v for v in md.modelVariables}
-        self.messages: list[str] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="trk")
-        cb = fmi2CallbackFunctions()
-        self._logger = fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: self.messages.append(msg.decode()))
-        cb.logger = self._logger
-        from fmpy import calloc, free
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self._cb = cb
-        self.fmu.instantiate(callbacks=cb, loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in params.items():
-            var = self.vr[name]
-            if var.type == "String":
-                self.fmu.setString([var.valueReference], [value])
-            elif var.type == "Integer":
-                self.fmu.setInteger([var.valueReference], [int(value)])
-            else:
-                self.fmu.setReal([var.valueReference], [float(value)])
-        self.fmu.exitInitializationMode()
-
-    def set(self, values: dict) -> None:
-        self.fmu.setReal([self.vr[n].valueReference for n in values], list(values.values()))
-
-    def get(self, names) -> list[float]:
-        return self.fmu.getReal([self.vr[n].valueReference for n in names])
+def _Run(unzip, params):
+    """One Tracker instance, initialised with ``params``."""
+    return FmuInstance(unzip, params, "trk")
 
 
 @pytest.fixture(scope="module")
@@ -296,5 +265,5 @@ def test_fmu_tangents_equal_the_pure_model(unzip):
 def test_fmu_refuses_a_bad_tangent_parameter(unzip):
     r = _Run(unzip, {"tan3_param": "cam1_colour"})
     assert any("tan3_param = 'cam1_colour' is not a parameter of the Tracker" in m
-               for m in r.messages), r.messages
+               for m in r.texts), r.texts
     r.fmu.freeInstance()
