@@ -5,7 +5,7 @@ open-loop twin's, and their ratio (the robustness figure).
 The cross-track distance of :func:`helixcosim.pathmetrics.path_metrics`, d = |((y − y_ref(x))
 cos h(x), z − z_ref)|, is differentiated along the tangents of the plant's x, y, z (with the
 reference's slope and the heading's curvature), and RMS = sqrt(mean d²) gives
-d(RMS)/dλ = mean(d ḋ) / RMS.
+d(RMS)/dλ = mean(d ḋ) / RMS; the maximum's derivative is ḋ where d is largest.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from .master import run_scenario
 from .refpath import reference
 from .scenario import ScenarioError
 
-__all__ = ["rms_error_tangent", "robustness", "robustness_markdown", "main_robustness"]
+__all__ = ["rms_error_tangent", "max_error_tangent", "robustness", "robustness_markdown", "main_robustness"]
 
 
 def rms_error_tangent(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], k: int,
@@ -48,6 +48,22 @@ def rms_error_tangent(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any],
     return rms, float(np.mean(t_d2) / (2 * rms)) if rms > 0 else 0.0
 
 
+def max_error_tangent(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], k: int,
+                      seed: str = "") -> tuple[float, float]:
+    """(maximum cross-track error [m], its derivative along direction ``k``): the distance's
+    derivative at the sample where it is largest (the derivative of the branch taken; where two
+    samples tie it is one-sided)."""
+    ref = dict(ref)
+    x, y, z = (np.asarray(columns[f"plant.{c}"], float) for c in "xyz")
+    tx, ty, tz = (np.asarray(columns[f"plant.tan{k}_{c}"], float) for c in "xyz")
+    yr, zr, head = reference(x, **ref)
+    i = int(np.argmax(np.hypot((y - yr) * np.cos(head), z - zr)))
+    one = {n: np.asarray(columns[n], float)[i:i + 1] for n in
+           [f"plant.{c}" for c in "xyz"] + [f"plant.tan{k}_{c}" for c in "xyz"]}
+    d, dd = rms_error_tangent(one, ref, k, seed)  # the RMS of one sample is its distance
+    return d, dd
+
+
 def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "plant.E_gel",
                                                              "actuator.moment", "controller.bias_yaw"),
                controller: str | None = None, stop: float | None = None, fmu_dir=None) -> dict[str, Any]:
@@ -71,8 +87,10 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
             comp = sc.components[unit]
             lam = float(comp.parameters.get(var, _defaults(comp.fmu)[var]))
             rms, drms = rms_error_tangent(res.columns, ref, k, q)
+            mx, dmx = max_error_tangent(res.columns, ref, k, q)
             rows[q] = {"value": lam, "rms_error_m": rms, "d_rms_d_param": drms,
-                       "normalised": drms * lam / rms if rms > 0 and lam != 0 else None}
+                       "normalised": drms * lam / rms if rms > 0 and lam != 0 else None,
+                       "max_error_m": mx, "d_max_d_param": dmx}
         out["loops"][label] = {"rows": rows, "tangent_breaks": res.tangent_breaks,
                                "controller": sc.components["controller"].fmu}
     table = []
@@ -81,7 +99,8 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
         ratio = abs(o["d_rms_d_param"]) / abs(c["d_rms_d_param"]) if c["d_rms_d_param"] else None
         table.append({"param": q, "value": c["value"], "closed_d_rms": c["d_rms_d_param"],
                       "open_d_rms": o["d_rms_d_param"], "closed_normalised": c["normalised"],
-                      "open_normalised": o["normalised"], "reduction": ratio})
+                      "open_normalised": o["normalised"], "reduction": ratio,
+                      "closed_d_max": c["d_max_d_param"], "open_d_max": o["d_max_d_param"]})
     out["table"] = table
     out["rms_error_m"] = {label: next(iter(v["rows"].values()))["rms_error_m"]
                           for label, v in out["loops"].items()}
@@ -92,14 +111,17 @@ def robustness_markdown(doc: Mapping[str, Any]) -> str:
     """The table of :func:`robustness` in Markdown."""
     rms = doc["rms_error_m"]
     lines = [f"RMS cross-track error: closed {rms['closed'] * 1e3:.3f} mm, open {rms['open'] * 1e3:.3f} mm.", "",
-             "| parameter | value | d(RMS)/dλ closed | d(RMS)/dλ open | (λ/RMS) dRMS/dλ closed | open | open / closed |",
-             "|---|---|---|---|---|---|---|"]
+             "d/dλ in m per unit of the parameter.", "",
+             "| parameter | value | d(RMS)/dλ closed | d(RMS)/dλ open | (λ/RMS) dRMS/dλ closed | open | "
+             "open / closed | d(max)/dλ closed | d(max)/dλ open |",
+             "|---|---|---|---|---|---|---|---|---|"]
 
     def g(v):
         return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3g}"
     for r in doc["table"]:
         lines.append(f"| {r['param']} | {r['value']:g} | {g(r['closed_d_rms'])} | {g(r['open_d_rms'])} | "
-                     f"{g(r['closed_normalised'])} | {g(r['open_normalised'])} | {g(r['reduction'])} |")
+                     f"{g(r['closed_normalised'])} | {g(r['open_normalised'])} | {g(r['reduction'])} | "
+                     f"{g(r['closed_d_max'])} | {g(r['open_d_max'])} |")
     return "\n".join(lines) + "\n"
 
 

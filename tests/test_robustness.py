@@ -9,7 +9,7 @@ import pytest
 from helixcosim.closedloop import _ref_of, closed_and_open_scenarios
 from helixcosim.master import run_scenario
 from helixcosim.pathmetrics import path_metrics
-from helixcosim.robustness import rms_error_tangent, robustness, robustness_markdown
+from helixcosim.robustness import max_error_tangent, rms_error_tangent, robustness, robustness_markdown
 from helixcosim.sensitivity import _with_param, without_pixel_rounding
 
 
@@ -21,16 +21,21 @@ def test_rms_error_tangent_matches_differences_of_the_rms(fmu_dir, q, value, ste
     ref = _ref_of(data)
     res = run_scenario(dataclasses.replace(sc, tangents=(q,)), fmu_dir=fmu_dir)
     rms, drms = rms_error_tangent(res.columns, ref, 0, q)
+    mx, dmx = max_error_tangent(res.columns, ref, 0, q)
     assert rms == pytest.approx(path_metrics(res.columns, ref)["rms_error"], rel=1e-12)
+    assert mx == pytest.approx(path_metrics(res.columns, ref)["max_error"], rel=1e-12)
     unit, var = q.split(".", 1)
-    r = []
+    r, m = [], []
     for sign in (1, -1):
         run = run_scenario(_with_param(sc, unit, var, value + sign * step), fmu_dir=fmu_dir)
         ref_s = dict(ref, y0=value + sign * step) if q == "controller.y_ref" else ref
         r.append(path_metrics(run.columns, ref_s)["rms_error"])
+        m.append(path_metrics(run.columns, ref_s)["max_error"])
     fd = (r[0] - r[1]) / (2 * step)
     assert drms == pytest.approx(fd, rel=1e-5), (drms, fd)
     assert drms != 0.0
+    # the maximum: the same sample stays the largest under the small perturbation
+    assert dmx == pytest.approx((m[0] - m[1]) / (2 * step), rel=1e-5)
 
 
 def test_robustness_table_for_a_short_line(fmu_dir):
