@@ -369,7 +369,7 @@ def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
                               description=closedloop.__doc__.split("\n\n")[0])
     p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve) or .toml (default line)")
     p.add_argument("--controller", default=None, metavar="pid|lqr|module:attr",
-                   help="controller (default: the scenario's, PidUnit in line/curve)")
+                   help="controller (default: the scenario's own: " + _builtin_controllers() + ")")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
     p.add_argument("--stop", type=float, default=None, help="override the stop time [s]")
     p.add_argument("--cosim", action="store_true", help="run through the FMUs (default: in-process)")
@@ -380,6 +380,17 @@ def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=_closed_loop_or_robustness)
     return p
+
+
+def _builtin_controllers() -> str:
+    """Which controller each built-in closed-loop scenario runs, read from the scenario files
+    (so that --help names the real default)."""
+    from .scenario import raw_scenario
+    out = []
+    for name in ("line", "curve"):
+        fmu = raw_scenario(name)["components"]["controller"]["fmu"]
+        out.append(f"{fmu.rsplit(':', 1)[-1]} in {name}")
+    return ", ".join(out)
 
 
 def _closed_loop_or_robustness(args: argparse.Namespace) -> int:

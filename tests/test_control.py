@@ -210,3 +210,16 @@ def test_user_controller_by_import_path(monkeypatch):
     assert m["closed"]["complete"], m["closed"]["error"]
     assert m["controller"] == "test_control:user_pid"
     assert m["rms_ratio"] > 2.0  # the (undecoupled) user PID steers the robot back over 20 s
+
+
+def test_closed_loop_help_names_the_controller_each_scenario_runs():
+    """Issue 18: --help named PidUnit as line's default while line ran the LqrUnit."""
+    import subprocess
+    import sys
+
+    from helixcosim.scenario import load_scenario
+    text = " ".join(subprocess.run([sys.executable, "-m", "helixcosim", "closed-loop", "--help"],
+                                   capture_output=True, text=True, timeout=60).stdout.split())
+    for name in ("line", "curve"):
+        unit = load_scenario(name).components["controller"].fmu.rsplit(":", 1)[-1]
+        assert f"{unit} in {name}" in text, text
