@@ -54,8 +54,8 @@ def _ref_of(data: dict) -> dict[str, Any]:
 
 
 def closed_and_open(spec: str = "line", controller: str | None = None, stop: float | None = None,
-                    inprocess: bool = True, overrides: dict[str, Any] | None = None
-                    ) -> tuple[RunResult, RunResult, dict[str, Any]]:
+                    inprocess: bool = True, overrides: dict[str, Any] | None = None,
+                    progress=None) -> tuple[RunResult, RunResult, dict[str, Any]]:
     """Run a scenario closed loop and open loop (``controller.closed_loop = false``).
 
     Parameters
@@ -68,6 +68,8 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
         Override of the experiment's stop time [s].
     overrides : dict, optional
         ``{"unit.parameter": value}`` applied to both runs.
+    progress : callable(label) -> callable(done, total), optional
+        A progress display per run (e.g. :class:`helixcosim.engine.Progress`).
 
     Returns
     -------
@@ -76,7 +78,9 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
         ``{"closed": ..., "open": ..., "rms_ratio": open/closed}``.
     """
     scenarios, data = closed_and_open_scenarios(spec, controller, stop, overrides)
-    runs = {label: run_scenario(sc, inprocess=inprocess) for label, sc in scenarios.items()}
+    runs = {label: run_scenario(sc, inprocess=inprocess,
+                                progress=None if progress is None else progress(sc.name))
+            for label, sc in scenarios.items()}
     ref = _ref_of(data)
     metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
                                "reference": ref}
@@ -179,8 +183,10 @@ def main_closed_loop(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
     check_output_folder(out)  # before the runs (a usage error: exit 2, nothing written)
     try:
+        from .engine import Progress
         closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
-                                                 inprocess=not getattr(args, "cosim", False))
+                                                 inprocess=not getattr(args, "cosim", False),
+                                                 progress=lambda label: Progress(label, args.quiet))
     except ScenarioError as exc:
         print(f"{prog}: scenario error: {exc}", file=sys.stderr)
         return 2

@@ -74,6 +74,14 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
     from .sensitivity import _defaults, without_pixel_rounding
 
     scenarios, data = closed_and_open_scenarios(spec, controller, stop)
+    for k, q in enumerate(params):  # named before any FMU is built or loaded
+        unit, _, var = q.partition(".")
+        comp = scenarios["closed"].components.get(unit)
+        if comp is None:
+            raise ScenarioError(f"tangents[{k}]: {q!r}: the scenario has no unit {unit!r}")
+        if not comp.fmu.endswith(".fmu") and var not in _defaults(comp.fmu):
+            raise ScenarioError(f"tangents[{k}]: {q!r}: {comp.fmu.rsplit(':', 1)[-1]} has no Real "
+                                f"parameter {var!r}")
     ref = _ref_of(data)
     out: dict[str, Any] = {"scenario": str(spec), "params": list(params), "reference": ref, "loops": {}}
     for label, sc in scenarios.items():
