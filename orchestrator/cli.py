@@ -184,15 +184,8 @@ def _engine_options(p: argparse.ArgumentParser, runs: str = "runs") -> None:
 
 
 def _engine_kw(args: argparse.Namespace) -> dict:
-    from .engine import check_scheduler, check_workers
-    if args.workers is not None:
-        check_workers(args.workers)
-    if args.scheduler is not None:
-        check_scheduler(args.scheduler)
-    if args.timeout is not None and not (args.timeout > 0 and args.timeout != float("inf")):
-        from .engine import EngineError
-        raise EngineError(f"--timeout {args.timeout!r} must be a positive number of seconds")
-    return {"workers": args.workers, "scheduler": args.scheduler, "timeout": args.timeout}
+    from .engine import check_options
+    return check_options(args.workers, args.scheduler, args.timeout)
 
 
 def _common_options(p: argparse.ArgumentParser) -> None:

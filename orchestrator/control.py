@@ -378,10 +378,10 @@ class ControllerUnit:
                 dk = one("k_follow")
                 vel = [one("v_ff") + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
                        dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
-                       + (0.0 if self._clip["vel_y"] else float(tcmd.get("vel_y", 0.0))),
+                       + float(tcmd.get("vel_y", 0.0)),
                        dk * (v["est_z"] + v["p"] - v["magnet_z"])
                        + kf * (t["est_z"] + one("p") - t["magnet_z"])
-                       + (0.0 if self._clip["vel_z"] else float(tcmd.get("vel_z", 0.0)))]
+                       + float(tcmd.get("vel_z", 0.0))]
             for i, c in enumerate("xyz"):
                 out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
             v.update({f"tan{k}_{n}": val for n, val in out.items()})
@@ -415,8 +415,7 @@ class ControllerUnit:
         sat_a = 0
         dyaw = float(cmd.get("yaw", 0.0))
         pitch = float(cmd.get("pitch", 0.0))
-        clip = self._clip = {"yaw": abs(dyaw) > amax, "pitch": abs(pitch) > amax, "vel": [False] * 3,
-                             "vel_y": False, "vel_z": False}
+        clip = self._clip = {"yaw": abs(dyaw) > amax, "pitch": abs(pitch) > amax, "vel": [False] * 3}
         if clip["yaw"]:
             dyaw, sat_a = math.copysign(amax, dyaw), sat_a + 1
         if clip["pitch"]:

@@ -74,15 +74,18 @@ def tangent_variables(vr: int, inputs: Mapping[str, str], outputs: Mapping[str, 
     return out
 
 
-def reference_slopes(x: float, kind: int, amplitude: float, wavelength: float,
-                     x_start: float) -> tuple[float, float]:
-    """(dy_ref/dx, d heading/dx) of :func:`helixcosim.refpath.reference` at ``x`` [1, 1/m]."""
+def reference_slopes(x, kind: int, amplitude: float, wavelength: float, x_start: float):
+    """(dy_ref/dx, d heading/dx) of :func:`helixcosim.refpath.reference` at ``x`` [1, 1/m]
+    (floats for a float ``x``, arrays for an array)."""
+    xa = np.asarray(x, float)
     if kind == 0:
-        return 0.0, 0.0
-    k = 2 * math.pi / wavelength
-    s = amplitude * k * math.cos(k * (x - x_start))
-    ds = -amplitude * k * k * math.sin(k * (x - x_start))
-    return s, ds / (1.0 + s * s)
+        s = ds = np.zeros_like(xa)
+    else:
+        k = 2 * math.pi / wavelength
+        s = amplitude * k * np.cos(k * (xa - x_start))
+        ds = -amplitude * k * k * np.sin(k * (xa - x_start))
+    out = (s, ds / (1.0 + s * s))
+    return tuple(float(v) for v in out) if xa.ndim == 0 else out
 
 
 def design_derivatives(build: Callable[[dict], tuple[np.ndarray, ...]], values: Mapping[str, Any],

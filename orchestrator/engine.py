@@ -82,6 +82,18 @@ def check_scheduler(scheduler: Any) -> str:
     return s
 
 
+def check_options(workers: Any = None, scheduler: Any = None, timeout: Any = None) -> dict[str, Any]:
+    """The engine's command-line options (``--workers``, ``--scheduler``, ``--timeout``) checked,
+    as the keywords of :func:`helixcosim.study.run_many`; an :class:`EngineError` names a bad one."""
+    if workers is not None:
+        check_workers(workers)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    if timeout is not None and not (timeout > 0 and timeout != float("inf")):
+        raise EngineError(f"--timeout {timeout!r} must be a positive number of seconds")
+    return {"workers": workers, "scheduler": scheduler, "timeout": timeout}
+
+
 # ------------------------------------------------------------------ worker side
 _RUNNING: dict[tuple[str, int], dict[str, Any]] = {}
 _RUN_LOCK = threading.Lock()

@@ -394,12 +394,9 @@ def main_gsa(args: argparse.Namespace) -> int:
     try:
         if args.retry_failed and not args.resume:
             raise GsaError("--retry-failed needs --resume")
-        from .engine import EngineError, check_scheduler, check_workers
+        from .engine import EngineError, check_options
         try:  # the engine's options first: nothing is printed or written for a bad one
-            if args.workers is not None:
-                check_workers(args.workers)
-            if args.scheduler is not None:
-                check_scheduler(args.scheduler)
+            check_options(args.workers, args.scheduler, getattr(args, "timeout", None))
         except EngineError as exc:
             raise GsaError(str(exc)) from None
         params = parse_params(args.params)

@@ -565,10 +565,10 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
             if progress is not None:
                 cur[0], cur[1] = -1, C_RECORD
                 progress(k + 1, n_steps)
-            if interrupts.pending() is not None:  # a signal: end here, the rows so far kept
-                import signal as _signal
+            sig = interrupts.pending()
+            if sig is not None:  # a signal: end here, the rows so far kept
                 raise CosimError("master", "run", ex.start + (k + 1) * h,
-                                 f"interrupted by {_signal.Signals(interrupts.pending()).name}")
+                                 f"interrupted by {signal.Signals(sig).name}")
             if timeout is not None and _time.perf_counter() - t_wall > timeout:
                 took, ui = slow
                 if ui < 0:

@@ -35,8 +35,7 @@ def rms_error_tangent(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any],
     kind = int(ref.get("kind", 0))
     amp, wl, x0 = (float(ref.get(n, d)) for n, d in (("amplitude", 0.0), ("wavelength", 0.05),
                                                      ("x_start", 0.0)))
-    slopes = np.array([reference_slopes(float(xi), kind, amp, wl, x0) for xi in x])
-    slope, dhead = slopes[:, 0], slopes[:, 1]
+    slope, dhead = reference_slopes(x, kind, amp, wl, x0)
     c = np.cos(head)
     ey, ez = y - yr, z - zr
     t_ey = ty - slope * tx - (1.0 if seed == "controller.y_ref" else 0.0)

@@ -610,9 +610,10 @@ class RpmActuatorModel:
         theta = math.atan2(sin_t, cos_t)
         s_t = self._target_tangents(state, inputs, target, tangents)
         carry = s_t is not None or state.s_axis is not None or any(self._s_tau)
+        # the tangents are of the step from (a, ref): the same in both branches below
+        tans = (self._axis_tangents(a, ref, target, sin_t, cos_t, theta, h, state, s_t)
+                if carry else (None, None, None))
         if theta == 0.0:
-            tans = (self._axis_tangents(a, ref, target, sin_t, cos_t, theta, h, state, s_t)
-                    if carry else (None, None, None))
             return a, ref, np.zeros(3), tans
         n = cross / sin_t if sin_t > 1e-12 else ref.copy()  # antipodal: turn about û
         step = theta * -math.expm1(-h / self.axis_tau)
@@ -621,8 +622,6 @@ class RpmActuatorModel:
         ref_new = rodrigues(ref, rot)
         ref_new = unit(ref_new - a_new * float(a_new @ ref_new))
         rate = n * ((theta - step) / self.axis_tau)
-        tans = (self._axis_tangents(a, ref, target, sin_t, cos_t, theta, h, state, s_t)
-                if carry else (None, None, None))
         return a_new, ref_new, rate, tans
 
     def _target_tangents(self, state: ActuatorState, inputs: ActuatorInputs, target, tangents):
