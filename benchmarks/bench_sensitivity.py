@@ -2,7 +2,7 @@
 parameters against the nominal co-simulation and the central-difference estimate (9 runs),
 side by side in one run (best of ``--repeat``, interleaved).  Target: analytic <= 2x nominal.
 
-Open loop (default): the plant's S for f, p, eta1, eta2 on fig5.  ``--closed-loop``: the
+Open loop (default): the tangents of f, p, eta1, eta2 on fig5.  ``--closed-loop``: the
 tangents of plant.eta_gel, plant.E_gel, actuator.moment and controller.design_eta1 carried
 along every connection of the ``line`` loop (fmus/TANGENTS.md).
 
@@ -37,12 +37,8 @@ def main(argv: list[str] | None = None) -> dict:
         if not c.fmu.startswith("python:"):
             fmu_file(c.fmu)
     params = CLOSED if args.closed_loop else PARAMS
-    if args.closed_loop:
-        analytic = replace(sc, tangents=params)
-    else:
-        analytic = sc
-        for q in PARAMS:
-            analytic = _with_param(analytic, "plant", f"sens_{q}", True)
+    # one mechanism for both: each parameter a tangent direction along every connection
+    analytic = replace(sc, tangents=tuple("{}.{}".format(*_param_info(q)[:2]) for q in params))
     fd_runs = [sc]
     for q in params:
         unit, var, floor = _param_info(q)

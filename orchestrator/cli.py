@@ -256,10 +256,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default="fig5",
                    help="built-in scenario name or .toml file (default fig5: eta = 5 Pa s, f = 3 Hz, p = 7.5 cm)")
     p.add_argument("--params", default="f,p", metavar="LIST",
-                   help="comma-separated parameters among f, p, moment, eta1, eta2, eta_gel, E_gel, "
-                        "m_head (the plant's open-loop S; default f,p), or up to 4 'unit.parameter' "
-                        "names (any Real parameter of any unit, carried as tangents through the loop, "
-                        "e.g. plant.eta_gel,controller.kp)")
+                   help="comma-separated parameters: the short names f, p, moment (the actuator's), "
+                        "eta1, eta2, eta_gel, E_gel, m_head (the plant's), or 'unit.parameter' (any "
+                        "Real parameter of any unit, e.g. plant.eta_gel,controller.kp); each is a "
+                        "tangent direction carried through the loop (4 per analytic run; default f,p)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/NAME-sensitivity)")
     _engine_options(p, "perturbed runs")
     p.add_argument("--resume", action="store_true",

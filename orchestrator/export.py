@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from .fileio import write_atomic
-from .master import _check_names, _link_position_mode, _tangent_wiring, _used_connections, fmu_file
+from .master import _check_names, _link_position_mode, _tangent_wiring, fmu_file
 from .scenario import Connection, Scenario, ScenarioError
 from .units import PYTHON_PREFIX
 
@@ -93,7 +93,7 @@ def _plan(scenario: Scenario, fmu_dir: Path | None, target: str) -> tuple[list[_
     _check_names(scenario, parts)  # the master's checks of names and causalities
     # the scenario's tangent directions travel as plain connections of tan<k>_* variables
     links, _ = _tangent_wiring(scenario, parts, starts)
-    return list(parts.values()), _used_connections(scenario, starts) + links
+    return list(parts.values()), scenario.connections + links
 
 
 def _literal(v: Any, vtype: str) -> str:

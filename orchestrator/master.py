@@ -170,18 +170,6 @@ def _link_position_mode(scenario: Scenario) -> dict[str, dict[str, Any]]:
     return starts
 
 
-def _used_connections(scenario: Scenario, starts: dict[str, dict[str, Any]]) -> tuple:
-    """The scenario's connections less those that feed nothing: the plant's inputs
-    ``dmagnet_*_d<q>`` are only read when its ``sens_<q>`` is on (36 of the 57 default links)."""
-    plant = scenario.components.get("plant")
-    if plant is None or plant.fmu != "HelixPlant":
-        return scenario.connections
-    off = {q for q in ("f", "p", "moment") if not starts["plant"].get(f"sens_{q}", False)}
-    return tuple(c for c in scenario.connections
-                 if not (c.dst_unit == "plant" and c.dst_var.startswith("dmagnet_")
-                         and c.dst_var.rsplit("_d", 1)[-1] in off))
-
-
 def _tangent_wiring(scenario: Scenario, units: dict[str, Unit],
                     starts: dict[str, dict[str, Any]]) -> tuple[tuple, list[str]]:
     """For ``scenario.tangents`` (fmus/TANGENTS.md): set ``tan<k>_param`` on the unit that owns
@@ -203,7 +191,7 @@ def _tangent_wiring(scenario: Scenario, units: dict[str, Unit],
                                 "(tan<k>_param; see fmus/TANGENTS.md)")
         starts.setdefault(unit, {})[f"tan{k}_param"] = var
     for c in scenario.connections:
-        if _TANGENT.match(c.src_var) or c.src_var.startswith("dmagnet_"):
+        if _TANGENT.match(c.src_var):
             continue
         src, dst = units[c.src_unit], units[c.dst_unit]
         ok = True
@@ -461,7 +449,7 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
 
         # connections into each unit, grouped by source: (getter, setter)
         links: dict[str, list] = {n: [] for n in units}
-        connections = _used_connections(scenario, starts) + tangent_links
+        connections = scenario.connections + tangent_links
         for dst in units:
             by_src: dict[str, tuple[list[str], list[str]]] = {}
             for c in connections:

@@ -160,8 +160,6 @@ def default_connections(components: Mapping[str, Component]) -> tuple[Connection
     conns = []
     if {"actuator", "plant"} <= have:
         conns += [Connection(f"actuator.magnet_{m}", f"plant.magnet_{m}") for m in MAGNET]
-        conns += [Connection(f"actuator.dmagnet_{m}_d{q}", f"plant.dmagnet_{m}_d{q}")
-                  for q in ("f", "p", "moment") for m in MAGNET]
         conns += [Connection(f"plant.{c}", f"actuator.robot_{c}") for c in ("x", "y", "z")]
     if {"plant", "tracker"} <= have:
         conns += [Connection(f"plant.{s}", f"tracker.{s}") for s in STATES]

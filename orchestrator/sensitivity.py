@@ -2,8 +2,11 @@
 checked against central differences of whole co-simulations, with the normalised sensitivities
 of Eq. 19 and a ranking of the parameters per state (issue 5, the paper's Fig. 5).
 
-The analytic run switches on the plant's ``sens_<q>`` for the requested parameters; the
-actuator's parameters (f, p, moment) reach it through the chain rule on the magnet-state inputs.
+The analytic run carries one tangent direction per parameter (``fmus/TANGENTS.md``): the unit that
+owns the parameter seeds it, and every connection carries its tangent, so the plant's state
+tangents are the sensitivities, open loop (the actuator's parameters f, p, moment reach the plant
+through the magnet-state tangents: the chain rule) and closed loop alike.  More parameters than a
+unit's :data:`~helixcosim.scenario.N_TANGENTS` directions take several analytic runs.
 Each perturbed run sets the parameter on the FMU that owns it, with a step that is never zero,
 ``δ = (λ + ε max(|λ|, floor)) − λ`` (exactly representable), at two relative steps ε as a noise
 check.  The perturbed runs go in parallel processes.
@@ -138,16 +141,14 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     params = tuple(params)
     if not params:
         raise ScenarioError("params: at least one parameter is needed")
-    # "unit.parameter": any Real parameter of any unit, carried as tangents along every
-    # connection (closed loops, fmus/TANGENTS.md); a short name: the plant's own S (open loop)
-    tangents = any("." in q for q in params)
-    if tangents and not all("." in q for q in params):
-        raise ScenarioError(f"params: {list(params)!r}: give every parameter as 'unit.parameter' (the "
-                            "closed-loop tangents) or none (the plant's open-loop sensitivities)")
+    if len(set(params)) != len(params):
+        raise ScenarioError(f"params: {list(params)!r} names a parameter twice")
+    # a short name of PARAMETERS or "unit.parameter" (any Real parameter of any unit): each is
+    # one tangent direction carried along every connection (fmus/TANGENTS.md)
     info = {q: _param_info(q) for q in params}
-    if tangents and len(params) > N_TANGENTS:
-        raise ScenarioError(f"params: {len(params)} parameters, more than the {N_TANGENTS} tangent "
-                            "directions a unit carries")
+    refs = {q: f"{info[q][0]}.{info[q][1]}" for q in params}
+    if len(set(refs.values())) != len(params):
+        raise ScenarioError(f"params: {list(params)!r} names a parameter twice")
     for q in params:
         unit = info[q][0]
         if unit not in scenario.components:
@@ -177,15 +178,12 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     if outs.variables is not None:  # every run records the plant's states
         more = tuple(f"plant.{st}" for st in STATES if f"plant.{st}" not in outs.variables)
         scenario = replace(scenario, outputs=replace(outs, variables=tuple(outs.variables) + more))
-    if tangents:
-        scenario = without_pixel_rounding(scenario)
-        sens_sc = replace(scenario, tangents=tuple(params))
-    else:
-        sens_sc = scenario
-        for q in params:
-            sens_sc = _with_param(sens_sc, "plant", f"sens_{q}", True)
-
-    runs: list[tuple[dict[str, Any], Scenario]] = [({"run": "analytic"}, sens_sc)]
+    scenario = without_pixel_rounding(scenario)
+    groups = [params[i:i + N_TANGENTS] for i in range(0, len(params), N_TANGENTS)]
+    runs: list[tuple[dict[str, Any], Scenario]] = [
+        ({"run": "analytic", **({"group": g} if len(groups) > 1 else {})},
+         replace(scenario, tangents=tuple(refs[q] for q in group)))
+        for g, group in enumerate(groups)]
     steps: dict[float, dict[str, float]] = {}
     for e in eps:
         steps[e] = {}
@@ -200,18 +198,19 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
                        workers=workers, scheduler=scheduler, timeout=timeout, engine=engine,
                        out=None if out is None else Path(out) / "runs", resume=resume)
     failures = [f"{r.point}: {r.error}" for r in results if not r.complete]
-    base = results[0]
-    if not base.complete:
-        raise RuntimeError(f"the analytic run failed: {base.error}")
+    bases = results[:len(groups)]
+    for b in bases:
+        if not b.complete:
+            raise RuntimeError(f"the analytic run failed: {b.error}")
+    base = bases[0]
     t = base.columns["time"]
     k = len(params)
-    names = ([[f"plant.tan{j}_{s}" for s in STATES] for j in range(k)] if tangents else
-             [[f"plant.S_{s}_{q}" for s in STATES] for q in params])
-    analytic = np.stack([np.column_stack([base.columns[n] for n in cols]) for cols in names], axis=-1)
-    breaks = list(base.tangent_breaks) if tangents else []
+    analytic = np.stack([np.column_stack([b.columns[f"plant.tan{j}_{s}"] for s in STATES])
+                         for b, group in zip(bases, groups) for j in range(len(group))], axis=-1)
+    breaks = sorted({c for b in bases for c in b.tangent_breaks})
     fd: dict[float, np.ndarray] = {e: np.full((len(t), 6, k), np.nan) for e in eps}
     by_key = {(r.point.get("eps"), r.point.get("param"), r.point.get("sign")): r
-              for r in results[1:] if r.complete}
+              for r in results[len(groups):] if r.complete}
     for e in eps:
         for j, q in enumerate(params):
             plus, minus = by_key.get((e, q, 1)), by_key.get((e, q, -1))
@@ -354,18 +353,17 @@ def _report_md(study: SensitivityStudy, doc: dict) -> str:
     lines = [f"# Local sensitivities: {study.scenario.name}", "",
              "Parameters: " + ", ".join(f"{q} = {study.nominal[q]:g} {UNITS.get(q, '')}".rstrip()
                                         for q in study.params) + ".",
-             f"Analytic S (the plant's sensitivity ODE) against central differences of whole "
+             f"Analytic S (the plant's state tangents, the sensitivity ODE) against central differences of whole "
              f"co-simulations at relative steps {', '.join(f'{e:g}' for e in study.steps)}; "
              f"tolerance {study.tolerance:g} on max_t |S_an − S_fd| / max_t |S_fd|.", "",
              f"**Verdict: {doc['verdict']}**", ""]
-    if any("." in q for q in study.params):  # closed-loop tangents
-        lines += ["Closed loop: the parameters are carried as tangents along every connection "
-                  "(fmus/TANGENTS.md); the tracker's pixel rounding (derivative 0) is off in every "
-                  "run of the check.", ""]
-        if study.tangent_breaks:
-            lines += ["The tangents are **not** carried across: " + ", ".join(study.tangent_breaks)
-                      + " (units without tangent directions); a mismatch there is reported as not "
-                        "applicable.", ""]
+    lines += ["Each parameter is a tangent direction carried along every connection "
+              "(fmus/TANGENTS.md), in open and closed loops alike; a tracker's pixel rounding "
+              "(derivative 0) is off in every run of the check.", ""]
+    if study.tangent_breaks:
+        lines += ["The tangents are **not** carried across: " + ", ".join(study.tangent_breaks)
+                  + " (units without tangent directions); a mismatch there is reported as not "
+                    "applicable.", ""]
     so = study.step_out
     if so.get("step_out"):
         lines += ["The robot is past step-out in this run: it slips behind the field, and its "

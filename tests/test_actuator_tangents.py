@@ -43,19 +43,17 @@ def _inputs(t: float, mode_case: str) -> dict[str, float]:
 
 
 def run(params: dict, tangent_params=(), tangents=None, du=None, delta=0.0, case=""):
-    """Outputs over the run: (magnet outputs (n+1, 12), tangent outputs (n+1, 4*12), dmagnet_df).
+    """Outputs over the run: (magnet outputs (n+1, 12), tangent outputs (n+1, 4*12)).
 
     ``du(t)`` -> {input: tangent of direction 0}; ``delta`` perturbs the inputs along it."""
     model = RpmActuatorModel(ActuatorParams.from_mapping(params), tangent_params)
     state = model.initial_state()
     idx = [OUTPUT_NAMES.index(n) for n in NAMES]
-    idx_df = [OUTPUT_NAMES.index(f"d{n}_df") for n in NAMES]
-    rows, trows, dfrows = [], [], []
+    rows, trows = [], []
 
     def record(st):
         out, tan = model.all_output_values(st)
         rows.append([out[i] for i in idx])
-        dfrows.append([out[i] for i in idx_df])
         trows.append(tan)
 
     record(state)
@@ -70,7 +68,7 @@ def run(params: dict, tangent_params=(), tangents=None, du=None, delta=0.0, case
                 tan = {n: [d.get(n, 0.0), 0.0, 0.0, 0.0] for n in INPUT_NAMES}
         state, _ = model.step(state, ActuatorInputs.from_mapping(u), H, tan)
         record(state)
-    return np.array(rows), np.array(trows), np.array(dfrows)
+    return np.array(rows), np.array(trows)
 
 
 def _random_du(names, seed):
@@ -145,9 +143,9 @@ def test_parameter_seed(mode, seed):
     base = ActuatorParams.from_mapping(params).effective()
     x0 = float(base[seed])
     dx = 1e-6 * max(abs(x0), 1e-2)
-    _, tan, _ = run(params, ("", seed))  # direction 1: also checks the column offset
-    up, _, _ = run({**params, seed: x0 + dx})
-    dn, _, _ = run({**params, seed: x0 - dx})
+    _, tan = run(params, ("", seed))  # direction 1: also checks the column offset
+    up, _ = run({**params, seed: x0 + dx})
+    dn, _ = run({**params, seed: x0 - dx})
     fd = (up - dn) / (2 * dx)
     compare(tan[:, 12:24], fd, f"{mode}, seed {seed}", up, dx)
     assert not np.any(tan[:, :12]) and not np.any(tan[:, 24:])  # inactive directions: exactly 0
@@ -161,10 +159,10 @@ def test_input_tangents(mode, which):
              "commands": [n for n in INPUT_NAMES if not n.startswith("robot_")],
              "all": INPUT_NAMES}[which]
     du = _random_du(names, seed=zlib.crc32(f"{mode}/{which}".encode()))
-    _, tan, _ = run(params, ("",), tangents=True, du=du)
+    _, tan = run(params, ("",), tangents=True, du=du)
     delta = 1e-6
-    up, _, _ = run(params, du=du, delta=delta)
-    dn, _, _ = run(params, du=du, delta=-delta)
+    up, _ = run(params, du=du, delta=delta)
+    dn, _ = run(params, du=du, delta=-delta)
     fd = (up - dn) / (2 * delta)
     compare(tan[:, :12], fd, f"{mode}, input tangents on {which}", up, delta)
 
@@ -172,30 +170,35 @@ def test_input_tangents(mode, which):
 @pytest.mark.parametrize("mode", list(MODES))
 @pytest.mark.parametrize("q", ["f", "p", "moment"])
 def test_open_loop_outputs_are_the_seeded_case(mode, q):
-    """The existing dmagnet_*_d{f,p,moment} outputs: the same numbers as a direction seeded by
-    q with zero input tangents, and unchanged by carrying tangent directions."""
+    """The open-loop derivatives (issue 17: no second mechanism): a direction seeded by q with
+    zero input tangents; carrying it changes no value, and the same seed in another direction
+    gives the same numbers bit for bit."""
     params = MODES[mode]
     model = RpmActuatorModel(ActuatorParams.from_mapping(params), ("", q, "", ""))
+    other = RpmActuatorModel(ActuatorParams.from_mapping(params), (q, "", "moment", ""))
     plain = RpmActuatorModel(ActuatorParams.from_mapping(params))
-    st, st0 = model.initial_state(), plain.initial_state()
-    idx = [OUTPUT_NAMES.index(f"d{n}_d{q}") for n in NAMES]
+    st, st1, st0 = model.initial_state(), other.initial_state(), plain.initial_state()
     for k in range(N_STEPS):
         u = ActuatorInputs.from_mapping(_inputs(k * H, ""))
         st, _ = model.step(st, u, H)
+        st1, _ = other.step(st1, u, H)
         st0, _ = plain.step(st0, u, H)
         out, tan = model.all_output_values(st)
-        assert out == plain.output_values(st0)  # bit for bit
-        assert [out[i] for i in idx] == tan[12:24]
+        out1, tan1 = other.all_output_values(st1)
+        assert out == plain.output_values(st0) == out1  # bit for bit
+        assert tan[12:24] == tan1[:12] and tan[:12] == [0.0] * 12
+    # the seeded direction moves, except p in mode 0 (the magnet is commanded: no p in the map)
+    assert any(tan[12:24]) == (not (params.get("mode", 2) == 0 and q == "p"))
 
 
 def test_a_wrong_sign_is_caught():
     """The comparison's tolerance rejects a tangent of the wrong sign (and one off by 1e-5)."""
     params = MODES["m1_rest"]
-    _, tan, _ = run(params, ("travel_speed",))
+    _, tan = run(params, ("travel_speed",))
     x0 = ActuatorParams.from_mapping(params).effective()["travel_speed"]
     dx = 1e-6 * x0
-    up, _, _ = run({**params, "travel_speed": x0 + dx})
-    dn, _, _ = run({**params, "travel_speed": x0 - dx})
+    up, _ = run({**params, "travel_speed": x0 + dx})
+    dn, _ = run({**params, "travel_speed": x0 - dx})
     fd = (up - dn) / (2 * dx)
     compare(tan[:, :12], fd, "sign check", up, dx)
     for wrong in (-tan[:, :12], tan[:, :12] * (1 + 1e-5)):
@@ -223,7 +226,7 @@ def test_ramp_of_exactly_one_step():
     saved, VEL_Y = VEL_Y, 0.01
     try:
         params = MODES["m0_vel_axiscmd"]
-        _, tan, _ = run(params, ("", "arm_a_max"))
+        _, tan = run(params, ("", "arm_a_max"))
         x0, dx = 1.0, 1e-6
         y0, y1, y2 = (_seed_run(params, "arm_a_max", x0 + i * dx) for i in range(3))
         above = (-3.0 * y0 + 4.0 * y1 - y2) / (2.0 * dx)
@@ -242,7 +245,7 @@ def test_start_at_rest_on_the_target():
     differentiable with the tangent of the reference's jump to the target (the limit), and
     central differences converge to it only like sqrt(δ) (2.8e-4 relative at δ = 1e-8 m)."""
     params = {**MODES["m0_pos_field"], "magnet0_x": 0.01}
-    _, tan, _ = run(params, ("", "magnet0_x"))
+    _, tan = run(params, ("", "magnet0_x"))
     errs = []
     for dx in (1e-6, 1e-8, 1e-10):
         fd = (_seed_run(params, "magnet0_x", 0.01 + dx)

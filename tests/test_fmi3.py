@@ -113,7 +113,7 @@ class Instance:
             g[0].append(v.valueReference)
             g[1].append(x)
         for typ, (vrs, xs) in groups.items():
-            conv = {"Real": float, "Integer": int, "Boolean": bool}[typ]
+            conv = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[typ]
             self._fns(typ, "set")(vrs, [conv(x) for x in xs])
 
     def get(self, names) -> np.ndarray:
@@ -166,9 +166,10 @@ _MAG = helixplant.radial_magnet(3.0, 0.075, 18.89, sense=-1.0, offset_mode=True)
 def _plant_inputs(k: int, h: float) -> dict:
     m = _MAG.advanced(k * h)
     vals = dict(zip(MAGNET, np.concatenate([m.pos, m.vel, m.moment, m.spin]).tolist()))
-    for q_i, q in enumerate(("f", "p", "moment")):
+    # directions 0 and 2: f and the moment, through the input tangents (direction 1: eta1, seeded)
+    for k, q_i in ((0, 0), (2, 2)):
         d = np.concatenate([m.d_pos[:, q_i], m.d_vel[:, q_i], m.d_moment[:, q_i], m.d_spin[:, q_i]])
-        vals.update(zip((f"d{n}_d{q}" for n in MAGNET), d.tolist()))
+        vals.update(zip((f"tan{k}_{n}" for n in MAGNET), d.tolist()))
     return vals
 
 
@@ -185,7 +186,7 @@ def _tracker_inputs(k: int, h: float) -> dict:
 
 SCENARIOS = {
     # model: (parameters, inputs(k, h), step size, steps)
-    "HelixPlant": ({"sens_f": True, "sens_eta1": True, "sens_moment": True, "position_mode": 1},
+    "HelixPlant": ({"tan1_param": "eta1", "position_mode": 1},
                    _plant_inputs, 0.01, 40),
     "RpmActuator": ({"use_f_cmd": True, "start_at_rest": True, "preset": 0}, _actuator_inputs, 0.01, 100),
     "Tracker": ({"seed": 7, "cam1_p_drop": 0.1, "cam2_p_outlier": 0.1, "cam2_latency": 0.03},

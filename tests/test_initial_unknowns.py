@@ -126,6 +126,6 @@ def test_initial_unknowns_declare_what_moves_them(model, fmu_path):
     # the declarations are not vacuous: the plant's velocity depends on the magnet and the oil
     if model == "HelixPlant":
         assert {"magnet_z", "eta1"} <= moved["vx"] and decl["vx"] is None
-        assert decl["x"] == ("x0",) and decl["S_x_eta1"] == () and decl["n_rhs"] == ()
+        assert decl["x"] == ("x0",) and decl["tan0_x"] == () and decl["n_rhs"] == ()
     if model == "RpmActuator":
         assert "p" in moved["magnet_z"]

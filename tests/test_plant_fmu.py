@@ -63,6 +63,8 @@ class Instance:
             self.fmu.setReal([self.vr[name]], [float(value)])
         elif t == "Integer":
             self.fmu.setInteger([self.vr[name]], [int(value)])
+        elif t == "String":
+            self.fmu.setString([self.vr[name]], [str(value)])
         else:
             self.fmu.setBoolean([self.vr[name]], [bool(value)])
 
@@ -81,8 +83,10 @@ def test_fmu_is_valid(plant):
     assert validate_fmu(str(path)) == []
     assert md.coSimulation.canGetAndSetFMUstate
     names = {v.name for v in md.modelVariables}
-    for n in STATE_NAMES + ("S_x_f", "S_gamma_eta2", "spin_rate", "Bx", "tail_fraction"):
+    for n in STATE_NAMES + ("tan0_x", "tan3_gamma", "tan0_param", "spin_rate", "Bx", "tail_fraction"):
         assert n in names
+    # issue 17: the tangent directions are the only sensitivity interface (no sens_*, S_*, d*_d*)
+    assert not [n for n in names if n.startswith(("sens_", "S_", "dmagnet_"))]
     for v in md.modelVariables:
         if v.name.startswith("tan"):  # fmus/TANGENTS.md: no unit attribute; the unit in words
             assert v.unit is None, v.name
@@ -99,38 +103,56 @@ def test_readme_documents_every_variable(plant):
     readme = (FMUS["HelixPlant"].folder / "README.md").read_text()
     _, md, _ = plant
     missing = [v.name for v in md.modelVariables
-               if f"`{v.name}`" not in readme and not v.name.startswith(("S_", "dmagnet_"))]
+               if f"`{v.name}`" not in readme]
     assert missing == []
 
 
+ACTUATION = ("f", "p", "moment")
+
+
+def tangent_start(active):
+    """Start values seeding direction k with ``active[k]``: a plant parameter seeds itself; f, p
+    and moment (the actuator's) reach the plant only through the input tangents (drive sets them)."""
+    return {f"tan{k}_param": ("" if q in ACTUATION else q) for k, q in enumerate(active)}
+
+
 def drive(inst, mag, n_steps, h, active=()):
-    """Step the FMU with the magnet inputs a perfect actuator would give; return the states."""
+    """Step the FMU with the magnet inputs a perfect actuator would give, and for each direction
+    k of ``active`` an actuation parameter's magnet derivatives as its input tangents; return the
+    states and the state tangents of the directions, direction by direction."""
     out = []
     for k in range(n_steps):
         m = mag.advanced(k * h)
         vals = np.concatenate([m.pos, m.vel, m.moment, m.spin])
         inst.fmu.setReal([inst.vr[n] for n in MAGNET], list(vals))
-        for q_i, q in enumerate(("f", "p", "moment")):
-            d = np.concatenate([m.d_pos[:, q_i], m.d_vel[:, q_i], m.d_moment[:, q_i], m.d_spin[:, q_i]])
-            inst.fmu.setReal([inst.vr[f"d{n}_d{q}"] for n in MAGNET], list(d))
+        for j, q in enumerate(active):
+            if q in ACTUATION:
+                q_i = ACTUATION.index(q)
+                d = np.concatenate([m.d_pos[:, q_i], m.d_vel[:, q_i], m.d_moment[:, q_i], m.d_spin[:, q_i]])
+                inst.fmu.setReal([inst.vr[f"tan{j}_{n}"] for n in MAGNET], list(d))
         inst.fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
-        out.append(inst.get(list(STATE_NAMES) + [f"S_{s}_{q}" for s in STATE_NAMES for q in active]))
+        out.append(inst.get(list(STATE_NAMES) + [f"tan{j}_{s}" for j in range(len(active))
+                                                 for s in STATE_NAMES]))
     return np.array(out)
 
 
 def test_fmu_matches_in_process_physics(plant):
     h, n = 0.01, 40
     mag = radial_magnet(3.0, 0.075, 18.89, sense=-1.0, offset_mode=True)
-    inst = Instance(plant, start={"sens_f": True, "sens_eta1": True, "position_mode": 1})
+    active = ("f", "eta1")
+    inst = Instance(plant, start={**tangent_start(active), "position_mode": 1})
     try:
         inst.fmu.exitInitializationMode()
-        fmu = drive(inst, mag, n, h, active=("f", "eta1"))
+        fmu = drive(inst, mag, n, h, active=active)
     finally:
         inst.close()
+    # the pure package's prescribed-motion sensitivities (its own f column, the θ column of eta1)
     ref = simulate(PlantModel(PlantParams(position_mode=1)), np.zeros(6), mag, n * h, h,
-                   active=("f", "eta1"))
+                   active=active)
     assert np.array_equal(fmu[:, :6], ref["x"][1:])
-    assert np.array_equal(fmu[:, 6:].reshape(n, 6, 2), ref["S"][1:])
+    got = fmu[:, 6:].reshape(n, 2, 6).transpose(0, 2, 1)
+    assert np.abs(ref["S"][1:]).max(axis=(0, 1)).min() > 0  # both columns move
+    assert np.allclose(got, ref["S"][1:], rtol=1e-13, atol=1e-13 * np.abs(ref["S"]).max())
 
 
 def test_internal_magnet_mode_with_fmpy_simulate(plant):
@@ -148,7 +170,7 @@ def test_internal_magnet_mode_with_fmpy_simulate(plant):
 def test_state_save_restore_is_bit_identical(plant):
     h = 0.01
     mag = radial_magnet(3.0, 0.075, 18.89, sense=-1.0, offset_mode=True)
-    inst = Instance(plant, start={"sens_p": True})
+    inst = Instance(plant, start=tangent_start(("p",)))
     try:
         inst.fmu.exitInitializationMode()
         drive(inst, mag, 10, h, active=("p",))
@@ -173,7 +195,7 @@ def drive_from(inst, mag, k0, n, h):
         m = mag.advanced(k * h)
         inst.fmu.setReal([inst.vr[x] for x in MAGNET], list(np.concatenate([m.pos, m.vel, m.moment, m.spin])))
         inst.fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
-        out.append(inst.get(list(STATE_NAMES) + ["S_x_p", "S_z_p"]))
+        out.append(inst.get(list(STATE_NAMES) + ["tan0_x", "tan0_z"]))
     return np.array(out)
 
 

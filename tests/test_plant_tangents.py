@@ -150,7 +150,8 @@ def test_the_tangents_are_not_trivially_small():
 
 
 def test_sensitivities_are_unchanged_by_the_tangents():
-    """The S columns (dmagnet_* chain rule and θ columns) are bit-identical with tangents on."""
+    """The pure integrator's prescribed-motion columns (``active``: the magnet's own f, p, moment
+    derivatives and θ columns) are bit-identical with tangent directions carried beside them."""
     p = params("pm1_interface")
     active = SENS_PARAMS
 
@@ -196,16 +197,15 @@ def unzip(fmu_path, tmp_path_factory):
 def test_fmu_tangents_equal_the_pure_integrator(unzip, case):
     p = params(case)
     sd = seeds(case)
-    x, T, S = run(p, sd, active=("f", "eta2"))
+    x, T, _ = run(p, sd)
     start = {"position_mode": p.position_mode, "interface_x": p.interface_point[0],
              "interface_width": p.interface_width, "n_segments": p.n_segments,
-             "medium2_model": 1 if p.medium2_model == "gel" else 0, "sens_eta2": True,
-             "sens_f": True, **{f"tan{k}_param": sd[k] for k in range(N_TAN)}}
+             "medium2_model": 1 if p.medium2_model == "gel" else 0,
+             **{f"tan{k}_param": sd[k] for k in range(N_TAN)}}
     r = _Run(unzip, start)
     r.fmu.exitInitializationMode()
     assert r.vr["tan1_param"].type == "String" and r.vr["tan0_x"].unit is None
     tan_names = [f"tan{k}_{s}" for k in range(N_TAN) for s in STATE_NAMES]
-    s_names = [f"S_{s}_{q}" for s in STATE_NAMES for q in ("f", "eta2")]
     state = None
     try:
         for i in range(STEPS):
@@ -224,8 +224,6 @@ def test_fmu_tangents_equal_the_pure_integrator(unzip, case):
             np.testing.assert_array_equal(r.get(STATE_NAMES), x[i + 1])
             got = np.array(r.get(tan_names)).reshape(N_TAN, 6).T
             np.testing.assert_array_equal(got, T[i + 1], err_msg=f"step {i}")
-            # the S outputs are the pure integrator's with the same columns and no tangents
-            np.testing.assert_array_equal(np.array(r.get(s_names)).reshape(6, 2), S[i + 1])
         assert np.abs(T[-1, :, 2]).max() > 0 and np.all(T[-1, :, 3] == 0)
     finally:
         if state is not None:

@@ -27,9 +27,8 @@ from helixcosim.rpmactuator import (MU0, ActuatorInputs, ActuatorParameterError,
                          field_axis_for_spin_axis, h_matrix, parabola_response, ramp_response,
                          spin_axis_for_field_axis)
 from helixcosim.rpmactuator.follower import advance, position_profile
-from helixcosim.rpmactuator.interface import (INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS,
-                                              STATE_OUTPUTS, TANGENT_INPUTS, TANGENT_OUTPUTS,
-                                              TANGENT_PARAMETERS)
+from helixcosim.rpmactuator.interface import (INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS,
+                                              TANGENT_INPUTS, TANGENT_OUTPUTS, TANGENT_PARAMETERS)
 
 DEFAULTS = {s.name: s.start for s in PARAMETERS}
 GEAR = DEFAULTS["gear_ratio"]
@@ -38,6 +37,15 @@ MAG_ACC = DEFAULTS["motor_acc_max"] / GEAR   # magnet-side acceleration limit [r
 MAG_SPEED = DEFAULTS["motor_speed_max"] / GEAR
 ARM_WN, ARM_V, ARM_A = DEFAULTS["arm_wn"], DEFAULTS["arm_v_max"], DEFAULTS["arm_a_max"]
 CONTRACT = [s.name for s in STATE_OUTPUTS]
+#: the actuation parameters, each seeding the tangent direction of its index (fmus/TANGENTS.md):
+#: the derivatives of the magnet outputs are tan{k}_magnet_*
+ACTUATION = ("f", "p", "moment")
+SEEDS = {f"tan{k}_param": q for k, q in enumerate(ACTUATION)}
+
+
+def dname(output: str, q: str) -> str:
+    """The output's derivative with respect to the actuation parameter q (its direction)."""
+    return f"tan{ACTUATION.index(q)}_{output}"
 
 
 # --------------------------------------------------------------------------- FMU harness
@@ -71,6 +79,8 @@ class Slave:
                 self.fmu.setReal([var.valueReference], [float(x)])
             elif var.type == "Integer":
                 self.fmu.setInteger([var.valueReference], [int(x)])
+            elif var.type == "String":
+                self.fmu.setString([var.valueReference], [str(x)])
             else:
                 self.fmu.setBoolean([var.valueReference], [bool(x)])
 
@@ -409,9 +419,9 @@ def _delta(q0: float, floor: float) -> float:
 @pytest.mark.parametrize("case", FD_CASES, ids=list(FD_CASES))
 def test_derivatives_match_central_differences(slave, case):
     params, inputs, n, h = FD_CASES[case]
-    deriv_names = [f"d{o}_d{q}" for q, _ in SENSITIVITY_PARAMETERS for o in CONTRACT]
-    base = run_fmu(slave, params, n, h, deriv_names, inputs)
-    for iq, (q, _) in enumerate(SENSITIVITY_PARAMETERS):
+    deriv_names = [dname(o, q) for q in ACTUATION for o in CONTRACT]
+    base = run_fmu(slave, {**params, **SEEDS}, n, h, deriv_names, inputs)
+    for iq, q in enumerate(ACTUATION):
         q0 = float(params.get(q, DEFAULTS[q]))
         d = _delta(q0, FD_FLOORS[q])
         plus = run_fmu(slave, {**params, q: q0 + d}, n, h, CONTRACT, inputs)
@@ -429,16 +439,16 @@ def test_derivatives_match_central_differences(slave, case):
             assert np.all(err[big] <= 1e-6 * size[big]), (q, CONTRACT[j], np.max(err[big] / size[big]))
             assert np.all(err[~big] <= 1e-9 * max(scale, 1e-3)), (q, CONTRACT[j], err[~big].max())
     # the derivatives are not trivially zero where physics says they are not
-    assert np.max(np.abs(base[:, deriv_names.index("dmagnet_mx_df"):][:, :3])) > 1.0
+    assert np.max(np.abs(base[:, deriv_names.index(dname("magnet_mx", "f")):][:, :3])) > 1.0
 
 
 def test_derivative_values_known(slave):
     """Mode 2 steady: phase = 2 pi f t, dphase/df = 2 pi t, M = |M| (cos phase z + sin phase y)
     (phase 0 along the offset z, spin axis -x)."""
     n, h = 50, 0.01
-    names = ["magnet_my", "magnet_mz", "dmagnet_my_df", "dmagnet_mz_df", "dmagnet_z_dp",
-             "dmagnet_mz_dmoment", "dmagnet_wx_df"]
-    out = run_fmu(slave, {"mode": 2}, n, h, names)
+    names = ["magnet_my", "magnet_mz", dname("magnet_my", "f"), dname("magnet_mz", "f"),
+             dname("magnet_z", "p"), dname("magnet_mz", "moment"), dname("magnet_wx", "f")]
+    out = run_fmu(slave, {"mode": 2, **SEEDS}, n, h, names)
     t = np.arange(n + 1) * h
     phase = 6 * np.pi * t
     dphase = 2 * np.pi * t
@@ -457,7 +467,8 @@ def test_derivative_values_known(slave):
     {"mode": 0, "cmd_kind": 1, "use_f_cmd": True},
 ], ids=["mode2", "mode1_rest", "mode0_position"])
 def test_results_do_not_depend_on_step(slave, params):
-    names = CONTRACT + ["dmagnet_my_df", "dmagnet_wx_df"]
+    names = CONTRACT + [dname("magnet_my", "f"), dname("magnet_wx", "f")]
+    params = {**params, **SEEDS}
     cmd = lambda t: {"pos_cmd_x": 0.05, "pos_cmd_z": 0.1, "f_cmd": 4.0}  # noqa: E731
     coarse = run_fmu(slave, params, 20, 0.05, names, cmd)
     fine = run_fmu(slave, params, 200, 0.005, names, cmd)[::10]
@@ -478,8 +489,8 @@ def test_interface_contract(unzipped):
         for c in "xyz":
             v = vars_[f"magnet_{tag}{c}"]
             assert (v.causality, v.unit) == ("output", unit)
-    for q, _ in SENSITIVITY_PARAMETERS:
-        assert all(vars_[f"d{o}_d{q}"].causality == "output" for o in CONTRACT)
+    # issue 17: the tangents are the only derivative outputs (no dmagnet_*_d<q>)
+    assert not [n for n in vars_ if n.startswith("dmagnet_")]
     assert [v.name for v in md.modelVariables if v.causality == "output"] == [
         s.name for s in OUTPUTS + TANGENT_OUTPUTS]
     assert all(not u.dependencies for u in md.outputs)  # no direct feedthrough
@@ -595,9 +606,9 @@ def test_preset_overrides_and_is_logged(slave):
 
 # =========================================================================== 5. instances
 def test_two_instances_independent(slave):
-    names = CONTRACT + ["dmagnet_mz_df"]
-    pa = {"mode": 2, "f": 2.0, "p": 0.08}
-    pb = {"mode": 1, "f": 5.0, "start_at_rest": True, "moment": 10.0}
+    names = CONTRACT + [dname("magnet_mz", "f")]
+    pa = {"mode": 2, "f": 2.0, "p": 0.08, **SEEDS}
+    pb = {"mode": 1, "f": 5.0, "start_at_rest": True, "moment": 10.0, **SEEDS}
     solo_a = run_fmu(slave, pa, 60, 0.01, names)
     solo_b = run_fmu(slave, pb, 60, 0.01, names)
     a, b = slave("a"), slave("b")

@@ -1,6 +1,7 @@
 """The three FMUs in one fmpy process, wired by name (issue 3): the actuator drives the plant,
-the tracker watches it, and the actuator's published derivatives carry the plant's
-sensitivities to f, p and the moment (checked against central differences of whole runs)."""
+the tracker watches it, and the tangents (fmus/TANGENTS.md) carry the plant's sensitivities to
+f, p and the moment: the actuator seeds a direction, its magnet tangents feed the plant's input
+tangents (checked against central differences of whole runs)."""
 from __future__ import annotations
 
 import numpy as np
@@ -23,7 +24,7 @@ class Unit:
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         for k, v in start.items():
-            {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+            {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "String": self.fmu.setString,
              "Boolean": self.fmu.setBoolean}[self.type[k]]([self.vr[k]], [v])
         self.fmu.exitInitializationMode()
 
@@ -42,11 +43,12 @@ class Unit:
 
 
 def cosim(fmu_path, tmp, f=2.0, p=0.075, moment=18.89, n=50, h=0.01, sens=()):
-    act = Unit(fmu_path("RpmActuator"), tmp, "act", {"mode": 2, "f": f, "p": p, "moment": moment})
-    plant = Unit(fmu_path("HelixPlant"), tmp, "plant",
-                 {"position_mode": 1, **{f"sens_{q}": True for q in sens}})
+    # direction k: the actuator's parameter sens[k], carried to the plant by the magnet tangents
+    act = Unit(fmu_path("RpmActuator"), tmp, "act", {"mode": 2, "f": f, "p": p, "moment": moment,
+                                                      **{f"tan{k}_param": q for k, q in enumerate(sens)}})
+    plant = Unit(fmu_path("HelixPlant"), tmp, "plant", {"position_mode": 1})
     cam = Unit(fmu_path("Tracker"), tmp, "cam", {"seed": 3})
-    dnames = [f"d{m}_d{q}" for q in ("f", "p", "moment") for m in MAGNET]
+    dnames = [f"tan{k}_{m}" for k in range(len(sens)) for m in MAGNET]
     rows, meas, seen = [], [], []
     try:
         for k in range(n):
@@ -58,7 +60,7 @@ def cosim(fmu_path, tmp, f=2.0, p=0.075, moment=18.89, n=50, h=0.01, sens=()):
             act.set(["robot_x", "robot_y", "robot_z"], plant.get(["x", "y", "z"]))
             for u in (cam, plant, act):
                 u.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            rows.append(plant.get(STATES + [f"S_{s}_{q}" for q in sens for s in STATES]))
+            rows.append(plant.get(STATES + [f"tan{k}_{s}" for k in range(len(sens)) for s in STATES]))
             meas.append(cam.get(["est_x", "est_y", "est_z"]) + cam.get_int(["cam1_frame", "cam2_frame"]))
     finally:
         for u in (cam, plant, act):

@@ -20,14 +20,11 @@ except ImportError:  # in process (helixcosim's InProcessUnit): the installed pa
 
 K = physics.kernels
 N_TAN, TANGENT_SEEDS = physics.N_TAN, physics.TANGENT_SEEDS
-(ACTUATOR_PARAMS, SENS_PARAMS, STATE_NAMES, HelixGeometry, MagnetState, PlantIntegrator, PlantModel,
- PlantParams) = (physics.ACTUATOR_PARAMS, physics.SENS_PARAMS, physics.STATE_NAMES,
-                 physics.HelixGeometry, physics.MagnetState, physics.PlantIntegrator,
-                 physics.PlantModel, physics.PlantParams)
+(STATE_NAMES, HelixGeometry, MagnetState, PlantIntegrator, PlantModel, PlantParams) = (
+    physics.STATE_NAMES, physics.HelixGeometry, physics.MagnetState, physics.PlantIntegrator,
+    physics.PlantModel, physics.PlantParams)
 
 Var = glue.Var
-SENS_UNITS = {"f": "Hz", "p": "m", "moment": "A.m2", "eta1": "Pa.s", "eta2": "Pa.s",
-              "eta_gel": "Pa.s", "E_gel": "Pa", "m_head": "A.m2"}
 STATE_UNITS = {"x": "m", "y": "m", "z": "m", "alpha": "rad", "beta": "rad", "gamma": "rad"}
 MAGNET = (("magnet_x", "m", "actuator magnet position x (or offset from the robot CoM in position_mode 1)", 0.0),
           ("magnet_y", "m", "actuator magnet position y (or offset)", 0.0),
@@ -105,15 +102,9 @@ def _variables() -> tuple[Var, ...]:
     vs = [Var(n, "parameter", u, d, s) for n, u, d, s in GEOMETRY + REALS + INITIAL]
     vs += [Var(n, "parameter", "1", d, s, type="Integer") for n, d, s in INTS]
     vs += [Var(n, "parameter", "1", d, s, type="Boolean") for n, d, s in BOOLS]
-    vs += [Var(f"sens_{q}", "parameter", "1", f"integrate the sensitivities with respect to {q}",
-               False, type="Boolean") for q in SENS_PARAMS]
     vs += [Var(n, "input", u, d, s) for n, u, d, s in MAGNET]
-    for q in ACTUATOR_PARAMS:
-        vs += [Var(f"d{n}_d{q}", "input", "1",
-                   f"derivative of {n} with respect to actuator parameter {q} "
-                   f"[{u}/{SENS_UNITS[q]}]", 0.0) for n, u, _, _ in MAGNET]
     # init_depends: what each output is in initialisation mode (ModelStructure/InitialUnknowns):
-    # the state is its initial value, the sensitivities are zero (Eq. 15) and no right-hand side
+    # the state is its initial value, the tangents are zero (Eq. 15) and no right-hand side
     # has been evaluated; the other outputs are left undeclared (they depend on the parameters
     # and the magnet inputs)
     vs += [Var(n, "output", STATE_UNITS[n], f"state {n} (CoM position / ZYX Euler angle)", 0.0,
@@ -131,9 +122,8 @@ def _variables() -> tuple[Var, ...]:
            Var("head_medium", "output", "1", "medium the head centre is in (1 or 2)", 1, type="Integer"),
            Var("n_rhs", "output", "1", "right-hand-side evaluations so far", 0, type="Integer",
                init_depends=())]
-    vs += [Var(f"S_{s}_{q}", "output", "1", f"sensitivity d{s}/d{q} [{STATE_UNITS[s]}/{SENS_UNITS[q]}]", 0.0,
-               init_depends=()) for s in STATE_NAMES for q in SENS_PARAMS]
-    # tangent directions (fmus/TANGENTS.md): appended, so the value references above stay
+    # tangent directions (fmus/TANGENTS.md): the plant's sensitivities (Eqs. 13-18), each
+    # direction seeded by one of its own parameters (tan{k}_param) or by the input tangents
     vs += [Var(f"tan{k}_param", "parameter", "",
                f"name of the HelixPlant's own Real parameter that the study parameter λ_{k} is "
                f"(one of {', '.join(TANGENT_SEEDS)}), or empty when λ_{k} belongs to another unit "
@@ -157,12 +147,11 @@ class HelixPlant(glue.TableSlave):
     description = ("6-DOF resistive-force-theory model of a magnetic helical microrobot swimming "
                    "across a fluid/fluid or fluid/gel interface, with its forward sensitivity ODE")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=0.01)
-    STATE_ATTRIBUTES = ("_x", "_S", "_T", "_mag", "_tmag", "_n_rhs")
+    STATE_ATTRIBUTES = ("_x", "_T", "_mag", "_tmag", "_n_rhs")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._x = None
-        self._S = None
         self._mag = None
         self._T = None
         self._tmag = None  # the internal magnet's tangent columns (internal_magnet only)
@@ -208,10 +197,9 @@ class HelixPlant(glue.TableSlave):
     def setup(self) -> None:
         self._refined_warned = False
         model = PlantModel(self.plant_params())
-        active = [q for q in SENS_PARAMS if self.v[f"sens_{q}"]]
-        self._integ = PlantIntegrator(model, [self.v[f"{s}0"] for s in STATE_NAMES], active,
+        self._integ = PlantIntegrator(model, [self.v[f"{s}0"] for s in STATE_NAMES], (),
                                       [self.v[f"tan{k}_param"] for k in range(N_TAN)])
-        self._x, self._S, self._T = self._integ.x, self._integ.S, self._integ.T
+        self._x, self._T = self._integ.x, self._integ.T
         if self.v["internal_magnet"]:
             self._mag = self._read_magnet()  # the plant moves this magnet itself: it must be valid
             self._tmag = self._read_tangents(self._mag)  # and its input tangents with it
@@ -238,11 +226,6 @@ class HelixPlant(glue.TableSlave):
         vec = lambda *names: np.array([v[n] for n in names])  # noqa: E731
         mag = MagnetState(vec("magnet_x", "magnet_y", "magnet_z"), vec("magnet_vx", "magnet_vy", "magnet_vz"),
                           vec("magnet_mx", "magnet_my", "magnet_mz"), vec("magnet_wx", "magnet_wy", "magnet_wz"))
-        if self._integ is not None and self._integ._act_cols:
-            names = [f"d{n}_d{q}" for q in ACTUATOR_PARAMS for n in MAGNET_NAMES]
-            self.check_finite(names)
-            d = np.array([v[n] for n in names]).reshape(len(ACTUATOR_PARAMS), 12).T  # (12, 3)
-            mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin = d[0:3], d[3:6], d[6:9], d[9:12]
         if float(mag.moment @ mag.moment) == 0.0:
             if not v["zero_moment_no_magnet"]:
                 raise glue.FmuInputError("actuator dipole moment (magnet_mx, magnet_my, magnet_mz) = "
@@ -255,7 +238,7 @@ class HelixPlant(glue.TableSlave):
             if not v["position_mode"]:
                 far = far + self._x[:3]
             zero = np.zeros(3)
-            mag = MagnetState(far, zero, zero, mag.spin)  # and no derivatives
+            mag = MagnetState(far, zero, zero, mag.spin)
         return mag
 
     def _read_tangents(self, mag: MagnetState) -> MagnetState | None:
@@ -321,14 +304,14 @@ class HelixPlant(glue.TableSlave):
             tan = self._read_tangents(mag)
         n = self._substeps(t, h, mag)
         integ = self._integ
-        integ.x, integ.S, integ.T, integ.n_rhs = self._x, self._S, self._T, self._n_rhs
+        integ.x, integ.T, integ.n_rhs = self._x, self._T, self._n_rhs
         integ.advance(h, mag, n, tan)
         # the internal magnet carries its derivatives on; for the outputs the state suffices
         end = mag.advanced(h, derivatives=self._mag is not None)
         if self._mag is not None:
             self._mag = end
             self._tmag = tan.advanced(h) if tan is not None else None
-        self._x, self._S, self._T, self._n_rhs = integ.x, integ.S, integ.T, integ.n_rhs
+        self._x, self._T, self._n_rhs = integ.x, integ.T, integ.n_rhs
         self._publish(end)
 
     def _publish_state(self) -> None:
@@ -345,8 +328,6 @@ class HelixPlant(glue.TableSlave):
         v["tail_fraction"] = out["tail_fraction"]
         v["head_medium"] = 2 if out["head_sigma"] > 0.5 else 1
         v["n_rhs"] = int(self._n_rhs)
-        for j, q in enumerate(self._integ.active):
-            v.update(zip(_S_NAMES[q], self._S[:, j].tolist()))
         v.update(zip(_TAN_OUTPUT_NAMES, self._T.T.ravel().tolist()))
 
 
@@ -354,7 +335,6 @@ class HelixPlant(glue.TableSlave):
 _VECTOR_OUTPUTS = (STATE_NAMES + ("vx", "vy", "vz", "wx", "wy", "wz", "axis_x", "axis_y", "axis_z",
                                   "Bx", "By", "Bz", "field_rate_x", "field_rate_y", "field_rate_z",
                                   "Fm_x", "Fm_y", "Fm_z"))
-_S_NAMES = {q: tuple(f"S_{s}_{q}" for s in STATE_NAMES) for q in SENS_PARAMS}
 #: the directions' input tangents, k-major in MAGNET order, and their state tangents, k-major
 _TAN_INPUT_NAMES = tuple(f"tan{k}_{n}" for k in range(N_TAN) for n in MAGNET_NAMES)
 _TAN_OUTPUT_NAMES = tuple(f"tan{k}_{s}" for k in range(N_TAN) for s in STATE_NAMES)

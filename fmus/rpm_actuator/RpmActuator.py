@@ -62,8 +62,9 @@ class RpmActuator(glue.TableSlave):
 
     description = ("Rotating permanent magnet (N45 35x20 mm, 18.89 A.m2) on a geared, "
                    "position-controlled motor and a Cartesian manipulator; outputs the magnet "
-                   "pose, moment, spin and their exact derivatives w.r.t. f, p and moment, and "
-                   "tangents along 4 directions (fmus/TANGENTS.md)")
+                   "pose, moment and spin, and their exact derivatives (tangents) along 4 "
+                   "directions, each seeded by one of its parameters or by its input tangents "
+                   "(fmus/TANGENTS.md)")
     default_experiment = pythonfmu.DefaultExperiment(start_time=0.0, stop_time=10.0,
                                                      step_size=0.01)
     VARIABLES = _variables()

@@ -13,7 +13,7 @@ from __future__ import annotations
 from .dipole import (MU0, DipoleGeometryError, dipole_field, field_axis_for_spin_axis, h_inverse,
                      h_matrix, rodrigues, spin_axis_for_field_axis)
 from .follower import FollowerLimits, FollowerState, parabola_response, ramp_response
-from .interface import INPUTS, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, STATE_OUTPUTS, Signal
+from .interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS, Signal
 from .model import (PRESETS, ActuatorInputError, ActuatorInputs, ActuatorParameterError,
                     ActuatorParams, ActuatorState, RpmActuatorModel, WorkspaceError)
 
@@ -21,7 +21,7 @@ __all__ = [
     "MU0", "DipoleGeometryError", "dipole_field", "field_axis_for_spin_axis", "h_inverse",
     "h_matrix", "rodrigues", "spin_axis_for_field_axis",
     "FollowerLimits", "FollowerState", "parabola_response", "ramp_response",
-    "INPUTS", "OUTPUTS", "PARAMETERS", "SENSITIVITY_PARAMETERS", "STATE_OUTPUTS", "Signal",
+    "INPUTS", "OUTPUTS", "PARAMETERS", "STATE_OUTPUTS", "Signal",
     "PRESETS", "ActuatorInputError", "ActuatorInputs", "ActuatorParameterError", "ActuatorParams",
     "ActuatorState", "RpmActuatorModel", "WorkspaceError",
 ]

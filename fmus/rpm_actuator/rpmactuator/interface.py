@@ -2,8 +2,8 @@
 
 The FMU slave (``RpmActuator.py``), the README tables and the tests read these
 tables; nothing else lists the variables.  Units are FMI unit names (keys of the
-glue's ``SI_UNITS``); where a derivative's real unit has no entry there, the
-unit is ``"1"`` and the real one is given in the description.
+glue's ``SI_UNITS``).  Derivatives are the tangent variables ``tan{k}_*``
+(``fmus/TANGENTS.md``): the unit of the value over that of the seeding parameter.
 """
 from __future__ import annotations
 
@@ -16,8 +16,6 @@ __all__ = [
     "INPUTS",
     "OUTPUTS",
     "STATE_OUTPUTS",
-    "SENSITIVITY_PARAMETERS",
-    "sensitivity_name",
     "markdown_table",
     "N_TAN",
     "TANGENT_SEEDS",
@@ -130,45 +128,8 @@ STATE_OUTPUTS: tuple[Signal, ...] = (
       for c in _XYZ),
 )
 
-#: parameters the published derivatives are taken with respect to, with the unit of 1/q
-SENSITIVITY_PARAMETERS: tuple[tuple[str, str], ...] = (("f", "Hz"), ("p", "m"), ("moment", "A.m2"))
-
-# FMI unit of d(output)/d(q), keyed (output unit, q); missing -> "1"
-_DERIV_UNITS = {
-    ("m", "f"): ("1", "m/Hz"),
-    ("m/s", "f"): ("m", "m/s per Hz = m"),
-    ("A.m2", "f"): ("1", "A.m2/Hz"),
-    ("rad/s", "f"): ("rad", "rad/s per Hz = rad"),
-    ("m", "p"): ("1", "m/m"),
-    ("m/s", "p"): ("1/s", "m/s per m = 1/s"),
-    ("A.m2", "p"): ("1", "A.m2/m = A.m"),
-    ("rad/s", "p"): ("1", "rad/(s.m)"),
-    ("m", "moment"): ("1", "m/(A.m2)"),
-    ("m/s", "moment"): ("1", "m/(s.A.m2)"),
-    ("A.m2", "moment"): ("1", "dimensionless"),
-    ("rad/s", "moment"): ("1", "rad/(s.A.m2)"),
-}
-
-
-def sensitivity_name(output: str, q: str) -> str:
-    """Name of the published derivative ``d<output>_d<q>``."""
-    return f"d{output}_d{q}"
-
-
-def _sensitivity_outputs() -> tuple[Signal, ...]:
-    out = []
-    for q, _ in SENSITIVITY_PARAMETERS:
-        for s in STATE_OUTPUTS:
-            fmi_unit, real = _DERIV_UNITS[(s.unit, q)]
-            out.append(Signal(sensitivity_name(s.name, q), fmi_unit,
-                              f"derivative of {s.name} with respect to the parameter {q} "
-                              f"(real unit {real})", 0.0))
-    return tuple(out)
-
-
 OUTPUTS: tuple[Signal, ...] = (
     *STATE_OUTPUTS,
-    *_sensitivity_outputs(),
     *(Signal(f"magnet_a{c}", "m/s2", f"magnet acceleration {c}", 0.0) for c in _XYZ),
     *(Signal(f"spin_axis_{c}", "1", f"unit spin axis of the magnet, lab frame, {c}", 0.0)
       for c in _XYZ),

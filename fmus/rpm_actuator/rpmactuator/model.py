@@ -49,8 +49,7 @@ from .dipole import (MU0, DipoleGeometryError, cross3, norm3, perpendicular_unit
                      spin_axis_for_field_axis, unit)
 from .follower import (FollowerLimits, FollowerState, LimitSensitivities, advance,
                        position_profile, velocity_profile)
-from .interface import (INPUTS, N_TAN, OUTPUTS, PARAMETERS, SENSITIVITY_PARAMETERS, TANGENT_SEEDS,
-                        sensitivity_name, tangent_name)
+from .interface import INPUTS, N_TAN, OUTPUTS, PARAMETERS, TANGENT_SEEDS, tangent_name
 
 __all__ = [
     "ActuatorParameterError",
@@ -66,9 +65,6 @@ __all__ = [
 ]
 
 _XYZ = ("x", "y", "z")
-#: index of each sensitivity parameter in the sensitivity arrays
-IQ = {q: i for i, (q, _) in enumerate(SENSITIVITY_PARAMETERS)}
-NQ = len(SENSITIVITY_PARAMETERS)
 
 #: presets: the paper's experiments (§4.2, Figs. 7-8).  The end-effector speed was
 #: "adjusted experimentally" and not published; the robot's measured maximum speed
@@ -79,12 +75,11 @@ PRESETS: dict[int, dict[str, float]] = {
 }
 
 
-#: the 12 magnet-state output names, in the order pos, vel, moment, spin, and their derivatives
+#: the 12 magnet-state output names, in the order pos, vel, moment, spin
 _STATE_NAMES = tuple(f"magnet_{tag}{c}" for tag in ("", "v", "m", "w") for c in ("x", "y", "z"))
-_SENS_NAMES = {q: tuple(sensitivity_name(n, q) for n in _STATE_NAMES) for q in IQ}
 #: every output, in the order of :meth:`RpmActuatorModel.output_values` (that of ``OUTPUTS``)
 OUTPUT_NAMES: tuple[str, ...] = (
-    *_STATE_NAMES, *(n for q in IQ for n in _SENS_NAMES[q]),
+    *_STATE_NAMES,
     *(f"magnet_a{c}" for c in _XYZ), *(f"spin_axis_{c}" for c in _XYZ),
     "magnet_phase", "magnet_rate", "motor_rate", "motor_acc", "b_ref")
 assert OUTPUT_NAMES == tuple(s.name for s in OUTPUTS)
@@ -335,8 +330,8 @@ class RpmActuatorModel:
     tangent_params : sequence of str, optional
         One entry per tangent direction k (at most ``N_TAN``): the name of the own Real
         parameter that seeds direction k, or ``""`` (it then reaches the actuator only
-        through the input tangents given to :meth:`step`).  Sensitivity columns: first
-        ``f, p, moment`` (the ``dmagnet_*_d<q>`` outputs), then one per direction.
+        through the input tangents given to :meth:`step`).  The state carries one
+        sensitivity column per direction.
     """
 
     def __init__(self, params: ActuatorParams, tangent_params: "tuple[str, ...] | list[str]" = ()
@@ -346,7 +341,7 @@ class RpmActuatorModel:
             raise ActuatorParameterError("; ".join(problems))
         self.tangent_params = tuple(tangent_params)
         #: the parameter seeding each sensitivity column ("" for none)
-        self.seeds: tuple[str, ...] = (*IQ, *self.tangent_params)
+        self.seeds: tuple[str, ...] = self.tangent_params
         self.nd = nd = len(self.seeds)
         self.params = params
         eff = params.effective()
@@ -405,13 +400,13 @@ class RpmActuatorModel:
         return s_lim if s_lim.any() else None
 
     def input_columns(self, tangents: Mapping[str, Any] | None, name: str) -> tuple[float, ...]:
-        """Sensitivity columns of the input ``name``: zero for ``f, p, moment`` (inputs do not
-        depend on them, open loop), then ``tangents[name][k]`` per direction."""
-        nt = self.nd - NQ
+        """Sensitivity columns of the input ``name``: ``tangents[name][k]`` per direction
+        (zero where not given)."""
+        nt = self.nd
         if not tangents or not nt or name not in tangents:
             return self._zero
         x = tuple(float(v) for v in tangents[name][:nt])
-        return (0.0,) * NQ + x + (0.0,) * (nt - len(x))
+        return x + (0.0,) * (nt - len(x))
 
     # ------------------------------------------------------------ initial state
     def initial_state(self) -> ActuatorState:
@@ -722,9 +717,8 @@ class RpmActuatorModel:
         Returns
         -------
         dict
-            Name -> value; the ``d<output>_d<q>`` entries are the exact
-            derivatives with respect to the parameters (effective values when a
-            preset is active).
+            Name -> value (effective parameter values when a preset is active); the
+            derivatives are :meth:`tangent_values`.
         """
         return dict(zip(OUTPUT_NAMES, self.output_values(state)))
 
@@ -755,7 +749,7 @@ class RpmActuatorModel:
             pos = [s.y for s in arm]
             vel = [s.yd for s in arm]
             acc = [s.ydd(wn) for s in arm]
-            s_pos = [s.s_y for s in arm]   # rows x, y, z of the (3, NQ) sensitivities
+            s_pos = [s.s_y for s in arm]   # rows x, y, z of the (3, nd) sensitivities
             s_vel = [s.s_yd for s in arm]
         else:  # ideal modes: the constant offset p ê
             pos = self._offset_pos
@@ -774,19 +768,15 @@ class RpmActuatorModel:
         dmom_dphi = [moment * (-s * x + c * y) for x, y in zip(u0, v0)]  # ‖M‖ (−s û + c v)
         w = [rate * x + y for x, y in zip(a, state.axis_rate.tolist())]  # φ̇ â + w_axis
         s_phi, s_rate = m.s_y, m.s_yd
-        jm = IQ["moment"]
         s_mom = [[d * x for x in s_phi] for d in dmom_dphi]               # dM/dφ ⊗ s_φ ...
-        for row, mi in zip(s_mom, mom):
-            row[jm] += mi / moment                                         # ... + M/‖M‖ e_moment
         s_w = [[x * y for y in s_rate] for x in a]                         # â ⊗ s_φ̇
-        if self.nd > NQ:  # the moment seeds and the axis / reference tangents of the directions
-            dmo = self.dseed("moment")
-            for j in range(NQ, self.nd):
-                if dmo[j]:
+        if self.nd:  # the moment seeds and the axis / reference tangents of the directions
+            for j, seed in enumerate(self.seeds):
+                if seed == "moment":
                     for row, mi in zip(s_mom, mom):
-                        row[j] += mi / moment * dmo[j]
+                        row[j] += mi / moment                              # ... + M/‖M‖ e_moment
             if state.s_axis is not None:
-                for j in range(NQ, self.nd):
+                for j in range(self.nd):
                     al, ul = state.s_axis[j], state.s_ref[j]
                     if not (any(al) or any(ul) or any(state.s_axis_rate[j])):
                         continue
@@ -802,13 +792,11 @@ class RpmActuatorModel:
 
         out = [*pos, *vel, *mom, *w]
         cols = list(zip(*s_pos, *s_vel, *s_mom, *s_w))  # one column at a time
-        for column in cols[:NQ]:
-            out += column
         out += acc
         out += a
         out += (phi, rate, self.gear * rate, self.gear * m.ydd(self.motor_lim.wn), self._b_ref)
         tan: list[float] = []
-        for column in cols[NQ:]:
+        for column in cols:
             tan += column
         tan += [0.0] * (len(TANGENT_OUTPUT_NAMES) - len(tan))
         return out, tan
