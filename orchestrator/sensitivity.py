@@ -56,6 +56,8 @@ class SensitivityStudy:
     failures: list[str]
     #: closed-loop studies: value connections the tangents are not carried across
     tangent_breaks: list[str] = ()
+    #: scenarios with a controller: the path metrics' sensitivities (:func:`path_sensitivities`)
+    path: list[dict[str, Any]] | None = None
 
     @property
     def normalised(self) -> np.ndarray:
@@ -184,6 +186,13 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         ({"run": "analytic", **({"group": g} if len(groups) > 1 else {})},
          replace(scenario, tangents=tuple(refs[q] for q in group)))
         for g, group in enumerate(groups)]
+    ref = _controller_reference(scenario)
+    if ref is not None:  # a closed loop: its open-loop twin too, for the robustness figure
+        twin = _with_param(scenario, "controller", "closed_loop", False)
+        runs += [({"run": "analytic-open-loop", **({"group": g} if len(groups) > 1 else {})},
+                  replace(twin, tangents=tuple(refs[q] for q in group)))
+                 for g, group in enumerate(groups)]
+    n_analytic = len(runs)
     steps: dict[float, dict[str, float]] = {}
     for e in eps:
         steps[e] = {}
@@ -210,7 +219,7 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     breaks = sorted({c for b in bases for c in b.tangent_breaks})
     fd: dict[float, np.ndarray] = {e: np.full((len(t), 6, k), np.nan) for e in eps}
     by_key = {(r.point.get("eps"), r.point.get("param"), r.point.get("sign")): r
-              for r in results[len(groups):] if r.complete}
+              for r in results[n_analytic:] if r.complete}
     for e in eps:
         for j, q in enumerate(params):
             plus, minus = by_key.get((e, q, 1)), by_key.get((e, q, -1))
@@ -243,8 +252,78 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         rows = [{"param": q, "scaled": float(np.max(np.abs(analytic[:, i, j])) * abs(nominal[q]))}
                 for j, q in enumerate(params)]
         ranking[s] = sorted(rows, key=lambda r: -r["scaled"])
+    path = None
+    if ref is not None:
+        opens = results[len(groups):n_analytic]
+        for o in opens:
+            if not o.complete:
+                raise RuntimeError(f"the open-loop twin's analytic run failed: {o.error}")
+        path = path_sensitivities(params, groups, refs, steps[fine], ref, bases, opens,
+                                  {q: (by_key.get((fine, q, 1)), by_key.get((fine, q, -1)))
+                                   for q in params})
     return SensitivityStudy(scenario, params, nominal, steps, t, _states(base), analytic, fd,
-                            comparison, ranking, so, tol, failures, breaks)
+                            comparison, ranking, so, tol, failures, breaks, path)
+
+
+#: the controller's reference parameters -> the keywords of helixcosim.refpath.reference
+_REF_KEYS = {"y_ref": "y0", "z_ref": "z_ref", "amplitude": "amplitude", "wavelength": "wavelength",
+             "x_start": "x_start"}
+
+
+def _controller_reference(scenario: Scenario) -> dict[str, Any] | None:
+    """The reference path of the scenario's controller unit (``controller``, one of
+    :mod:`helixcosim.control`'s), as :func:`helixcosim.refpath.reference` keywords; None
+    without one (an open-loop scenario: no path metrics)."""
+    comp = scenario.components.get("controller")
+    if comp is None or not comp.fmu.startswith("python:"):
+        return None
+    values = {**_defaults(comp.fmu), **comp.parameters}
+    if "closed_loop" not in values or "ref_kind" not in values:
+        return None
+    return {"kind": int(values["ref_kind"]), "y0": float(values["y_ref"]),
+            "z_ref": float(values["z_ref"]), "amplitude": float(values["amplitude"]),
+            "wavelength": float(values["wavelength"]), "x_start": float(values["x_start"])}
+
+
+def path_sensitivities(params, groups, refs, steps, ref, closed, opens, fd_runs) -> list[dict[str, Any]]:
+    """Per parameter: the RMS and maximum cross-track errors' derivatives (issue 17) from the
+    closed loop's tangents, checked against central differences of the same metric over the
+    perturbed whole runs, beside the open-loop twin's (its tangents), and the reduction
+    |open| / |closed| (the robustness figure; :mod:`helixcosim.robustness`)."""
+    from .robustness import max_error_tangent, rms_error_tangent
+    rows = []
+    for g, group in enumerate(groups):
+        for k, q in enumerate(group):
+            row: dict[str, Any] = {"param": q}
+            for label, res in (("closed", closed[g]), ("open", opens[g])):
+                rms, drms = rms_error_tangent(res.columns, ref, k, refs[q])
+                mx, dmx = max_error_tangent(res.columns, ref, k, refs[q])
+                row[label] = {"rms_error_m": rms, "d_rms": drms, "max_error_m": mx, "d_max": dmx}
+            plus, minus = fd_runs[q]
+            if plus is not None and minus is not None:
+                unit, var = refs[q].split(".", 1)
+                key = _REF_KEYS.get(var) if unit == "controller" else None
+                metric = []
+                for res, sgn in ((plus, 1.0), (minus, -1.0)):
+                    r = dict(ref) if key is None else {**ref, key: ref[key] + sgn * steps[q]}
+                    # direction 0 with zero tangents: the metric of the perturbed run alone
+                    cols = {**res.columns, **{f"plant.tan0_{c}": np.zeros_like(res.columns["plant.x"])
+                                              for c in "xyz"}}
+                    metric.append((rms_error_tangent(cols, r, 0)[0], max_error_tangent(cols, r, 0)[0]))
+                d = 2.0 * steps[q]
+                row["closed"].update(d_rms_fd=(metric[0][0] - metric[1][0]) / d,
+                                     d_max_fd=(metric[0][1] - metric[1][1]) / d)
+                for m in ("rms", "max"):
+                    an_, fd_ = row["closed"][f"d_{m}"], row["closed"][f"d_{m}_fd"]
+                    row["closed"][f"rel_diff_{m}"] = (abs(an_ - fd_) / abs(fd_) if fd_ else
+                                                     (0.0 if an_ == 0 else None))
+                if key not in (None, "y0", "z_ref"):
+                    row["note"] = (f"{refs[q]} changes the reference's shape, which the analytic "
+                                   "derivative leaves out (it moves the path, not only the robot)")
+            c, o = row["closed"]["d_rms"], row["open"]["d_rms"]
+            row["reduction"] = abs(o) / abs(c) if c else None
+            rows.append(row)
+    return rows
 
 
 def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray, ratio: float,
@@ -320,6 +399,8 @@ def write_study(study: SensitivityStudy, out: Path, figure: bool = True) -> dict
            "comparison": study.comparison, "ranking": study.ranking, "fig5_claim": claim,
            "failures": study.failures,
            "verdict": _overall(study)}
+    if study.path is not None:
+        doc["path_metrics"] = study.path
     paths = {}
     paths["json"] = write_json(out / "sensitivity.json", doc)
 
@@ -336,6 +417,30 @@ def write_study(study: SensitivityStudy, out: Path, figure: bool = True) -> dict
                                              title=f"{study.scenario.name}: states and normalised sensitivities")
     paths["report"] = write_atomic(out / "report.md", lambda p: p.write_text(_report_md(study, doc)))
     return paths
+
+
+def _path_md(rows: list[dict[str, Any]]) -> list[str]:
+    """The path metrics' sensitivities as a Markdown table (closed loop beside open loop)."""
+    def g(v):
+        return "" if v is None else f"{v:.3g}"
+    c0, o0 = rows[0]["closed"], rows[0]["open"]
+    out = ["## Path metrics", "",
+           f"RMS cross-track error: closed loop {c0['rms_error_m'] * 1e3:.3f} mm, open-loop twin "
+           f"(`controller.closed_loop = false`) {o0['rms_error_m'] * 1e3:.3f} mm; maximum "
+           f"{c0['max_error_m'] * 1e3:.3f} mm and {o0['max_error_m'] * 1e3:.3f} mm. Derivatives in m per "
+           "unit of the parameter, from the tangents; the closed loop's checked against central "
+           "differences of the metric over the perturbed whole runs. The reduction |open| / |closed| "
+           "of d(RMS)/dλ is how much the controller makes the path robust to the parameter.", "",
+           "| param | d(RMS)/dλ closed | central diff. | rel. diff. | d(max)/dλ closed | central diff. | "
+           "d(RMS)/dλ open | d(max)/dλ open | reduction |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        c, o = r["closed"], r["open"]
+        out.append(f"| {r['param']} | {g(c['d_rms'])} | {g(c.get('d_rms_fd'))} | {g(c.get('rel_diff_rms'))} | "
+                   f"{g(c['d_max'])} | {g(c.get('d_max_fd'))} | {g(o['d_rms'])} | {g(o['d_max'])} | "
+                   f"{g(r['reduction'])} |")
+    notes = [f"- {r['param']}: {r['note']}" for r in rows if r.get("note")]
+    return out + [""] + (notes + [""] if notes else [])
 
 
 def _overall(study: SensitivityStudy) -> str:
@@ -364,6 +469,8 @@ def _report_md(study: SensitivityStudy, doc: dict) -> str:
         lines += ["The tangents are **not** carried across: " + ", ".join(study.tangent_breaks)
                   + " (units without tangent directions); a mismatch there is reported as not "
                     "applicable.", ""]
+    if study.path is not None:
+        lines += _path_md(study.path)
     so = study.step_out
     if so.get("step_out"):
         lines += ["The robot is past step-out in this run: it slips behind the field, and its "

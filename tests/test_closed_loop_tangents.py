@@ -41,6 +41,15 @@ def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, tmp_path,
     # the loop matters: each parameter moves the robot
     for j, q in enumerate(params):
         assert abs(st.analytic[:, :, j]).max() > 0, q
+    # the path metrics (issue 17): d(RMS)/dλ and d(max)/dλ from the tangents against central
+    # differences of the metric over the same perturbed runs, beside the open-loop twin's
+    assert [r["param"] for r in st.path] == params
+    for r in st.path:
+        c = r["closed"]
+        assert c["rel_diff_rms"] < 1e-5, (r["param"], c)
+        assert abs(c["d_max"] - c["d_max_fd"]) <= 1e-5 * abs(c["d_max_fd"]), (r["param"], c)
+        assert r["open"]["rms_error_m"] > r["closed"]["rms_error_m"]
     paths = write_study(st, tmp_path)
     report = paths["report"].read_text()
-    assert "Verdict: pass" in report and "Closed loop: the parameters are carried as tangents" in report
+    assert "Verdict: pass" in report and "Each parameter is a tangent direction" in report
+    assert "## Path metrics" in report and "reduction" in report
