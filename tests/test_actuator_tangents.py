@@ -121,14 +121,12 @@ PARAM_SEEDS = ["f", "p", "moment", "phase0", "motor_wn", "motor_acc_max", "gear_
 #: cases that do not agree yet (measured max |tangent − FD| / max |FD|); left for the next slice
 #: (the former arm_a_max and magnet0_x ones were boundaries hit by the test's inputs: see
 #: test_ramp_of_exactly_one_step and test_start_at_rest_on_the_target)
-KNOWN_OPEN = {
-    # the y axis rests on its constant target pos_cmd_y = -0.006 = magnet0_y (each step a
-    # vanishing profile under the pos_cmd_y tangent); not decided whether this is that boundary.
-    # A real error, not tested yet: with magnet0_y = -0.005 (a 1 mm profile in motion,
-    # re-planned every step) the pos_cmd_y tangent is 6.8e-3 off (magnet_mz), the same at
-    # delta = 1e-6 and 1e-7 (so not the differences' error)
-    ("m0_pos_field", "all"): "~3.6e-6 (position profile, pos_cmd_y)",
-}
+#: (the former ("m0_pos_field", "all") one is a boundary too: a position target whose tangent
+#: changes in time; see test_moving_position_target)
+KNOWN_OPEN: dict[tuple[str, str], str] = {}
+#: inputs left out of test_input_tangents' random directions, per mode, with the test that
+#: covers them instead
+BOUNDARY_INPUTS = {"m0_pos_field": ("pos_cmd_y",)}  # test_moving_position_target
 
 
 def _open(mode, what):
@@ -158,6 +156,7 @@ def test_input_tangents(mode, which):
     names = {"robot": [n for n in INPUT_NAMES if n.startswith("robot_")],
              "commands": [n for n in INPUT_NAMES if not n.startswith("robot_")],
              "all": INPUT_NAMES}[which]
+    names = [n for n in names if n not in BOUNDARY_INPUTS.get(mode, ())]
     du = _random_du(names, seed=zlib.crc32(f"{mode}/{which}".encode()))
     _, tan = run(params, ("",), tangents=True, du=du)
     delta = 1e-6
@@ -237,6 +236,55 @@ def test_ramp_of_exactly_one_step():
             compare(tan[:, 12:24], below, "ramp of one step, from below", y1, dx)
     finally:
         VEL_Y = saved
+
+
+@pytest.mark.parametrize("y0,du", [
+    (-0.005, lambda t: {"pos_cmd_y": 1.0 if t < 0.1 else 2.0}),      # a 1 mm profile in motion
+    (-0.006, lambda t: {"pos_cmd_y": 1.0 + 0.5 * math.sin(7.0 * t)}),  # at rest on the target
+], ids=["in_motion_step", "at_rest"])
+def test_moving_position_target(y0, du):
+    """A position target (pos_cmd_y, cmd_kind 1) whose tangent changes in time: the re-planned
+    time-optimal profile ends at rest on the target, and each later move of the target by δ
+    starts a rest-to-rest bang-bang of length 2 sqrt(δ/a_max), an effect O(δ^1.5).  The map is
+    differentiable with the tangent of the reference's jump (the limit), and central
+    differences converge to it like sqrt(δ) (measured 2e-3 at δ = 1e-6, 2e-5 at 1e-10 for the
+    step)."""
+    params = {**MODES["m0_pos_field"], "magnet0_y": y0}
+    _, tan = run(params, ("",), tangents=True, du=du)
+    errs = []
+    for delta in (1e-6, 1e-8, 1e-10):
+        up, _ = run(params, du=du, delta=delta)
+        dn, _ = run(params, du=du, delta=-delta)
+        fd = (up - dn) / (2 * delta)
+        errs.append(float(np.max(np.abs(tan[:, :12] - fd)) / np.max(np.abs(fd))))
+    RESULTS[f"moving position target, y0 = {y0}"] = errs[-1]
+    # sqrt(δ): 10x per two decades; asserted 4x (the rounding noise grows at the smallest δ)
+    assert errs[1] < errs[0] / 4 and errs[2] < errs[1] / 4 and errs[2] < 1e-4, errs
+
+
+def test_braking_curve_is_a_kink():
+    """On the braking curve the time-optimal profile has a kink in the target: a target moved
+    beyond the stopping point by g > 0 is reached by accelerating for g/(2|v|) more, one moved
+    short of it (g < 0) by braking as before and coming back (the velocity over the step does
+    not change).  A target whose tangent keeps changing (a ramp) crosses the curve each step,
+    so the map of the whole run has two one-sided derivatives.  The tangent is the derivative
+    of the branch taken (fmus/TANGENTS.md): here, the forward one (measured: forward
+    differences 8e-6 from it at δ = 1e-10, converging like sqrt(δ); backward ones 2.4e-3 away;
+    central ones, their mean, 1.2e-3)."""
+    params = {**MODES["m0_pos_field"], "magnet0_y": -0.005}
+    du = lambda t: {"pos_cmd_y": 1.0 + 10.0 * t}  # noqa: E731
+    _, tan = run(params, ("",), tangents=True, du=du)
+    base, _ = run(params, du=du)
+    fw, bw = [], []
+    for delta in (1e-6, 1e-8, 1e-10):
+        up, _ = run(params, du=du, delta=delta)
+        dn, _ = run(params, du=du, delta=-delta)
+        scale = np.max(np.abs(up - base)) / delta
+        fw.append(float(np.max(np.abs(tan[:, :12] - (up - base) / delta)) / scale))
+        bw.append(float(np.max(np.abs(tan[:, :12] - (base - dn) / delta)) / scale))
+    RESULTS["braking-curve kink, forward"], RESULTS["braking-curve kink, backward"] = fw[-1], bw[-1]
+    assert fw[1] < fw[0] / 4 and fw[2] < fw[1] / 4 and fw[2] < 1e-4, fw
+    assert min(bw) > 1e-3, bw  # the other side: a kink, not a wrong tangent
 
 
 def test_start_at_rest_on_the_target():
