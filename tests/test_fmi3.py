@@ -175,21 +175,26 @@ def _plant_inputs(k: int, h: float) -> dict:
 
 def _actuator_inputs(k: int, h: float) -> dict:
     t = k * h
-    return {"f_cmd": 3.0 + 0.5 * math.sin(2 * math.pi * t)}
+    # direction 2: an input tangent (directions 0 and 1 are seeded by motor_wn and the moment)
+    return {"f_cmd": 3.0 + 0.5 * math.sin(2 * math.pi * t), "tan2_f_cmd": math.cos(2 * math.pi * t)}
 
 
 def _tracker_inputs(k: int, h: float) -> dict:
     t = k * h
+    # direction 1: input tangents of the robot's state (direction 0 is seeded by cam1_sigma)
     return {"x": 1e-3 * t, "y": 2e-4 * math.sin(5 * t), "z": -3e-4 * t, "alpha": 2 * math.pi * 3 * t,
-            "beta": 0.1 * math.sin(t), "gamma": 0.05 * t}
+            "beta": 0.1 * math.sin(t), "gamma": 0.05 * t, "tan1_x": t, "tan1_y": math.cos(5 * t),
+            "tan1_beta": 0.3}
 
 
 SCENARIOS = {
     # model: (parameters, inputs(k, h), step size, steps)
     "HelixPlant": ({"tan1_param": "eta1", "position_mode": 1},
                    _plant_inputs, 0.01, 40),
-    "RpmActuator": ({"use_f_cmd": True, "start_at_rest": True, "preset": 0}, _actuator_inputs, 0.01, 100),
-    "Tracker": ({"seed": 7, "cam1_p_drop": 0.1, "cam2_p_outlier": 0.1, "cam2_latency": 0.03},
+    "RpmActuator": ({"use_f_cmd": True, "start_at_rest": True, "preset": 0, "tan0_param": "motor_wn",
+                     "tan1_param": "moment"}, _actuator_inputs, 0.01, 100),
+    "Tracker": ({"seed": 7, "cam1_p_drop": 0.1, "cam2_p_outlier": 0.1, "cam2_latency": 0.03,
+                 "tan0_param": "cam1_sigma"},
                 _tracker_inputs, 0.005, 200),
 }
 
@@ -306,6 +311,13 @@ def test_results_are_bit_identical_to_the_fmi2_fmu(model, fmu_path, fmu3_path, u
     assert not any(s >= 3 for s, _ in a.messages + b.messages), a.messages + b.messages
     assert [m for _, m in b.messages] == [m for _, m in a.messages]  # same log (no fmi2 names)
     assert r2.std(axis=0).max() > 0  # the scenario does move something
+    # the tangents (fmus/TANGENTS.md) through an FMI 3 host: String seeds, input and output
+    # tangents, every direction the scenario uses moving
+    names = a.outputs()
+    used = {"HelixPlant": (0, 1, 2), "RpmActuator": (0, 1, 2), "Tracker": (0, 1)}[model]
+    for k in used:
+        cols = [i for i, n in enumerate(names) if n.startswith(f"tan{k}_")]
+        assert cols and np.abs(r2[:, cols]).max() > 0, (model, k)
 
 
 def test_fmpy_simulate_fmu_gives_the_fmi2_result(fmu_path, fmu3_path):
