@@ -267,3 +267,31 @@ def test_fmu_refuses_a_bad_tangent_parameter(unzip):
     assert any("tan3_param = 'cam1_colour' is not a parameter of the Tracker" in m
                for m in r.texts), r.texts
     r.fmu.freeInstance()
+
+
+def test_inactive_tangents_are_skipped_exactly():
+    """Without a seed, the tracker skips the tangents' work until an input tangent is non-zero
+    (then latched): values and tangents equal, bit for bit, those of a tracker that carried
+    them from the start, and before the first non-zero input every tangent output is 0."""
+    vals = {**default_parameters(), "cam1_p_drop": 0.1, "cam2_latency": 0.03}
+    lazy, eager = StereoTracker.from_parameters(vals), StereoTracker.from_parameters(vals)
+    eager.tangents_active = True
+    assert not lazy.tangents_active
+    h = 1 / 120
+    for k in range(120):
+        t = k * h
+        pos, ang = (1e-3 * t, 2e-4 * math.sin(5 * t), 0.0), (2 * math.pi * 2 * t, 0.05 * t, 0.02)
+        dpos, dang = np.zeros((N_TAN, 3)), np.zeros((N_TAN, 3))
+        if k >= 50:  # direction 2 starts at step 50
+            dpos[2] = (1.0, math.cos(t), 0.1)
+            dang[2, 1] = 0.3
+        for m in (lazy, eager):
+            m.advance(t, h, pos, ang, dpos, dang)
+        assert lazy.tangents_active == (k >= 50)
+        assert lazy.outputs() == eager.outputs()
+        te = eager.tangent_outputs()
+        if k < 50:
+            assert not any(te.values())
+        else:
+            assert lazy.tangent_outputs() == te
+    assert any(te.values())

@@ -72,4 +72,5 @@ class Tracker(glue.TableSlave):
         except ValueError as exc:  # a refused input or step (the message names it)
             raise glue.FmuInputError(str(exc)) from None
         self.v.update(self.model.outputs())
-        self.v.update(self.model.tangent_outputs())
+        if self.model.tangents_active:  # else every tangent output is still the 0 of setup()
+            self.v.update(self.model.tangent_outputs())

@@ -378,6 +378,10 @@ class StereoTracker:
         s1, s2 = np.random.SeedSequence(int(seed)).spawn(2)
         self.cams = (Camera(cam1, np.random.Generator(np.random.PCG64(s1)), tuple(seeds[0])),
                      Camera(cam2, np.random.Generator(np.random.PCG64(s2)), tuple(seeds[1])))
+        #: whether any tangent can be non-zero: a seeded direction, or an input tangent that
+        #: was non-zero at some step (latched).  Until then every tangent is exactly 0 and
+        #: :meth:`advance` skips their work (fmus/TANGENTS.md: inactive directions)
+        self.tangents_active = any(tangent_params)
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> "StereoTracker":
@@ -440,7 +444,12 @@ class StereoTracker:
                    if not math.isfinite(val)]
             raise ValueError(f"{bad[0]} is not finite")
         axis = helix_axis(*ang)
-        daxis = dhelix_axis(*ang, dang)
+        if not self.tangents_active and (dpos.any() or dang.any()):
+            self.tangents_active = True
+        if self.tangents_active:
+            daxis = dhelix_axis(*ang, dang)
+        else:  # all zero: the frames get zero tangents without the work
+            dpos = daxis = None
         t_end = t + h
         for cam in self.cams:
             cam.advance(t, t_end, pos, axis, dpos, daxis)
