@@ -147,7 +147,7 @@ def test_fmu_tangents_equal_the_pure_model(unzip, case):
 
 @pytest.mark.parametrize("name,word", [("spin_sign", "Integer parameter, not a Real one"),
                                        ("nope", "is not a parameter of RpmActuator"),
-                                       ("offset_x", "do not support")])
+                                       ("offset_x", "cannot seed a direction in the radial mode 2")])
 def test_fmu_refuses_a_bad_tangent_parameter(unzip, name, word):
     r = _Run(unzip, {"tan2_param": name})
     refusal = [m for m in r.texts if "initialisation refused" in m]

@@ -115,7 +115,8 @@ def compare(tangent, fd, what, values, dx):
 
 
 PARAM_SEEDS = ["f", "p", "moment", "phase0", "motor_wn", "motor_acc_max", "gear_ratio",
-               "arm_wn", "arm_a_max", "travel_speed", "axis_tau", "magnet0_x", "robot0_z"]
+               "arm_wn", "arm_a_max", "travel_speed", "axis_tau", "magnet0_x", "robot0_z", "axis0_x",
+               "axis0_y", "axis0_z", "offset_x", "offset_y", "offset_z"]
 
 
 #: cases that do not agree yet (measured max |tangent − FD| / max |FD|); left for the next slice
@@ -139,6 +140,10 @@ def _open(mode, what):
 def test_parameter_seed(mode, seed):
     params = MODES[mode]
     base = ActuatorParams.from_mapping(params).effective()
+    if seed == "offset_x" and base["mode"] in (1, 2):  # the radial modes refuse any offset_x
+        with pytest.raises(ActuatorParameterError, match="tan1_param = 'offset_x' cannot seed"):
+            run(params, ("", seed))
+        return
     x0 = float(base[seed])
     dx = 1e-6 * max(abs(x0), 1e-2)
     _, tan = run(params, ("", seed))  # direction 1: also checks the column offset
@@ -207,7 +212,7 @@ def test_a_wrong_sign_is_caught():
 
 def test_bad_tangent_param_is_refused():
     for name, word in (("spin_sign", "Integer"), ("nope", "not a parameter"),
-                       ("offset_x", "do not support")):
+                       ("offset_x", "cannot seed a direction in the radial mode 2")):
         with pytest.raises(ActuatorParameterError, match=f"tan1_param = '{name}'.*{word}"):
             RpmActuatorModel(ActuatorParams.from_mapping({}), ("", name))
 

@@ -86,7 +86,7 @@ class RpmActuator(glue.TableSlave):
             problems = ActuatorParams.from_mapping(self.v).problems()
         except (TypeError, ValueError) as exc:
             problems = [str(exc)]
-        return problems + tangent_param_problems(self._tangent_params())
+        return problems + tangent_param_problems(self._tangent_params(), self.v["mode"])
 
     def setup(self) -> None:
         try:

@@ -157,12 +157,13 @@ def markdown_table(signals: tuple[Signal, ...], causality: str) -> str:
 #: number of tangent directions (a build constant of every unit)
 N_TAN = 4
 
-#: the Real parameters that may seed a direction (``tan{k}_param``); ``offset_*`` and
-#: ``axis0_*`` are not supported (see the README)
+#: the Real parameters that may seed a direction (``tan{k}_param``; ``offset_x`` not in the
+#: radial modes 1, 2, where the offset must stay perpendicular to x)
 TANGENT_SEEDS: tuple[str, ...] = (
     "f", "p", "moment", "phase0", "gear_ratio", "motor_wn", "motor_speed_max", "motor_acc_max",
     "travel_speed", "arm_wn", "arm_v_max", "arm_a_max", "axis_tau",
-    *(f"magnet0_{c}" for c in _XYZ), *(f"robot0_{c}" for c in _XYZ),
+    *(f"magnet0_{c}" for c in _XYZ), *(f"robot0_{c}" for c in _XYZ), *(f"axis0_{c}" for c in _XYZ),
+    *(f"offset_{c}" for c in _XYZ),
     *(f"ws_{c}{b}" for c in _XYZ for b in ("min", "max")),
 )
 

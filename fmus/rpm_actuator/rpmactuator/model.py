@@ -302,10 +302,15 @@ class ActuatorState(NamedTuple):
     s_axis_rate: tuple | None = None
 
 
-def tangent_param_problems(tangent_params: "tuple[str, ...] | list[str]") -> list[str]:
-    """What is wrong with the seeds ``tangent_params`` (one ``tan{k}_param`` per direction),
-    each problem naming the variable and its value (empty when fine)."""
+def tangent_param_problems(tangent_params: "tuple[str, ...] | list[str]",
+                           mode: int | None = None) -> list[str]:
+    """What is wrong with the seeds ``tangent_params`` (one ``tan{k}_param`` per direction) in
+    ``mode`` (None: any), each problem naming the variable and its value (empty when fine)."""
     problems = []
+    for k, name in enumerate(tangent_params):
+        if name == "offset_x" and mode in (1, 2):
+            problems.append(f"tan{k}_param = 'offset_x' cannot seed a direction in the radial "
+                            f"mode {mode}: the offset must stay perpendicular to x")
     for k, name in enumerate(tangent_params):
         if name != "" and name not in TANGENT_SEEDS:
             typ = _PARAM_TYPES.get(name)
@@ -336,7 +341,7 @@ class RpmActuatorModel:
 
     def __init__(self, params: ActuatorParams, tangent_params: "tuple[str, ...] | list[str]" = ()
                  ) -> None:
-        problems = params.problems() + tangent_param_problems(tangent_params)
+        problems = params.problems() + tangent_param_problems(tangent_params, params["mode"])
         if problems:
             raise ActuatorParameterError("; ".join(problems))
         self.tangent_params = tuple(tangent_params)
@@ -373,10 +378,18 @@ class RpmActuatorModel:
         self._motor_s_target = (tuple(2.0 * math.pi * x for x in self.dseed("f"))
                                 if not self.use_f_cmd else self._zero)
         self._offset_pos = (self.p * self.offset_dir).tolist()  # p ê: the ideal modes' position
+        # ê = unit(offset): ê_λ = (e − ê ê_e)/‖offset‖ per column seeded by offset_e
+        noff = norm3(params.vec("offset_"))
+        self._d_offset = tuple(
+            tuple(((np.eye(3)[_XYZ.index(q[-1])] - self.offset_dir * self.offset_dir[_XYZ.index(q[-1])])
+                   / noff).tolist()) if q.startswith("offset_") else (0.0, 0.0, 0.0)
+            for q in self.seeds)
         # modes 2, 3: position p ê, zero velocity; the rows (x, y, z) of their sensitivities
+        # (∂p ê + p ê_λ)
         dp = self.dseed("p")
-        self._ideal_s_pos = tuple(tuple(e * x if x else 0.0 for x in dp)
-                                  for e in self.offset_dir.tolist())
+        self._ideal_s_pos = tuple(tuple((e * x if x else 0.0) + (self.p * d[i] if d[i] else 0.0)
+                                        for x, d in zip(dp, self._d_offset))
+                                  for i, e in enumerate(self.offset_dir.tolist()))
         self._zero_rows = (self._zero,) * 3
         # limits as functions of the parameters (motor limits are motor-side / gear ratio)
         g, dg = self.gear, self.dseed("gear_ratio")
@@ -424,25 +437,37 @@ class RpmActuatorModel:
                                               s_wn=self.dseed("motor_wn"))
 
         arm = None
+        s_axis = None
         if self.mode == 0:
             start = self.params.vec("magnet0_")
             arm = tuple(FollowerState.at_rest(start[i], nq, s_y=self.dseed(f"magnet0_{c}"))
                         for i, c in enumerate(_XYZ))
-            axis = unit(self.params.vec("axis0_"), "axis0")
+            w0 = self.params.vec("axis0_")
+            axis = unit(w0, "axis0")
             ref = perpendicular_unit(axis, ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)))
+            nw = norm3(w0)
+            da = tuple(tuple(((np.eye(3)[_XYZ.index(q[-1])] - axis * axis[_XYZ.index(q[-1])]) / nw)
+                             .tolist()) if q.startswith("axis0_") else (0.0, 0.0, 0.0)
+                       for q in self.seeds)                   # (e − â â_e)/‖axis0‖
+            s_axis = self._frame_tangents(axis, ref, ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)), da, ())
         else:
             if self.mode in (1, 2):  # radial: the field turns opposite to the magnet
                 axis = -self.spin_sign * np.array([1.0, 0.0, 0.0])
+                da = ((0.0, 0.0, 0.0),) * self.nd
             else:
                 axis = -self.spin_sign * self.offset_dir
-            ref = perpendicular_unit(axis, (self.offset_dir, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)))
+                da = tuple(tuple(-self.spin_sign * x for x in d) for d in self._d_offset)
+            preferred = (self.offset_dir, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0))
+            ref = perpendicular_unit(axis, preferred)
+            s_axis = self._frame_tangents(axis, ref, preferred, da, (self._d_offset,))
             if self.mode == 1:
                 start = self.params.vec("robot0_") + self.p * self.offset_dir
                 axes = []
                 dp = self.dseed("p")
                 for i in range(3):
                     e_i = float(self.offset_dir[i])
-                    s_y = tuple(e_i * x + y for x, y in zip(dp, self.dseed(f"robot0_{_XYZ[i]}")))
+                    s_y = tuple(e_i * x + y + self.p * d[i]
+                                for x, y, d in zip(dp, self.dseed(f"robot0_{_XYZ[i]}"), self._d_offset))
                     v = self.travel_speed if i == 0 else 0.0
                     if self.start_at_rest or v == 0.0:
                         axes.append(FollowerState.at_rest(start[i], nq, s_y=s_y))
@@ -451,7 +476,33 @@ class RpmActuatorModel:
                                                               s_y=s_y, s_v=self._s_travel,
                                                               s_wn=self.dseed("arm_wn")))
                 arm = tuple(axes)
-        return ActuatorState(motor=motor, arm=arm, axis=axis, ref=ref, axis_rate=np.zeros(3))
+        state = ActuatorState(motor=motor, arm=arm, axis=axis, ref=ref, axis_rate=np.zeros(3))
+        if s_axis is not None:
+            state = state._replace(s_axis=s_axis[0], s_ref=s_axis[1], s_axis_rate=((0.0,) * 3,) * self.nd)
+        return state
+
+    def _frame_tangents(self, axis, ref, preferred, da, dcands):
+        """Sensitivity columns of the initial spin axis ``â`` (``da``, one 3-vector per column)
+        and of its reference ``û = unit(c − â (â·c))``, ``c`` the candidate of ``preferred``
+        that :func:`perpendicular_unit` takes (``dcands[i]``: the columns of candidate i, or
+        None when it is a constant): ``û_λ = P⊥û p_λ/‖p‖``, ``p_λ = c_λ − â_λ (â·c) − â (â_λ·c
+        + â·c_λ)``; None when every column is zero."""
+        if not (any(map(any, da)) or any(d is not None and any(map(any, d)) for d in dcands)):
+            return None
+        for i, c in enumerate((*preferred, (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))):
+            cc = np.asarray(c, dtype=float)
+            cc = cc / norm3(cc)
+            perp = cc - axis * float(axis @ cc)
+            if norm3(perp) > 1e-6:
+                break
+        npp = norm3(perp)
+        dc = dcands[i] if i < len(dcands) and dcands[i] is not None else ((0.0,) * 3,) * self.nd
+        u_l = []
+        for a_j, c_j in zip(da, dc):
+            a_j, c_j = np.asarray(a_j, float), np.asarray(c_j, float)
+            dp = c_j - a_j * float(axis @ cc) - axis * (float(a_j @ cc) + float(axis @ c_j))
+            u_l.append(tuple(((dp - ref * float(ref @ dp)) / npp).tolist()))
+        return tuple(tuple(float(x) for x in a) for a in da), tuple(u_l)
 
     # --------------------------------------------------------------------- step
     def step(self, state: ActuatorState, inputs: ActuatorInputs, h: float,
@@ -521,7 +572,7 @@ class RpmActuatorModel:
 
         # spin axis --------------------------------------------------------
         axis, ref, axis_rate = state.axis, state.ref, state.axis_rate
-        tans = (None, None, None)
+        tans = (state.s_axis, state.s_ref, state.s_axis_rate)  # modes 1-3: a constant frame
         if self.mode == 0:
             axis, ref, axis_rate, tans = self._step_axis(state, inputs, h, tangents)
 
