@@ -244,11 +244,13 @@ class HelixPlant(glue.TableSlave):
     def _read_tangents(self, mag: MagnetState) -> MagnetState | None:
         """The directions' input tangents as magnet-derivative columns (None when all are zero,
         or when a zero moment means no magnet: then the plant does not see the inputs)."""
-        self.check_finite(_TAN_INPUT_NAMES)
-        d = np.array(self.values(_TAN_INPUT_NAMES), dtype=float)
-        if not np.any(d != 0.0) or float(mag.moment @ mag.moment) == 0.0:
+        values = self.values(_TAN_INPUT_NAMES)
+        if not any(values):  # all zero (the usual open-loop case; a NaN is truthy: checked below)
             return None
-        return physics.tangent_magnet(mag, d.reshape(N_TAN, 12))
+        self.check_finite(_TAN_INPUT_NAMES)
+        if float(mag.moment @ mag.moment) == 0.0:
+            return None
+        return physics.tangent_magnet(mag, np.array(values, dtype=float).reshape(N_TAN, 12))
 
     def _substeps(self, t: float, h: float, mag: MagnetState) -> int:
         """The RK4 substeps for this step: ceil(h / max_step), refined when the dynamics are

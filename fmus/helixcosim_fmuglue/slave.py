@@ -309,8 +309,11 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     # ---------------------------------------------------------------- checks
     def check_finite(self, names: Sequence[str]) -> None:
         """Raise :class:`FmuInputError` naming the first non-finite variable."""
-        for n in names:
-            x = self.v[n]
+        v = self.v
+        values = [v[n] for n in names]
+        if math.isfinite(sum(values)):  # the usual case in one pass (a NaN or inf propagates;
+            return                      # an overflowing sum of finite values falls through)
+        for n, x in zip(names, values):
             if not math.isfinite(x):
                 raise FmuInputError(f"{n} = {x!r} is not finite")
 
