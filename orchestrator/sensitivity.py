@@ -21,6 +21,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .master import RunResult, write_atomic, write_json
+from .pathtangents import max_error_tangent, rms_error_tangent
 from .scenario import N_TANGENTS, Component, Scenario, ScenarioError
 from .study import run_many
 
@@ -289,8 +290,7 @@ def path_sensitivities(params, groups, refs, steps, ref, closed, opens, fd_runs)
     """Per parameter: the RMS and maximum cross-track errors' derivatives (issue 17) from the
     closed loop's tangents, checked against central differences of the same metric over the
     perturbed whole runs, beside the open-loop twin's (its tangents), and the reduction
-    |open| / |closed| (the robustness figure; :mod:`helixcosim.robustness`)."""
-    from .robustness import max_error_tangent, rms_error_tangent
+    |open| / |closed| (the robustness figure, as in :mod:`helixcosim.robustness`)."""
     rows = []
     for g, group in enumerate(groups):
         for k, q in enumerate(group):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixcosim.master import _link_position_mode, _used_connections, fmu_file, recorded_by_default, run_scenario
+from helixcosim.master import _link_position_mode, fmu_file, recorded_by_default, run_scenario
 from helixcosim.scenario import load_scenario
 from helixcosim.units import FmuUnit
 
@@ -196,7 +196,7 @@ class Cosim:
                 u.initialize(starts[n], ex.start, ex.stop)
         self.order = [self.units[n] for n in ex.order]
         self.links = {n: [] for n in self.units}
-        conns = _used_connections(scenario, starts)
+        conns = scenario.connections
         for dst in self.units:
             by_src: dict[str, tuple[list, list]] = {}
             for c in conns:
