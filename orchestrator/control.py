@@ -55,6 +55,7 @@ from .pathmetrics import path_metrics
 from .refpath import ControllerError, reference
 from .units import VarInfo
 from . import controltangents as _tan
+from . import estimator as _est
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
@@ -167,6 +168,7 @@ _PARAMS: dict[str, tuple[float, str]] = {
                       "calibration error, present in closed and open loop alike)"),
     "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
 }
+_PARAMS.update(_est.PARAMS)  # the state estimator's (helixcosim.estimator): kalman, kalman_*
 _INPUTS = {"est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
            "est_valid": "tracker estimate valid", "axis_x": "tracked axis x", "axis_y": "tracked axis y",
            "axis_z": "tracked axis z", "magnet_x": "magnet x [m]", "magnet_y": "magnet y [m]",
@@ -179,6 +181,7 @@ _OUTPUTS = {"vel_cmd_x": "magnet velocity command x [m/s]", "vel_cmd_y": "magnet
             "ref_y": "reference y at the tracked x [m]", "active": "1 once the controller acts on a frame",
             "sat_angle": "number of clipped angle commands so far", "sat_vel": "number of clipped velocity commands so far",
             "n_steps": "controller steps so far"}
+_OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or raw), the raw angles
 
 
 class ControllerUnit:
@@ -257,6 +260,7 @@ class ControllerUnit:
         self._dM: list[tuple[np.ndarray, ...] | None] = [None] * _tan.N_TAN
         self._tx: np.ndarray | None = None      # (N_TAN, nstates) core state tangents
         self._clip = {"yaw": False, "pitch": False, "vel": [False] * 3}
+        self._kf: _est.SteadyKalman | None = None   # the state estimator (parameter kalman)
 
     def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
         for k, v in start_values.items():
@@ -276,7 +280,9 @@ class ControllerUnit:
         self.core = sys
         self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
         self._set_commands(float(v["est_x"]), 0.0, 0.0, np.zeros(0), hold=True)
+        self._init_estimator()
         self._init_tangents(nx)
+        self._init_estimator_tangents()
         self._step_tangents(float(v["est_x"]), hold=True)  # the held feed-forward's (biases)
 
     # -- tangents (helixcosim.controltangents)
@@ -347,6 +353,8 @@ class ControllerUnit:
                           "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
                           - dhead * t["est_x"],
                           "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
+                if self._kf is not None:
+                    tu_all = self._estimator_update_tangent(k, tu_all, slope, one)
                 tu = np.array([tu_all[n] for n in self._in])
                 tx = self._tx[k]
                 ty = C @ tx + D @ tu
@@ -362,6 +370,8 @@ class ControllerUnit:
             tcmd = dict(zip(self._out, ty))
             t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
             t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
+            if self._kf is not None and not hold:
+                self._estimator_predict_tangent(k, t_dyaw, t_pitch)
             t_yaw = dhead * t["est_x"] + t_dyaw
             t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
             ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
@@ -469,14 +479,80 @@ class ControllerUnit:
         if not self._started:
             return  # hold the feed-forward until the first frame
         v["active"] = 1.0
-        s = self.signals()
+        s = self._estimate(self.signals())  # the state estimator, if on, replaces the raw signals
         u = np.array([s[n] for n in self._in], float)
         y = np.asarray(self._step(u), float).ravel()
         if not np.all(np.isfinite(y)):
             raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
-        self._set_commands(float(v["est_x"]), s["e_y"], s["e_z"],
+        self._set_commands(float(v["est_x"]), self._raw["e_y"], self._raw["e_z"],
                            y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
+        self._estimator_predict()
         self._step_tangents(float(v["est_x"]), hold=False)
+
+    # -- the state estimator (helixcosim.estimator; parameter kalman)
+    def _init_estimator(self) -> None:
+        v = self.values
+        if not isinstance(v["kalman"], (bool, np.bool_)):
+            raise ControllerError(f"{self.name}: kalman = {v['kalman']!r} must be a Boolean")
+        self._kf = None
+        if bool(v["kalman"]):
+            try:
+                self._kf = _est.SteadyKalman(_est.design_from_values(v))
+            except ControllerError as exc:
+                raise ControllerError(f"{self.name}: {exc}") from None
+        self._kf_t: list = [None] * _tan.N_TAN      # per direction: tangent of the a-priori estimate
+        self._kf_txf: list = [None] * _tan.N_TAN
+        self._kf_dd: list = [None] * _tan.N_TAN     # design derivatives along a seeded parameter
+
+    def _init_estimator_tangents(self) -> None:
+        if self._kf is None:
+            return
+        for k, name in enumerate(self._seeds):
+            if name in _est.NOT_SEEDS:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r} cannot seed a tangent "
+                                      f"direction of the state estimator: {_est.NOT_SEEDS[name]}")
+            if name:
+                try:
+                    self._kf_dd[k] = _est.design_derivatives(dict(self.values), name)
+                except ControllerError as exc:
+                    raise ControllerError(f"{self.name}: tan{k}_param: {exc}") from None
+
+    def _estimate(self, s: dict[str, float]) -> dict[str, float]:
+        """The signals the core system sees: ``s`` itself, or with ``kalman`` the filtered
+        e_y, e_z, beta, gamma_err (and est_y, est_z rebuilt from them)."""
+        v = self.values
+        self._raw = s
+        v["meas_beta"], v["meas_gamma_err"] = s["beta"], s["gamma_err"]
+        if self._kf is not None:
+            f = self._kf.update(np.array([s[n] for n in _est.FILTERED]))
+            yr, zr, _ = self._ref(float(v["est_x"]))
+            s = {**s, **dict(zip(_est.FILTERED, map(float, f)))}
+            s["est_y"], s["est_z"] = s["e_y"] + yr, s["e_z"] + zr
+        for n in _est.FILTERED:
+            v[f"sig_{n}"] = s[n]
+        return s
+
+    def _estimator_predict(self) -> None:
+        """Propagate the estimator with the angles really applied (after the clip) [rad]."""
+        if self._kf is None:
+            return
+        v = self.values
+        _, _, head = self._ref(float(v["est_x"]))
+        self._kf.predict(np.array([float(v["u_yaw"]) - head, float(v["u_pitch"])]))
+
+    def _estimator_update_tangent(self, k: int, tu_all: dict, slope: float, one) -> dict:
+        tx = self._kf_t[k]
+        if tx is None and not self._kf.first:  # a direction that starts after the first frame
+            tx = np.zeros(self._kf.d["A"].shape[0])
+        txf, ts = self._kf.update_tangent(tx, np.array([tu_all[n] for n in _est.FILTERED]), self._kf_dd[k])
+        self._kf_txf[k] = txf
+        out = {**tu_all, **dict(zip(_est.FILTERED, map(float, ts)))}
+        out["est_y"] = out["e_y"] + slope * tu_all["est_x"] + one("y_ref")
+        out["est_z"] = out["e_z"] + one("z_ref")
+        return out
+
+    def _estimator_predict_tangent(self, k: int, t_dyaw: float, t_pitch: float) -> None:
+        self._kf_t[k] = self._kf.predict_tangent(self._kf_txf[k], np.array([t_dyaw, t_pitch]), self._kf_dd[k])
 
 
 # ------------------------------------------------------------------ built-in units
