@@ -361,7 +361,7 @@ def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("closed-loop", help="path following: closed loop vs open loop",
                               description=closedloop.__doc__.split("\n\n")[0])
     p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve) or .toml (default line)")
-    p.add_argument("--controller", default=None, metavar="pid|lqr|module:attr",
+    p.add_argument("--controller", default=None, metavar="|".join(closedloop._BUILTIN) + "|module:attr",
                    help="controller (default: the scenario's own: " + _builtin_controllers() + ")")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
     p.add_argument("--stop", type=float, default=None, help="override the stop time [s]")

@@ -22,7 +22,8 @@ from .scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "main_closed_loop", "plot_study"]
 
-_BUILTIN = {"pid": "python:helixcosim.control:PidUnit", "lqr": "python:helixcosim.control:LqrUnit"}
+_BUILTIN = {"pid": "python:helixcosim.control:PidUnit", "lqr": "python:helixcosim.control:LqrUnit",
+            "mpc": "python:helixcosim.control:MpcUnit"}
 
 
 def controller_fmu(controller: str | None) -> str | None:
@@ -33,7 +34,7 @@ def controller_fmu(controller: str | None) -> str | None:
     if controller in _BUILTIN:
         return _BUILTIN[controller]
     if ":" not in controller:
-        raise ScenarioError(f"--controller: {controller!r} must be pid, lqr or module:attr")
+        raise ScenarioError(f"--controller: {controller!r} must be {', '.join(_BUILTIN)} or module:attr")
     os.environ[ENV_CONTROLLER] = controller
     return "python:helixcosim.control:UserUnit"
 

@@ -57,7 +57,7 @@ from .units import VarInfo
 from . import controltangents as _tan
 from . import estimator as _est
 
-__all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "UserUnit", "OpenLoopUnit",
+__all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
            "reference", "path_metrics", "SIGNALS", "COMMANDS", "ENV_CONTROLLER"]
 
@@ -604,6 +604,52 @@ class LqrUnit(ControllerUnit):
 @lru_cache(maxsize=8)
 def _cached_lqr(eta1: float, f: float, p: float):
     return lqr_controller(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
+
+
+class MpcUnit(ControllerUnit):
+    """Built-in model-predictive controller (:class:`helixcosim.mpc.MpcCore`: python-control's
+    ``control.optimal`` on the linearised discrete model at ``dt``, the angle limit
+    ``max_angle`` [rad] and the rate limit ``max_rate`` [rad/s] as constraints, horizon
+    ``mpc_horizon`` [camera periods]), fed by the Kalman filter (``kalman`` defaults to true).
+    Its commands stay inside ``max_angle``: ``sat_angle`` stays 0.  Extra outputs:
+    ``mpc_solve_time`` (wall time of the last solve [s]) and ``mpc_failures`` (solves that did not
+    converge; the shifted previous plan was applied).  Tangents: refused (the core is an
+    optimiser, not an LTI system)."""
+
+    model = "MpcUnit"
+    inputs = ("e_y", "e_z", "beta", "gamma_err")
+    defaults = {"kalman": True}
+
+    def __init__(self, name: str):
+        super().__init__(name, system=self._build)
+        vr = max(v.vr for v in self.variables.values()) + 1
+        for i, (k, d) in enumerate((("mpc_solve_time", "wall time of the last MPC solve [s]"),
+                                    ("mpc_failures", "MPC solves that did not converge so far"))):
+            self.variables[k] = VarInfo(k, vr + i, "Real", "output", "discrete", d, 0.0)
+            self._defaults[k] = 0.0
+        self.values.update(mpc_solve_time=0.0, mpc_failures=0.0)
+
+    def _extra_params(self):
+        from .mpc import PARAMS
+        return dict(PARAMS)
+
+    def outputs(self) -> list[str]:
+        return super().outputs() + ["mpc_solve_time", "mpc_failures"]
+
+    def _build(self, dt, values):
+        from .mpc import MpcCore
+        try:
+            self.mpc = MpcCore(dt, values)
+        except ControllerError as exc:
+            raise ControllerError(f"{self.name}: {exc}") from None
+        return self.mpc.iosystem()
+
+    def do_step(self, t: float, h: float) -> None:
+        super().do_step(t, h)
+        mpc = getattr(self, "mpc", None)
+        if mpc is not None and mpc.solve_times:
+            self.values["mpc_solve_time"] = mpc.solve_times[-1]
+            self.values["mpc_failures"] = float(mpc.failures)
 
 
 def _import_attr(spec: str):
