@@ -191,3 +191,27 @@ def test_estimates_beat_the_raw_camera_in_a_closed_loop_run(fmu_dir):
         assert e["fed"][n] < e["raw"][n], (n, e)
     assert e["ratio"]["e_y"] > 2.5 and e["ratio"]["e_z"] > 2.5, e
     assert r.columns["controller.sat_angle"][-1] == 0
+
+
+def test_closed_loop_tangents_with_the_filter_match_differences_of_whole_runs(fmu_dir):
+    """Issue 17's closed-loop check with the filter on: the tangents carried around the loop
+    (through the filter's update and prediction) against central differences of whole FMU
+    co-simulations, for plant, actuator, controller-design and filter parameters."""
+    from helixcosim.sensitivity import local_sensitivity
+    from test_closed_loop_tangents import short_line
+    sc = short_line("LqrUnit")
+    comps = dict(sc.components)
+    ctrl = comps["controller"]
+    comps["controller"] = dataclasses.replace(ctrl, parameters={**ctrl.parameters, "kalman": True})
+    sc = dataclasses.replace(sc, components=comps)
+    # the filter's noise level at 1e-5: a perturbed run re-solves the Riccati equation (to about
+    # 1e-10 relative), so the differences resolve its S only to a few 1e-6 (measured 2.7e-6)
+    for params, tol in ((["plant.eta_gel", "actuator.moment", "controller.design_eta1"], 1e-6),
+                        (["controller.kalman_q_angle"], 1e-5)):
+        st = local_sensitivity(sc, params, workers=2, fmu_dir=fmu_dir, tol=tol, eps=(1e-3, 1e-4))
+        assert st.tangent_breaks == []
+        bad = [(r["state"], r["param"], r["max_rel_diff"], r["verdict"]) for r in st.comparison
+               if r["verdict"] != "pass"]
+        assert not bad, bad
+        for j, q in enumerate(params):
+            assert abs(st.analytic[:, :, j]).max() > 0, q
