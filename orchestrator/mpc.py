@@ -212,6 +212,8 @@ class MpcCore:
         self.amax = float(v["max_angle"]) * (1.0 - 1e-9)
         self.du = float(v["max_rate"]) * dt
         self.fast = bool(v["mpc_fast"])
+        #: False: output zeros without solving (the unit's open-loop twin, closed_loop = false)
+        self.enabled = bool(v.get("closed_loop", True))
         act = ActuatorSettings(f=float(v["design_f"]), p=float(v["p"]))
         sysd = ct.sample_system(linearise(eta1=float(v["design_eta1"]), actuator=act), dt, method="zoh")
         self.A, self.B = A, B = mpc_model(sysd)
@@ -329,6 +331,8 @@ class MpcCore:
         cache: dict[str, Any] = {}
 
         def out(t, x, u, params=None):
+            if not core.enabled:   # open loop: the unit holds the feed-forward, nothing to solve
+                return np.zeros(2)
             key = (float(t), tuple(np.asarray(u, float)))
             if cache.get("key") != key:
                 cache["key"], cache["u"] = key, core.step(np.asarray(u, float))
