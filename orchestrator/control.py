@@ -36,6 +36,11 @@ by the unit class): ``python:helixcosim.control:PidUnit``, ``...:LqrUnit``, or
 ``...:UserUnit``, which imports the system named by the environment variable
 ``HELIXCOSIM_CONTROLLER = "module:attr"`` (an ``InputOutputSystem`` or a callable
 ``attr(dt) -> system``).  ``helixcosim closed-loop --controller module:attr`` sets it.
+
+Issue 18: every unit's Boolean ``kalman`` puts the steady-state Kalman filter of
+:mod:`helixcosim.estimator` between the tracker's signals and the core system (hooked in
+:meth:`ControllerUnit._estimate`, one place); ``...:MpcUnit`` (``--controller mpc``) is the
+model-predictive controller of :mod:`helixcosim.mpc`.
 """
 from __future__ import annotations
 
