@@ -42,15 +42,13 @@ simulation of the discrete model, its cost, scipy's SLSQP):
 The commands are kept inside the limits by a margin of 1e-9 rad times max_angle (the clip of the
 unit counts anything above ``max_angle``).
 
-Each solve runs with OpenBLAS limited to one thread in the calling thread
-(``openblas_set_num_threads_local`` of the OpenBLAS libraries numpy and scipy loaded, restored
-after): SLSQP's tiny linear algebra (18 variables) is 5-10 times slower with OpenBLAS's thread
-pool on this 2-core machine when it is loaded (measured: 120 ms against 12-22 ms a solve).
+Each solve runs with the BLAS limited to one thread (threadpoolctl, restored after): SLSQP's
+tiny linear algebra (18 variables) is 5-10 times slower with OpenBLAS's thread pool on this
+2-core machine when it is loaded (measured: 120 ms against 12-22 ms a solve).
 """
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import math
 import time
 from typing import Any, Mapping
@@ -77,41 +75,20 @@ PARAMS: dict[str, tuple[Any, str]] = {
 }
 
 
-_BLAS_SETTERS: list | None = None
-
-
-def _blas_setters() -> list:
-    """``openblas_set_num_threads_local`` of every OpenBLAS loaded in this process (none when it
-    cannot be found: not Linux, another BLAS)."""
-    global _BLAS_SETTERS
-    if _BLAS_SETTERS is None:
-        out = []
-        try:
-            with open("/proc/self/maps") as fh:
-                paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ".so" in ln})
-        except OSError:
-            paths = []
-        for path in paths:
-            try:
-                f = ctypes.CDLL(path).openblas_set_num_threads_local
-            except (OSError, AttributeError):
-                continue
-            f.argtypes, f.restype = [ctypes.c_int], ctypes.c_int
-            out.append(f)
-        _BLAS_SETTERS = out
-    return _BLAS_SETTERS
+_BLAS = None
 
 
 @contextlib.contextmanager
 def one_blas_thread():
-    """Run the block with OpenBLAS on one thread in this thread (restored after)."""
-    setters = _blas_setters()
-    before = [f(1) for f in setters]
-    try:
+    """Run the block with the BLAS libraries loaded in this process on one thread (restored
+    after), with threadpoolctl; its controller is made at the first solve, once numpy's and
+    scipy's BLAS are both loaded."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+        _BLAS = ThreadpoolController()
+    with _BLAS.limit(limits=1, user_api="blas"):
         yield
-    finally:
-        for f, n in zip(setters, before):
-            f(n)
 
 
 def mpc_model(sysd) -> tuple[np.ndarray, np.ndarray]:
