@@ -36,6 +36,11 @@ by the unit class): ``python:helixcosim.control:PidUnit``, ``...:LqrUnit``, or
 ``...:UserUnit``, which imports the system named by the environment variable
 ``HELIXCOSIM_CONTROLLER = "module:attr"`` (an ``InputOutputSystem`` or a callable
 ``attr(dt) -> system``).  ``helixcosim closed-loop --controller module:attr`` sets it.
+
+Issue 18: every unit's Boolean ``kalman`` puts the steady-state Kalman filter of
+:mod:`helixcosim.estimator` between the tracker's signals and the core system (hooked in
+:meth:`ControllerUnit._estimate`, one place); ``...:MpcUnit`` (``--controller mpc``) is the
+model-predictive controller of :mod:`helixcosim.mpc`.
 """
 from __future__ import annotations
 
@@ -55,8 +60,9 @@ from .pathmetrics import path_metrics
 from .refpath import ControllerError, reference
 from .units import VarInfo
 from . import controltangents as _tan
+from . import estimator as _est
 
-__all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "UserUnit", "OpenLoopUnit",
+__all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
            "reference", "path_metrics", "SIGNALS", "COMMANDS", "ENV_CONTROLLER"]
 
@@ -167,6 +173,7 @@ _PARAMS: dict[str, tuple[float, str]] = {
                       "calibration error, present in closed and open loop alike)"),
     "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
 }
+_PARAMS.update(_est.PARAMS)  # the state estimator's (helixcosim.estimator): kalman, kalman_*
 _INPUTS = {"est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
            "est_valid": "tracker estimate valid", "axis_x": "tracked axis x", "axis_y": "tracked axis y",
            "axis_z": "tracked axis z", "magnet_x": "magnet x [m]", "magnet_y": "magnet y [m]",
@@ -179,6 +186,7 @@ _OUTPUTS = {"vel_cmd_x": "magnet velocity command x [m/s]", "vel_cmd_y": "magnet
             "ref_y": "reference y at the tracked x [m]", "active": "1 once the controller acts on a frame",
             "sat_angle": "number of clipped angle commands so far", "sat_vel": "number of clipped velocity commands so far",
             "n_steps": "controller steps so far"}
+_OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or raw), the raw angles
 
 
 class ControllerUnit:
@@ -257,6 +265,7 @@ class ControllerUnit:
         self._dM: list[tuple[np.ndarray, ...] | None] = [None] * _tan.N_TAN
         self._tx: np.ndarray | None = None      # (N_TAN, nstates) core state tangents
         self._clip = {"yaw": False, "pitch": False, "vel": [False] * 3}
+        self._kf: _est.SteadyKalman | None = None   # the state estimator (parameter kalman)
 
     def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
         for k, v in start_values.items():
@@ -276,7 +285,9 @@ class ControllerUnit:
         self.core = sys
         self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
         self._set_commands(float(v["est_x"]), 0.0, 0.0, np.zeros(0), hold=True)
+        self._init_estimator()
         self._init_tangents(nx)
+        self._init_estimator_tangents()
         self._step_tangents(float(v["est_x"]), hold=True)  # the held feed-forward's (biases)
 
     # -- tangents (helixcosim.controltangents)
@@ -347,6 +358,8 @@ class ControllerUnit:
                           "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
                           - dhead * t["est_x"],
                           "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
+                if self._kf is not None:
+                    tu_all = self._estimator_update_tangent(k, tu_all, slope, one)
                 tu = np.array([tu_all[n] for n in self._in])
                 tx = self._tx[k]
                 ty = C @ tx + D @ tu
@@ -362,6 +375,8 @@ class ControllerUnit:
             tcmd = dict(zip(self._out, ty))
             t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
             t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
+            if self._kf is not None and not hold:
+                self._estimator_predict_tangent(k, t_dyaw, t_pitch)
             t_yaw = dhead * t["est_x"] + t_dyaw
             t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
             ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
@@ -469,14 +484,80 @@ class ControllerUnit:
         if not self._started:
             return  # hold the feed-forward until the first frame
         v["active"] = 1.0
-        s = self.signals()
+        s = self._estimate(self.signals())  # the state estimator, if on, replaces the raw signals
         u = np.array([s[n] for n in self._in], float)
         y = np.asarray(self._step(u), float).ravel()
         if not np.all(np.isfinite(y)):
             raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
-        self._set_commands(float(v["est_x"]), s["e_y"], s["e_z"],
+        self._set_commands(float(v["est_x"]), self._raw["e_y"], self._raw["e_z"],
                            y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
+        self._estimator_predict()
         self._step_tangents(float(v["est_x"]), hold=False)
+
+    # -- the state estimator (helixcosim.estimator; parameter kalman)
+    def _init_estimator(self) -> None:
+        v = self.values
+        if not isinstance(v["kalman"], (bool, np.bool_)):
+            raise ControllerError(f"{self.name}: kalman = {v['kalman']!r} must be a Boolean")
+        self._kf = None
+        if bool(v["kalman"]):
+            try:
+                self._kf = _est.SteadyKalman(_est.design_from_values(v))
+            except ControllerError as exc:
+                raise ControllerError(f"{self.name}: {exc}") from None
+        self._kf_t: list = [None] * _tan.N_TAN      # per direction: tangent of the a-priori estimate
+        self._kf_txf: list = [None] * _tan.N_TAN
+        self._kf_dd: list = [None] * _tan.N_TAN     # design derivatives along a seeded parameter
+
+    def _init_estimator_tangents(self) -> None:
+        if self._kf is None:
+            return
+        for k, name in enumerate(self._seeds):
+            if name in _est.NOT_SEEDS:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r} cannot seed a tangent "
+                                      f"direction of the state estimator: {_est.NOT_SEEDS[name]}")
+            if name:
+                try:
+                    self._kf_dd[k] = _est.design_derivatives(dict(self.values), name)
+                except ControllerError as exc:
+                    raise ControllerError(f"{self.name}: tan{k}_param: {exc}") from None
+
+    def _estimate(self, s: dict[str, float]) -> dict[str, float]:
+        """The signals the core system sees: ``s`` itself, or with ``kalman`` the filtered
+        e_y, e_z, beta, gamma_err (and est_y, est_z rebuilt from them)."""
+        v = self.values
+        self._raw = s
+        v["meas_beta"], v["meas_gamma_err"] = s["beta"], s["gamma_err"]
+        if self._kf is not None:
+            f = self._kf.update(np.array([s[n] for n in _est.FILTERED]))
+            yr, zr, _ = self._ref(float(v["est_x"]))
+            s = {**s, **dict(zip(_est.FILTERED, map(float, f)))}
+            s["est_y"], s["est_z"] = s["e_y"] + yr, s["e_z"] + zr
+        for n in _est.FILTERED:
+            v[f"sig_{n}"] = s[n]
+        return s
+
+    def _estimator_predict(self) -> None:
+        """Propagate the estimator with the angles really applied (after the clip) [rad]."""
+        if self._kf is None:
+            return
+        v = self.values
+        _, _, head = self._ref(float(v["est_x"]))
+        self._kf.predict(np.array([float(v["u_yaw"]) - head, float(v["u_pitch"])]))
+
+    def _estimator_update_tangent(self, k: int, tu_all: dict, slope: float, one) -> dict:
+        tx = self._kf_t[k]
+        if tx is None and not self._kf.first:  # a direction that starts after the first frame
+            tx = np.zeros(self._kf.d["A"].shape[0])
+        txf, ts = self._kf.update_tangent(tx, np.array([tu_all[n] for n in _est.FILTERED]), self._kf_dd[k])
+        self._kf_txf[k] = txf
+        out = {**tu_all, **dict(zip(_est.FILTERED, map(float, ts)))}
+        out["est_y"] = out["e_y"] + slope * tu_all["est_x"] + one("y_ref")
+        out["est_z"] = out["e_z"] + one("z_ref")
+        return out
+
+    def _estimator_predict_tangent(self, k: int, t_dyaw: float, t_pitch: float) -> None:
+        self._kf_t[k] = self._kf.predict_tangent(self._kf_txf[k], np.array([t_dyaw, t_pitch]), self._kf_dd[k])
 
 
 # ------------------------------------------------------------------ built-in units
@@ -528,6 +609,52 @@ class LqrUnit(ControllerUnit):
 @lru_cache(maxsize=8)
 def _cached_lqr(eta1: float, f: float, p: float):
     return lqr_controller(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
+
+
+class MpcUnit(ControllerUnit):
+    """Built-in model-predictive controller (:class:`helixcosim.mpc.MpcCore`: python-control's
+    ``control.optimal`` on the linearised discrete model at ``dt``, the angle limit
+    ``max_angle`` [rad] and the rate limit ``max_rate`` [rad/s] as constraints, horizon
+    ``mpc_horizon`` [camera periods]), fed by the Kalman filter (``kalman`` defaults to true).
+    Its commands stay inside ``max_angle``: ``sat_angle`` stays 0.  Extra outputs:
+    ``mpc_solve_time`` (wall time of the last solve [s]) and ``mpc_failures`` (solves that did not
+    converge; the shifted previous plan was applied).  Tangents: refused (the core is an
+    optimiser, not an LTI system)."""
+
+    model = "MpcUnit"
+    inputs = ("e_y", "e_z", "beta", "gamma_err")
+    defaults = {"kalman": True}
+
+    def __init__(self, name: str):
+        super().__init__(name, system=self._build)
+        vr = max(v.vr for v in self.variables.values()) + 1
+        for i, (k, d) in enumerate((("mpc_solve_time", "wall time of the last MPC solve [s]"),
+                                    ("mpc_failures", "MPC solves that did not converge so far"))):
+            self.variables[k] = VarInfo(k, vr + i, "Real", "output", "discrete", d, 0.0)
+            self._defaults[k] = 0.0
+        self.values.update(mpc_solve_time=0.0, mpc_failures=0.0)
+
+    def _extra_params(self):
+        from .mpc import PARAMS
+        return dict(PARAMS)
+
+    def outputs(self) -> list[str]:
+        return super().outputs() + ["mpc_solve_time", "mpc_failures"]
+
+    def _build(self, dt, values):
+        from .mpc import MpcCore
+        try:
+            self.mpc = MpcCore(dt, values)
+        except ControllerError as exc:
+            raise ControllerError(f"{self.name}: {exc}") from None
+        return self.mpc.iosystem()
+
+    def do_step(self, t: float, h: float) -> None:
+        super().do_step(t, h)
+        mpc = getattr(self, "mpc", None)
+        if mpc is not None and mpc.solve_times:
+            self.values["mpc_solve_time"] = mpc.solve_times[-1]
+            self.values["mpc_failures"] = float(mpc.failures)
 
 
 def _import_attr(spec: str):
