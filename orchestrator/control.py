@@ -91,7 +91,11 @@ def _wrap_system(sys, dt: float, name: str):
     if isinstance(sys, ct.TransferFunction):
         sys = ct.ss(sys)
     if isinstance(sys, ct.StateSpace):
-        if sys.isctime(strict=True):
+        if sys.dt is None and sys.nstates:  # an unspecified timebase: taken as continuous
+            sys = ct.ss(sys.A, sys.B, sys.C, sys.D, 0)
+        if sys.dt is None:  # a static gain (python-control leaves its timebase unspecified)
+            pass
+        elif sys.isctime(strict=True):
             sys = ct.sample_system(sys, dt, method="zoh")
         elif sys.dt is not True and not math.isclose(float(sys.dt), dt, rel_tol=1e-9, abs_tol=1e-12):
             raise ControllerError(f"controller {name!r}: system {label!r} is discrete with dt = {sys.dt!r} s, "
@@ -113,7 +117,8 @@ def _wrap_system(sys, dt: float, name: str):
         n = sys.nstates
         x0 = np.zeros(n)
         state = {"x": x0.copy(), "t": 0.0}
-        if sys.isctime(strict=True):
+        # an unspecified timebase (dt None): continuous when it has states, else either
+        if sys.isctime(strict=True) or (sys.dt is None and n):
             def step(u):
                 x, t = state["x"], state["t"]
                 y = np.atleast_1d(np.asarray(sys._out(t, x, u), float))
@@ -125,7 +130,8 @@ def _wrap_system(sys, dt: float, name: str):
                 state["t"] = t + dt
                 return y
         else:
-            if sys.dt is not True and not math.isclose(float(sys.dt), dt, rel_tol=1e-9, abs_tol=1e-12):
+            if sys.dt not in (True, None) and not math.isclose(float(sys.dt), dt, rel_tol=1e-9,
+                                                               abs_tol=1e-12):
                 raise ControllerError(f"controller {name!r}: system {label!r} is discrete with dt = {sys.dt!r} s, "
                                       f"but the unit steps every {dt!r} s")
 
