@@ -47,10 +47,20 @@ def _ref_of(data: dict) -> dict[str, Any]:
     pc = data["components"]["controller"].get("parameters", {})
     ref = {"kind": int(pc.get("ref_kind", 0)), "y0": float(pc.get("y_ref", 0.0)),
            "z_ref": float(pc.get("z_ref", 0.0))}
-    for k in ("amplitude", "wavelength", "x_start"):
+    for k in ("amplitude", "wavelength", "x_start", "radius", "sweep"):
         if k in pc:
             ref[k] = float(pc[k])
+    if "waypoints" in pc:
+        ref["waypoints"] = str(pc["waypoints"])
     return ref
+
+
+def _interface_of(data: dict) -> float | None:
+    """The plant's oil/gel interface x [m] when its medium 2 is the gel (``medium2_model = 1``)."""
+    pp = data["components"].get("plant", {}).get("parameters", {})
+    if int(pp.get("medium2_model", 0)) != 1:
+        return None
+    return float(pp.get("interface_x", 0.048))
 
 
 def closed_and_open(spec: str = "line", controller: str | None = None, stop: float | None = None,
@@ -82,14 +92,18 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
                                 progress=None if progress is None else progress(sc.name))
             for label, sc in scenarios.items()}
     ref = _ref_of(data)
+    xi = _interface_of(data)
     metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
-                               "reference": ref}
+                               "reference": ref, "interface_x": xi}
     for label, r in runs.items():
-        metrics[label] = path_metrics(r.columns, ref) if r.columns else {}
+        metrics[label] = path_metrics(r.columns, ref, interface_x=xi) if r.columns else {}
         metrics[label]["complete"] = r.complete
         metrics[label]["error"] = r.error
     c, o = metrics["closed"].get("rms_error"), metrics["open"].get("rms_error")
     metrics["rms_ratio"] = (o / c) if c and o else None
+    if xi is not None:
+        cg, og = metrics["closed"].get("rms_error_gel"), metrics["open"].get("rms_error_gel")
+        metrics["rms_ratio_gel"] = (og / cg) if cg and og else None
     metrics["paper_open_loop_wobble_box_m"] = [0.0221, 0.0072]
     return runs["closed"], runs["open"], metrics
 

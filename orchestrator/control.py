@@ -19,20 +19,31 @@ The loop (actuator mode 0, ``axis_from_field = true``, ``cmd_kind = 0``)::
   swims along the field rotation axis, so the angles steer its heading (Fig.: cross-track error
   y and depth error z → yaw and elevation).  Moving the magnet sideways was checked and pulls
   the robot by less than 0.02 mm/s per cm of offset at p = 82 mm: too weak to steer with.
+* **The path** (:mod:`helixcosim.refpath`: a line, a sine, an arc or a waypoint polyline): the
+  errors are taken in the path frame at the point of the path nearest to the tracked position
+  (searched near the previous one: progress is monotone), the cross-track error e_y along the
+  horizontal normal (positive to the left of the tangent), the depth error e_z and the heading
+  error against the path's tangent there.  The linear model about swimming along +x holds in
+  this frame by symmetry about z, so the designs are those of the straight line.
 * **Carrying the magnet**: outside the core system the unit keeps the magnet a distance ``p``
-  above the tracked robot, ``vel_cmd = k_follow (est + p e_z - magnet) (+ v_ff along x)``:
-  the arm-dynamics version of the paper's ideal radial control.
-* **Open loop** (``closed_loop = false``): every output is held at its feed-forward value, the
-  field axis along the path's heading at the tracked x and the magnet travelling along +x at
-  ``v_ff`` (the paper's open-loop radial travel, Fig. 7).
+  above the tracked robot, ``vel_cmd = k_follow (est + p e_z - magnet) + v_ff t``, t the path's
+  unit tangent at the nearest point: the arm-dynamics version of the paper's ideal radial control.
+* **Open loop** (``closed_loop = false``): every output is held at its feed-forward value (the
+  plan): the field axis along the path's tangent at the point nearest to the tracked position and
+  the magnet travelling along that tangent at ``v_ff`` (the paper's open-loop radial travel,
+  Fig. 7, steered along the path): the plan follows the path, it just does not correct.
+* **Gain scheduling** (the built-in units, ``schedule = true``): once the tracked x passes the
+  oil/gel interface ``interface_x`` [m] the unit steps the design made on the gel's linear model
+  (:func:`linearise` with ``eta_gel``, ``E_gel``), keeping the core state (same size and
+  meaning: integrators and the actuator replica).
 * Every command is clipped (angles to ``max_angle``, velocities to ``arm_v_max``) and the
   clips are counted in the outputs ``sat_angle`` and ``sat_vel``.
 * The unit steps at the camera rate (``every * h = 1 / fps``, checked against ``dt``) and
   holds its outputs between steps (zero-order hold).  Before the tracker's first valid frame
   it outputs the feed-forward (angles of the reference path, no magnet motion).
 
-Controllers in a scenario (parameters must be numbers or booleans, so a controller is chosen
-by the unit class): ``python:helixcosim.control:PidUnit``, ``...:LqrUnit``, or
+Controllers in a scenario (parameters must be numbers, booleans or strings, so a controller is
+chosen by the unit class; the waypoints are a string ``"x0 y0, x1 y1, ..."`` [m]): ``python:helixcosim.control:PidUnit``, ``...:LqrUnit``, or
 ``...:UserUnit``, which imports the system named by the environment variable
 ``HELIXCOSIM_CONTROLLER = "module:attr"`` (an ``InputOutputSystem`` or a callable
 ``attr(dt) -> system``).  ``helixcosim closed-loop --controller module:attr`` sets it.
@@ -52,7 +63,7 @@ from .controldesign import heading_decoupler, lqr_controller, pid_controller
 from .linearise import _field_axis, _plant_model, _spin_axis  # noqa: F401 (re-exported)
 from .linearise import ActuatorSettings, linearise, steady_state
 from .pathmetrics import path_metrics
-from .refpath import ControllerError, reference
+from .refpath import ControllerError, make_path, project, reference, wrap_angle
 from .units import VarInfo
 from . import controltangents as _tan
 
@@ -63,15 +74,18 @@ __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "UserUnit"
 ENV_CONTROLLER = "HELIXCOSIM_CONTROLLER"
 #: signals a core system may take as inputs (computed by the unit at every step)
 SIGNALS = {
-    "e_y": "cross-track error y - y_ref(x) [m]",
+    "e_y": "cross-track error along the path's horizontal normal at the nearest point (positive to "
+           "the left of the tangent; y - y_ref on a line along +x) [m]",
     "e_z": "depth error z - z_ref [m]",
-    "beta": "measured pitch of the helix axis, -asin(axis_z) [rad]",
-    "gamma_err": "measured yaw of the helix axis minus the path's heading [rad]",
+    "beta": "measured pitch of the helix axis (read as a line, as for gamma_err), -asin(axis_z) [rad]",
+    "gamma_err": "measured yaw of the helix axis (read as a line: the direction nearer the plan's "
+                 "heading) minus the plan's heading, wrapped into [-pi, pi) [rad]",
     "est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
 }
 #: commands a core system may output (added to the feed-forward, then clipped)
 COMMANDS = {
-    "yaw": "field-axis yaw psi about +z [rad] (feed-forward: the path's heading)",
+    "yaw": "field-axis yaw psi about +z [rad] (feed-forward: the plan's heading, the path's tangent "
+           "at the nearest point turned to at most max_turn_rate)",
     "pitch": "field-axis elevation theta, positive up [rad]",
     "vel_y": "extra magnet velocity y [m/s]", "vel_z": "extra magnet velocity z [m/s]",
 }
@@ -96,6 +110,7 @@ def _wrap_system(sys, dt: float, name: str):
 
         def step(u: np.ndarray) -> np.ndarray:
             x = state["x"]
+            A, B, C, D = state["matrices"]  # (gain scheduling swaps them)
             state["x_before"], state["u"] = x, u
             y = C @ x + D @ u
             state["x"] = A @ x + B @ u
@@ -154,15 +169,22 @@ _PARAMS: dict[str, tuple[float, str]] = {
     "dt": (1 / 60, "controller sample time [s] (= 1/fps; must equal every * h)"),
     "p": (0.082, "magnet height above the robot kept by the arm [m]"),
     "k_follow": (2.0, "gain of the magnet-carrying loop [1/s]"),
-    "v_ff": (0.00145, "feed-forward magnet speed along x [m/s] (open loop: the only motion)"),
-    "max_angle": (0.5, "limit of |yaw - heading_ref| and |pitch| [rad]"),
+    "v_ff": (0.00145, "feed-forward magnet speed along the path's tangent at the nearest point [m/s] "
+                      "(open loop: the only motion)"),
+    "max_angle": (0.5, "limit of |yaw - plan heading| and |pitch| [rad]"),
+    "max_turn_rate": (0.2, "largest rate at which the plan's heading (feed-forward yaw, direction of the "
+                           "magnet's feed-forward travel) turns towards the path's tangent [rad/s]; 0: "
+                           "no limit (a 90 deg step makes the robot turn the other way, tail first)"),
     "arm_v_max": (0.25, "limit of each magnet velocity command [m/s] (the actuator's arm_v_max)"),
-    "ref_kind": (0, "reference path: 0 line, 1 sine"),
-    "y_ref": (0.0, "reference y (line) or sine centre [m]"),
+    "ref_kind": (0, "reference path: 0 line, 1 sine, 2 arc (line, arc, line), 3 waypoint polyline"),
+    "y_ref": (0.0, "reference y (line), sine centre, arc's start y, or the waypoints' shift in y [m]"),
     "z_ref": (0.0, "reference depth [m]"),
     "amplitude": (0.0, "sine amplitude [m]"),
     "wavelength": (0.05, "sine wavelength [m]"),
-    "x_start": (0.0, "sine phase origin [m]"),
+    "x_start": (0.0, "sine phase origin, or the x where the arc starts [m]"),
+    "radius": (0.02, "arc radius, > 0 turning left (towards +y) [m] (ref_kind 2)"),
+    "sweep": (math.pi / 2, "arc angle [rad] (ref_kind 2), in (0, pi)"),
+    "waypoints": ("", "waypoint polyline 'x0 y0, x1 y1, ...' [m] (ref_kind 3)"),
     "bias_yaw": (0.0, "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
                       "calibration error, present in closed and open loop alike)"),
     "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
@@ -176,7 +198,13 @@ _OUTPUTS = {"vel_cmd_x": "magnet velocity command x [m/s]", "vel_cmd_y": "magnet
             "field_axis_y": "wanted field axis y", "field_axis_z": "wanted field axis z",
             "u_yaw": "commanded field-axis yaw [rad]", "u_pitch": "commanded field-axis elevation [rad]",
             "err_y": "measured cross-track error [m]", "err_z": "measured depth error [m]",
-            "ref_y": "reference y at the tracked x [m]", "active": "1 once the controller acts on a frame",
+            "ref_y": "y of the path's point nearest to the tracked position [m]",
+            "ref_x": "x of the path's point nearest to the tracked position [m]",
+            "ref_heading": "the path's tangent yaw at the nearest point [rad]",
+            "plan_heading": "the plan's heading: the feed-forward yaw [rad]",
+            "progress": "progress along the path (arc length; the sine's: x) of the nearest point [m]",
+            "ref_piece": "index of the path's piece the nearest point is on",
+            "gel_design": "1 while the gel's design is stepped (gain scheduling)", "active": "1 once the controller acts on a frame",
             "sat_angle": "number of clipped angle commands so far", "sat_vel": "number of clipped velocity commands so far",
             "n_steps": "controller steps so far"}
 
@@ -225,7 +253,8 @@ class ControllerUnit:
         for k, v in self.defaults.items():
             params[k] = (v, params[k][1])
         for k, (v, d) in params.items():
-            t = "Boolean" if isinstance(v, bool) else "Integer" if isinstance(v, int) else "Real"
+            t = ("Boolean" if isinstance(v, bool) else "Integer" if isinstance(v, int) else
+                 "String" if isinstance(v, str) else "Real")
             self.variables[k] = VarInfo(k, vr, t, "parameter", "fixed", d, v)
             vr += 1
         for k, d in _INPUTS.items():
@@ -257,6 +286,13 @@ class ControllerUnit:
         self._dM: list[tuple[np.ndarray, ...] | None] = [None] * _tan.N_TAN
         self._tx: np.ndarray | None = None      # (N_TAN, nstates) core state tangents
         self._clip = {"yaw": False, "pitch": False, "vel": [False] * 3}
+        self._prev = None        # the last step's Projection (monotone progress)
+        self._hff = None         # the plan's heading [rad] (None until the first frame)
+        self._slewed = False     # it was rate-limited in this step
+        self._t_hff = np.zeros(_tan.N_TAN)
+        self._proj = None        # this step's
+        self._designs = None     # (oil, gel) matrices when scheduling
+        self._in_gel = False
 
     def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
         for k, v in start_values.items():
@@ -267,6 +303,9 @@ class ControllerUnit:
         for k in ("dt", "p", "max_angle", "arm_v_max", "wavelength"):
             if not (isinstance(v[k], (int, float)) and math.isfinite(v[k]) and v[k] > 0):
                 raise ControllerError(f"{self.name}: {k} = {v[k]!r} must be a finite number > 0")
+        self.path = make_path(int(v["ref_kind"]), float(v["y_ref"]), float(v["z_ref"]), float(v["amplitude"]),
+                              float(v["wavelength"]), float(v["x_start"]), float(v["radius"]),
+                              float(v["sweep"]), v["waypoints"], name=self.name)
         sys = self._system
         if sys is None:
             raise ControllerError(f"{self.name}: {self.model} has no system")
@@ -275,9 +314,43 @@ class ControllerUnit:
         _check_io(sys, self._in, self._out, self.name)
         self.core = sys
         self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
-        self._set_commands(float(v["est_x"]), 0.0, 0.0, np.zeros(0), hold=True)
+        self._init_schedule()
+        self._proj = project(self.path, float(v["est_x"]), float(v["est_y"]))  # not kept: the first
+        self._set_commands(self._proj, 0.0, 0.0, np.zeros(0), hold=True)    # frame searches anew
         self._init_tangents(nx)
-        self._step_tangents(float(v["est_x"]), hold=True)  # the held feed-forward's (biases)
+        self._step_tangents(hold=True)  # the held feed-forward's (biases)
+
+    # -- gain scheduling
+    def _scheduled(self) -> bool:
+        return bool(self.values.get("schedule", False)) and getattr(type(self), "system_gel", None) is not None
+
+    def _init_schedule(self) -> None:
+        """Build the gel's design beside the oil's (same shapes: the core state is kept at the switch)."""
+        self._designs = None
+        if not self._scheduled():
+            return
+        v = self.values
+        xi = v.get("interface_x")
+        if not (isinstance(xi, (int, float)) and math.isfinite(xi)):
+            raise ControllerError(f"{self.name}: interface_x = {xi!r} must be a finite number [m]")
+        state = getattr(self._step, "state", None)
+        if state is None:
+            raise ControllerError(f"{self.name}: schedule = true needs an LTI core system, and "
+                                  f"{type(self.core).__name__} is not one")
+        gel = _wrap_system(type(self).system_gel(float(v["dt"]), dict(v)), float(v["dt"]), self.name)[0]
+        oil_m, gel_m = state["matrices"], gel.state["matrices"]
+        if any(a.shape != b.shape for a, b in zip(oil_m, gel_m)):
+            raise ControllerError(f"{self.name}: the gel's design has other shapes than the oil's "
+                                  f"{[a.shape for a in oil_m]} vs {[b.shape for b in gel_m]}")
+        self._designs = (oil_m, gel_m)
+
+    def _choose_design(self) -> None:
+        """The design of this step: the gel's once the tracked x has passed interface_x."""
+        if self._designs is None:
+            return
+        self._in_gel = float(self.values["est_x"]) >= float(self.values["interface_x"])
+        self._step.state["matrices"] = self._designs[1 if self._in_gel else 0]
+        self.values["gel_design"] = 1.0 if self._in_gel else 0.0
 
     # -- tangents (helixcosim.controltangents)
     def _init_tangents(self, nx: int) -> None:
@@ -309,14 +382,22 @@ class ControllerUnit:
                     step = _wrap_system(sys(dt, dict(values)), dt, self.name)[0]
                     return step.state["matrices"]
 
-                self._dM[k] = _tan.design_derivatives(build, dict(v), name, self.name)
+                dM = [_tan.design_derivatives(build, dict(v), name, self.name)]
+                if self._designs is not None:
+                    gel = type(self).system_gel
+
+                    def build_gel(values, dt=dt):
+                        return _wrap_system(gel(dt, dict(values)), dt, self.name)[0].state["matrices"]
+
+                    dM.append(_tan.design_derivatives(build_gel, dict(v), name, self.name))
+                self._dM[k] = tuple(dM)
 
     def _tangents_active(self) -> list[int]:
         v = self.values
         return [k for k in range(_tan.N_TAN)
                 if self._seeds[k] or any(v[f"tan{k}_{n}"] != 0.0 for n in _tan.TAN_INPUTS)]
 
-    def _step_tangents(self, x: float, hold: bool) -> None:
+    def _step_tangents(self, hold: bool) -> None:
         """The output tangents of this step (after :meth:`_set_commands`; see the module
         :mod:`helixcosim.controltangents`)."""
         v = self.values
@@ -328,31 +409,38 @@ class ControllerUnit:
             raise ControllerError(f"{self.name}: tangents need an LTI core system, and "
                                   f"{type(self.core).__name__} is not one")
         A, B, C, D = state["matrices"]
-        kind = int(v["ref_kind"])
-        slope, dhead = _tan.reference_slopes(x, kind, v["amplitude"], v["wavelength"], v["x_start"])
-        _, _, head = self._ref(x)
+        pr = self._proj
+        (nx_, ny_), (hx, hy) = pr.normal, pr.dheading
+        plan = pr.heading if hold else self._hff
         ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
+        sa = self._axis_sign(plan)
         for k in active:
             seed = self._seeds[k]
             t = {n: float(v[f"tan{k}_{n}"]) for n in _tan.TAN_INPUTS}
             one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
+            # the projection's derivative: de_n/dp = n, dh/dp = dheading; y_ref shifts the path in y
+            t_head = hx * t["est_x"] + hy * (t["est_y"] - one("y_ref"))
+            if not hold:  # the plan's heading: held by the rate limit, else the path's tangent
+                self._t_hff[k] = self._t_hff[k] if self._slewed else t_head
+            t_plan = t_head if hold else float(self._t_hff[k])
             if hold:
                 ty = np.zeros(len(self._out))
             else:
                 r2 = ax * ax + ay * ay
-                tu_all = {"e_y": t["est_y"] - slope * t["est_x"] - one("y_ref"),
+                tu_all = {"e_y": nx_ * t["est_x"] + ny_ * (t["est_y"] - one("y_ref")),
                           "e_z": t["est_z"] - one("z_ref"),
-                          "beta": (-t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
+                          "beta": (-sa * t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
                           # atan2 of a zero vector is 0 whatever the tangent: the branch taken
                           "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
-                          - dhead * t["est_x"],
+                          - t_plan,
                           "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
                 tu = np.array([tu_all[n] for n in self._in])
                 tx = self._tx[k]
                 ty = C @ tx + D @ tu
                 txn = A @ tx + B @ tu
-                if self._dM[k] is not None:
-                    dA, dB, dC, dD = self._dM[k]
+                dM = None if self._dM[k] is None else self._dM[k][1 if self._in_gel and len(self._dM[k]) > 1 else 0]
+                if dM is not None:
+                    dA, dB, dC, dD = dM
                     xb, ub = state["x_before"], state["u"]
                     ty = ty + dC @ xb + dD @ ub
                     txn = txn + dA @ xb + dB @ ub
@@ -362,22 +450,24 @@ class ControllerUnit:
             tcmd = dict(zip(self._out, ty))
             t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
             t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
-            t_yaw = dhead * t["est_x"] + t_dyaw
+            t_yaw = t_plan + t_dyaw
             t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
             ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
             out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
                    "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
                    "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
                    "field_axis_z": math.cos(pa) * t_pa}
+            vff, ch, sh = float(v["v_ff"]), math.cos(plan), math.sin(plan)
+            ff = [one("v_ff") * ch - vff * sh * t_plan, one("v_ff") * sh + vff * ch * t_plan]
             if hold:
                 vel = [0.0, 0.0, 0.0]
             elif not bool(v["closed_loop"]):
-                vel = [one("v_ff"), 0.0, 0.0]
+                vel = [ff[0], ff[1], 0.0]
             else:
                 kf = float(v["k_follow"])
                 dk = one("k_follow")
-                vel = [one("v_ff") + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
-                       dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
+                vel = [ff[0] + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
+                       ff[1] + dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
                        + float(tcmd.get("vel_y", 0.0)),
                        dk * (v["est_z"] + v["p"] - v["magnet_z"])
                        + kf * (t["est_z"] + one("p") - t["magnet_z"])
@@ -402,14 +492,30 @@ class ControllerUnit:
         pass
 
     # -- stepping
-    def _ref(self, x: float):
+    def _projection(self):
+        """The nearest point of the path to the tracked position (searched near the last step's)."""
         v = self.values
-        return reference(x, int(v["ref_kind"]), v["y_ref"], v["z_ref"], v["amplitude"], v["wavelength"],
-                         v["x_start"])
+        return project(self.path, float(v["est_x"]), float(v["est_y"]), self._prev)
 
-    def _set_commands(self, x: float, e_y: float, e_z: float, u: np.ndarray, hold: bool) -> None:
+    def _advance_plan(self, pr) -> None:
+        """Turn the plan's heading towards the path's tangent at ``pr`` by at most max_turn_rate dt
+        (at the first frame: onto it)."""
         v = self.values
-        yr, zr, head = self._ref(x)
+        rate = float(v["max_turn_rate"])
+        d = 0.0 if self._hff is None else wrap_angle(pr.heading - self._hff)
+        lim = rate * float(v["dt"])
+        self._slewed = self._hff is not None and rate > 0 and abs(d) > lim
+        self._hff = wrap_angle(self._hff + math.copysign(lim, d)) if self._slewed else pr.heading
+
+    def _axis_sign(self, heading: float) -> float:
+        """-1 when the tracked axis points against ``heading`` [rad] (the robot turned the other
+        way and swims tail first: the axis is read as a line), else +1."""
+        v = self.values
+        return -1.0 if float(v["axis_x"]) * math.cos(heading) + float(v["axis_y"]) * math.sin(heading) < 0 else 1.0
+
+    def _set_commands(self, pr, e_y: float, e_z: float, u: np.ndarray, hold: bool) -> None:
+        v = self.values
+        head = pr.heading if hold or self._hff is None else self._hff
         cmd = dict(zip(self._out, u)) if not hold else {}
         amax = float(v["max_angle"])
         sat_a = 0
@@ -425,17 +531,20 @@ class ControllerUnit:
         ya, pa = yaw + float(v["bias_yaw"]), pitch + float(v["bias_pitch"])
         v.update(u_yaw=yaw, u_pitch=pitch, field_axis_x=math.cos(pa) * math.cos(ya),
                  field_axis_y=math.cos(pa) * math.sin(ya), field_axis_z=math.sin(pa),
-                 err_y=e_y, err_z=e_z, ref_y=yr)
+                 err_y=e_y, err_z=e_z, ref_x=pr.foot[0], ref_y=pr.foot[1], ref_heading=pr.heading,
+                 plan_heading=head,
+                 progress=pr.s, ref_piece=float(pr.piece))
         vmax = float(v["arm_v_max"])
         sat_v = 0
+        ff = [float(v["v_ff"]) * math.cos(head), float(v["v_ff"]) * math.sin(head)]
         if hold:
             vel = [0.0, 0.0, 0.0]
         elif not bool(v["closed_loop"]):
-            vel = [float(v["v_ff"]), 0.0, 0.0]  # open loop: travel along x at the feed-forward speed
+            vel = [ff[0], ff[1], 0.0]  # open loop: travel along the path's tangent at v_ff
         else:
             k = float(v["k_follow"])
-            vel = [float(v["v_ff"]) + k * (v["est_x"] - v["magnet_x"]),
-                   k * (v["est_y"] - v["magnet_y"]) + float(cmd.get("vel_y", 0.0)),
+            vel = [ff[0] + k * (v["est_x"] - v["magnet_x"]),
+                   ff[1] + k * (v["est_y"] - v["magnet_y"]) + float(cmd.get("vel_y", 0.0)),
                    k * (v["est_z"] + v["p"] - v["magnet_z"]) + float(cmd.get("vel_z", 0.0))]
         for i, c in enumerate("xyz"):
             if abs(vel[i]) > vmax:
@@ -445,14 +554,17 @@ class ControllerUnit:
         v["sat_angle"] = v["sat_angle"] + sat_a
         v["sat_vel"] = v["sat_vel"] + sat_v
 
-    def signals(self) -> dict[str, float]:
-        """The :data:`SIGNALS` at the current inputs."""
+    def signals(self, pr=None) -> dict[str, float]:
+        """The :data:`SIGNALS` at the current inputs (``pr``: the path projection to use,
+        default the nearest point searched near the last step's)."""
         v = self.values
-        yr, zr, head = self._ref(float(v["est_x"]))
-        ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
-        return {"e_y": v["est_y"] - yr, "e_z": v["est_z"] - zr,
+        pr = self._projection() if pr is None else pr
+        plan = pr.heading if self._hff is None else self._hff
+        sg = self._axis_sign(plan)
+        ax, ay, az = (sg * float(v[f"axis_{c}"]) for c in "xyz")
+        return {"e_y": pr.e_n, "e_z": v["est_z"] - self.path.z_ref,
                 "beta": -math.asin(max(-1.0, min(1.0, az))),
-                "gamma_err": math.atan2(ay, ax) - head,
+                "gamma_err": wrap_angle(math.atan2(ay, ax) - plan),
                 "est_x": v["est_x"], "est_y": v["est_y"], "est_z": v["est_z"]}
 
     def do_step(self, t: float, h: float) -> None:
@@ -469,20 +581,48 @@ class ControllerUnit:
         if not self._started:
             return  # hold the feed-forward until the first frame
         v["active"] = 1.0
-        s = self.signals()
+        pr = self._proj = self._prev = self._projection()
+        self._advance_plan(pr)
+        s = self.signals(pr)
+        self._choose_design()
         u = np.array([s[n] for n in self._in], float)
         y = np.asarray(self._step(u), float).ravel()
         if not np.all(np.isfinite(y)):
             raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
-        self._set_commands(float(v["est_x"]), s["e_y"], s["e_z"],
-                           y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
-        self._step_tangents(float(v["est_x"]), hold=False)
+        self._set_commands(pr, s["e_y"], s["e_z"], y if bool(v["closed_loop"]) else np.zeros_like(y),
+                           hold=False)
+        self._step_tangents(hold=False)
 
 
 # ------------------------------------------------------------------ built-in units
 @lru_cache(maxsize=8)
 def _cached_decoupler(eta1: float, f: float, p: float) -> np.ndarray:
     return heading_decoupler(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
+
+
+#: steady swimming in the gel is reached more slowly than in the oil: the time it is linearised after [s]
+GEL_SETTLE = 40.0
+
+
+@lru_cache(maxsize=8)
+def _cached_model(eta1: float, f: float, p: float, eta_gel: float | None = None, E_gel: float | None = None):
+    kw = {} if eta_gel is None else {"eta_gel": eta_gel, "E_gel": E_gel, "t_settle": GEL_SETTLE}
+    return linearise(eta1=eta1, actuator=ActuatorSettings(f=f, p=p), **kw)
+
+
+def _schedule_params() -> dict[str, tuple[Any, str]]:
+    from helixcosim.helixplant.model import E_GEL_CALIBRATED
+    return {"schedule": (False, "gain scheduling: step the gel's design once the tracked x passes "
+                                "interface_x"),
+            "interface_x": (0.048, "x of the oil/gel interface plane the schedule switches at [m]"),
+            "design_eta_gel": (4.39, "gel viscosity the gel's design is made for [Pa s]"),
+            "design_E_gel": (float(E_GEL_CALIBRATED), "gel modulus the gel's design is made for [Pa]")}
+
+
+def speed_ratio(oil, gel) -> float:
+    """How much faster the cross-track error moves per heading angle in the oil than in the gel:
+    the ratio of the linear models' ∂ẏ/∂γ (the swimming speed) [1]."""
+    return float(np.asarray(oil.A)[0, 3] / np.asarray(gel.A)[0, 3])
 
 
 class PidUnit(ControllerUnit):
@@ -499,13 +639,25 @@ class PidUnit(ControllerUnit):
                 "decouple": (True, "map the wanted headings through the linearised model's static "
                                    "inverse (heading_decoupler)"),
                 "design_eta1": (5.0, "viscosity the decoupler is designed for [Pa s]"),
-                "design_f": (2.0, "field frequency the decoupler is designed for [Hz]")}
+                "design_f": (2.0, "field frequency the decoupler is designed for [Hz]"),
+                **_schedule_params()}
 
     @staticmethod
     def system(dt, values):
         D = (_cached_decoupler(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
              if bool(values["decouple"]) else None)
         return pid_controller(values["kp"], values["ki"], values["kd"], values["tf"], values["kh"],
+                              decoupler=D)
+
+    @staticmethod
+    def system_gel(dt, values):
+        """The PID for the gel: the decoupler of the gel's linear model, the outer gains scaled by
+        :func:`speed_ratio` (the same cross-track loop gain as in the oil)."""
+        f, p = float(values["design_f"]), float(values["p"])
+        gel = _cached_model(5.0, f, p, float(values["design_eta_gel"]), float(values["design_E_gel"]))
+        r = speed_ratio(_cached_model(float(values["design_eta1"]), f, p), gel)
+        D = heading_decoupler(gel) if bool(values["decouple"]) else None
+        return pid_controller(r * values["kp"], r * values["ki"], r * values["kd"], values["tf"], values["kh"],
                               decoupler=D)
 
 
@@ -518,16 +670,28 @@ class LqrUnit(ControllerUnit):
 
     def _extra_params(self):
         return {"design_eta1": (5.0, "viscosity the LQR is designed for [Pa s]"),
-                "design_f": (2.0, "field frequency the LQR is designed for [Hz]")}
+                "design_f": (2.0, "field frequency the LQR is designed for [Hz]"),
+                **_schedule_params()}
 
     @staticmethod
     def system(dt, values):
         return _cached_lqr(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
 
+    @staticmethod
+    def system_gel(dt, values):
+        """The LQR designed on the gel's linear model (same weights)."""
+        f, p = float(values["design_f"]), float(values["p"])
+        return _cached_lqr_gel(float(values["design_eta_gel"]), float(values["design_E_gel"]), f, p)
+
 
 @lru_cache(maxsize=8)
 def _cached_lqr(eta1: float, f: float, p: float):
     return lqr_controller(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
+
+
+@lru_cache(maxsize=8)
+def _cached_lqr_gel(eta_gel: float, E_gel: float, f: float, p: float):
+    return lqr_controller(_cached_model(5.0, f, p, eta_gel, E_gel), actuator=ActuatorSettings(f=f, p=p))
 
 
 def _import_attr(spec: str):

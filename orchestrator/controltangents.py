@@ -9,15 +9,20 @@ their derivatives along ``N_TAN`` directions λ_k:
 
 What is differentiated, step by step, exactly as :meth:`ControllerUnit.do_step` computes:
 
-* the signals: e_y = y − y_ref(x), e_z = z − z_ref, β = −asin(a_z) (clip: 0), γ_err =
-  atan2(a_y, a_x) − heading(x), with the reference's slope and curvature in closed form;
+* the signals, taken at the path's point nearest to the tracked position
+  (:func:`helixcosim.refpath.project`): e_y = (p − foot) · n, e_z = z − z_ref, β = −asin(a_z)
+  (clip: 0), γ_err = atan2(a_y, a_x) − h.  The projection is differentiated in closed form:
+  ∂e_y/∂p = n (the foot moves along the tangent) and ∂h/∂p = κ t / (1 − κ e_y) (κ the
+  curvature; at a polyline's corner, outside it, the zero-radius arc's 1/ρ); where the foot is
+  held at a piece's end, and at a switch of piece, the derivative of the branch taken;
 * the core system, which must be LTI (its discrete A, B, C, D): t_y = C t_x + D t_u + (dC x +
   dD u), t_x⁺ = A t_x + B t_u + (dA x + dB u).  A seed that changes the design (gains, design
   points, p) gets dA … dD by central differences of the whole design, sampling included, at a
   relative step of 1e-6 (exact to rounding where the realisation is affine in λ, as the PID's
   gains are; the LQR's design point to about 1e-9).  A nonlinear core refuses tangents;
 * the commands: the field axis (cos θ cos ψ, cos θ sin ψ, sin θ) of ψ = heading(x) + δψ + bias,
-  θ = δθ + bias, and the magnet velocity k (est + p e_z − magnet) (+ v_ff); a clipped command has
+  θ = δθ + bias, and the magnet velocity k (est + p e_z − magnet) + v_ff (cos h, sin h, 0); a
+  gain-scheduled unit differentiates the design it steps (oil or gel); a clipped command has
   tangent 0 (the derivative of the branch taken), as have the commands held before the first
   frame and the open loop's constant travel (except along v_ff).
 """
@@ -49,7 +54,10 @@ NOT_SEEDS = {"closed_loop": "a switch", "ref_kind": "a choice", "dt": "the sampl
              "max_angle": "a clip (the derivative of the branch taken is 0 or 1)",
              "arm_v_max": "a clip (the derivative of the branch taken is 0 or 1)",
              "decouple": "a switch", "amplitude": "not differentiated yet",
-             "wavelength": "not differentiated yet", "x_start": "not differentiated yet"}
+             "wavelength": "not differentiated yet", "x_start": "not differentiated yet",
+             "radius": "not differentiated yet", "sweep": "not differentiated yet",
+             "max_turn_rate": "a rate limit (the derivative of the branch taken)",
+             "interface_x": "where the gain schedule switches (the derivative of the branch taken is 0)"}
 
 
 def tangent_variables(vr: int, inputs: Mapping[str, str], outputs: Mapping[str, str]) -> list[VarInfo]:

@@ -25,15 +25,23 @@ class ActuatorSettings:
     axis_tau: float = 0.1
 
 
-def _plant_model(eta1: float):
+def _plant_model(eta1: float, eta_gel: float | None = None, E_gel: float | None = None):
+    """The plant in oil of viscosity ``eta1`` [Pa s], or (``eta_gel`` [Pa s] given) wholly in the
+    gel of modulus ``E_gel`` [Pa] (default: the plant's calibrated one): the interface 1 m behind."""
     from helixcosim.helixplant import PlantModel, PlantParams
-    return PlantModel(PlantParams(eta1=eta1, position_mode=1))
+    if eta_gel is None:
+        return PlantModel(PlantParams(eta1=eta1, position_mode=1))
+    kw = {} if E_gel is None else {"E_gel": float(E_gel)}
+    return PlantModel(PlantParams(eta1=eta1, position_mode=1, medium2_model="gel", eta_gel=float(eta_gel),
+                                  interface_point=(-1.0, 0.0, 0.0), interface_normal=(1.0, 0.0, 0.0), **kw))
 
 
 @lru_cache(maxsize=8)
 def steady_state(eta1: float = 5.0, f: float = 2.0, p: float = 0.082, moment: float = 18.89,
-                 t_settle: float = 15.0, h: float = 0.01) -> tuple[np.ndarray, float]:
-    """Steady swimming under ideal radial control (offset p above, field turning about +x).
+                 t_settle: float = 15.0, h: float = 0.01, eta_gel: float | None = None,
+                 E_gel: float | None = None) -> tuple[np.ndarray, float]:
+    """Steady swimming under ideal radial control (offset p above, field turning about +x), in
+    the oil (``eta1`` [Pa s]) or, ``eta_gel`` [Pa s] given, wholly in the gel (``E_gel`` [Pa]).
 
     Returns
     -------
@@ -44,7 +52,7 @@ def steady_state(eta1: float = 5.0, f: float = 2.0, p: float = 0.082, moment: fl
     """
     from helixcosim.helixplant import radial_magnet
     from helixcosim.helixplant import PlantIntegrator
-    model = _plant_model(eta1)
+    model = _plant_model(eta1, eta_gel, E_gel)
     mag0 = radial_magnet(f, p, moment, sense=-1.0, offset_mode=True)
     integ = PlantIntegrator(model, np.zeros(6))
     n = int(round(t_settle / h))
@@ -66,8 +74,13 @@ def _spin_axis(yaw: float, pitch: float, p: float) -> np.ndarray:
 
 
 def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings(), n_samples: int = 48,
-              t_settle: float = 15.0, include_actuator: bool = True):
-    """Period-averaged linear model of plant + actuator about steady swimming along +x.
+              t_settle: float = 15.0, include_actuator: bool = True, eta_gel: float | None = None,
+              E_gel: float | None = None):
+    """Period-averaged linear model of plant + actuator about steady swimming along +x, in the
+    oil or in the gel.
+
+    By symmetry about z it is also the model in a path's frame (the cross-track error along
+    the horizontal normal for y, the heading about the path's tangent for gamma).
 
     The plant's exact Jacobian J = ∂g/∂z (``PlantModel.rhs(jac=True)``, position_mode 1, the
     magnet ``p`` above the robot) is sampled at ``n_samples`` instants over one field rotation
@@ -87,6 +100,9 @@ def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings()
         Time of steady swimming before the averaging period [s].
     include_actuator : bool
         Append the two actuator lag states.
+    eta_gel, E_gel : float, optional
+        Given ``eta_gel`` [Pa s]: the robot wholly in the gel (the plant's ``medium2_model =
+        1``) of modulus ``E_gel`` [Pa] (default: the plant's calibrated one), ``eta1`` unused.
 
     Returns
     -------
@@ -97,9 +113,9 @@ def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings()
     """
     import control as ct
     a0 = actuator
-    x_ss, t0 = steady_state(eta1, a0.f, a0.p, a0.moment, t_settle)
+    x_ss, t0 = steady_state(eta1, a0.f, a0.p, a0.moment, t_settle, eta_gel=eta_gel, E_gel=E_gel)
     from helixcosim.helixplant import radial_magnet
-    model = _plant_model(eta1)
+    model = _plant_model(eta1, eta_gel, E_gel)
     mag0 = radial_magnet(a0.f, a0.p, a0.moment, sense=-1.0, offset_mode=True)
     T = 1.0 / abs(a0.f)
     # d(spin axis)/d(yaw, pitch) at (0, 0) from Eq. 3 (a closed-form map: central differences)

@@ -229,6 +229,10 @@ def _check_names(scenario: Scenario, units: dict[str, Unit]) -> None:
             if info.causality not in ("parameter", "input"):
                 raise ScenarioError(f"components.{n}.parameters.{k}: {c.parameters[k]!r} cannot be set: "
                                     f"{k} is an {info.causality}, not a parameter or input")
+            if (info.type == "String") != isinstance(c.parameters[k], str):
+                raise ScenarioError(f"components.{n}.parameters.{k}: {c.parameters[k]!r} must be "
+                                    + ("a string" if info.type == "String" else "a number or a boolean")
+                                    + f" ({k} is a {info.type} {info.causality} of {units[n].model})")
     for c in scenario.connections:
         for ref, want in ((c.src, "output"), (c.dst, "input")):
             unit, var = ref.split(".", 1)

@@ -298,7 +298,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
                 if not math.isfinite(v):
                     raise _fail(f"{path}.parameters.{k}", v, "must be finite")
                 continue
-            raise _fail(f"{path}.parameters.{k}", v, "must be a number or a boolean")
+            if isinstance(v, str) and fmu.startswith("python:"):
+                continue  # a Python unit's String parameter (its type is checked against the unit's)
+            raise _fail(f"{path}.parameters.{k}", v, "must be a number or a boolean"
+                        + (" (strings only for a Python unit's String parameters)" if isinstance(v, str) else ""))
         comps[cname] = Component(cname, fmu, int(every), dict(params))
 
     order = ex.get("order", [n for n in ("tracker", "plant", "controller", "actuator") if n in comps])

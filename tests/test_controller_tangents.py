@@ -34,9 +34,21 @@ def direction_at(i: int, rng_seed: int = 0) -> dict[str, float]:
     return {n: float(w[j, 0] + w[j, 1] * np.sin(2.0 * t + j)) for j, n in enumerate(TAN_INPUTS)}
 
 
-def run(cls, params, delta=0.0, seed_name="", with_tangents=True, sine=False):
+#: paths the trajectory of inputs_at crosses a piece boundary of (issue 18): an arc entered from its
+#: line, a left corner passed on its inside and a right corner passed round its outside (the
+#: waypoint's zero-radius arc), and both with the gain schedule switching to the gel's design
+PATHS = {
+    "arc": {"ref_kind": 2, "x_start": 3.05e-4, "radius": 2e-3, "sweep": 1.2},
+    "left_corner": {"ref_kind": 3, "waypoints": "-0.001 0, 0.000505 0, 0.000505 0.002"},
+    "right_corner": {"ref_kind": 3, "waypoints": "-0.001 0, 0.000505 0, 0.000505 -0.002"},
+    "scheduled_corner": {"ref_kind": 3, "waypoints": "-0.001 0, 0.000505 0, 0.000505 -0.002",
+                         "schedule": True, "interface_x": 4.1e-4},
+}
+
+
+def run(cls, params, delta=0.0, seed_name="", with_tangents=True, sine=False, path=None):
     u = cls("controller")
-    start = {"dt": H, **params}
+    start = {"dt": H, **(PATHS[path] if path else {}), **params}
     if sine:
         start.update(ref_kind=1, amplitude=5e-4, wavelength=0.05)
     if with_tangents:
@@ -54,7 +66,12 @@ def run(cls, params, delta=0.0, seed_name="", with_tangents=True, sine=False):
             u.set([f"tan0_{n}" for n in TAN_INPUTS], [d[n] for n in TAN_INPUTS])
         u.do_step(i * H, H)
         outs.append(u.get(list(TAN_OUTPUTS) + [f"tan0_{n}" for n in TAN_OUTPUTS]))
+        run.pieces.append(u.values["ref_piece"])
+        run.gel.append(u.values["gel_design"])
     return np.array(outs)
+
+
+run.pieces, run.gel = [], []
 
 
 def check(tangent, fd, what, tol=1e-6):
@@ -152,3 +169,41 @@ def test_master_wires_tangents_and_names_what_breaks_them(fmu_dir):
     with pytest.raises(ScenarioError, match="tangents: .* at most 4"):
         parse_scenario({"name": "t", "components": {"plant": {"fmu": "HelixPlant"}},
                         "tangents": ["plant.eta1"] * 5})
+
+
+@pytest.mark.parametrize("cls", [PidUnit, LqrUnit])
+@pytest.mark.parametrize("path", sorted(PATHS))
+def test_input_tangents_on_curved_paths_match_differences(cls, path):
+    """Issue 18: the nearest-point projection's derivative (∂e_n/∂p = n, ∂h/∂p = κ t/(1 − κ e_n),
+    the corner's 1/ρ outside it, 0 where the plan's heading is rate-limited) through the unit,
+    on an arc and on waypoint corners, against central differences of the unit alone."""
+    run.pieces.clear(), run.gel.clear()
+    base = run(cls, {}, path=path)
+    pieces, gel = list(run.pieces), list(run.gel)
+    assert len(set(pieces)) >= 2, pieces          # the run crosses a piece boundary
+    if "scheduled" in path:
+        assert 0.0 in gel and 1.0 in gel          # and the schedule switches within it
+    d = 1e-7
+    plus = run(cls, {}, delta=d, with_tangents=False, path=path)
+    minus = run(cls, {}, delta=-d, with_tangents=False, path=path)
+    fd = (plus[:, :len(TAN_OUTPUTS)] - minus[:, :len(TAN_OUTPUTS)]) / (2 * d)
+    tangent = base[:, len(TAN_OUTPUTS):]
+    assert np.abs(tangent).max() > 0
+    check(tangent, fd, f"{cls.__name__} {path}")
+
+
+@pytest.mark.parametrize("cls,name,path", [(PidUnit, "y_ref", "arc"), (PidUnit, "y_ref", "right_corner"),
+                                           (PidUnit, "v_ff", "left_corner"),
+                                           (LqrUnit, "design_eta_gel", "scheduled_corner"),
+                                           (PidUnit, "kp", "scheduled_corner")])
+def test_parameter_seeds_on_curved_paths_match_differences(cls, name, path):
+    u0 = cls("c")
+    lam = float(u0.values[name])
+    d = 1e-6 * max(abs(lam), 1e-3)
+    base = run(cls, {}, seed_name=name, path=path)
+    plus = run(cls, {name: lam + d}, with_tangents=False, path=path)
+    minus = run(cls, {name: lam - d}, with_tangents=False, path=path)
+    fd = (plus[:, :len(TAN_OUTPUTS)] - minus[:, :len(TAN_OUTPUTS)]) / (2 * d)
+    tangent = base[:, len(TAN_OUTPUTS):]
+    assert np.abs(fd).max() > 0, "the parameter changes nothing in this run"
+    check(tangent, fd, f"{cls.__name__} {name} {path}", tol=1e-6 if not name.startswith("design") else 1e-5)

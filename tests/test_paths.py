@@ -1,0 +1,216 @@
+"""Path following on curves and the medium change (issue 18): the nearest-point geometry of
+helixcosim.refpath against closed forms, monotone progress, refused waypoints, and the built-in
+controllers' targets in the loop (tracker noise and latency on, tracker seeds 1, 2 and 7)."""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from helixcosim.control import ControllerError, PidUnit
+from helixcosim.pathmetrics import path_metrics
+from helixcosim.refpath import make_path, parse_waypoints, project, project_many
+
+SEEDS = (1, 2, 7)
+CORNER = "0 0, 0.02 0, 0.02 0.02"   # a 90° left turn at (20 mm, 0)
+
+
+# ------------------------------------------------------------------ geometry
+@pytest.mark.parametrize("radius", [0.02, -0.015])
+def test_distance_to_an_arc_is_the_closed_form(radius):
+    """A point at distance ρ from the arc's centre, within its wedge: e_n = sense (R − ρ), the
+    foot on the radius through the point, heading φ + sense π/2, progress R θ."""
+    x0, y0 = 0.01, 0.001
+    path = make_path(2, y_ref=y0, x_start=x0, radius=radius, sweep=1.2)
+    R, sg = abs(radius), math.copysign(1.0, radius)
+    c = (x0, y0 + sg * R)
+    for theta, rho in ((0.3, R + 0.002), (0.9, R - 0.003), (1.1, R)):
+        phi = -sg * math.pi / 2 + sg * theta
+        p = (c[0] + rho * math.cos(phi), c[1] + rho * math.sin(phi))
+        pr = project(path, *p)
+        assert pr.piece == 1
+        assert pr.e_n == pytest.approx(sg * (R - rho), abs=1e-15)
+        assert abs(pr.e_n) == pytest.approx(abs(math.hypot(p[0] - c[0], p[1] - c[1]) - R), abs=1e-15)
+        assert pr.foot == pytest.approx((c[0] + R * math.cos(phi), c[1] + R * math.sin(phi)), abs=1e-15)
+        assert pr.heading == pytest.approx(phi + sg * math.pi / 2, abs=1e-12)
+        assert pr.s == pytest.approx(R * theta, rel=1e-12)
+    # before the arc: the line y = y0; after it: the line along its end tangent
+    assert project(path, x0 - 0.005, y0 + 0.001).e_n == pytest.approx(0.001, abs=1e-15)
+    end = project(path, 1.0, 1.0 * sg)
+    assert end.piece == 2 and end.heading == pytest.approx(sg * 1.2, abs=1e-12)
+
+
+def test_distance_to_a_polyline_corner():
+    """Outside a corner the nearest point is the waypoint (distance |p − v|, the heading turning
+    with the direction to p); inside it, the perpendicular to the nearer segment."""
+    path = make_path(3, waypoints=CORNER)
+    v = (0.02, 0.0)
+    for ang in (-0.6, -0.2, -1.3):   # outside: the wedge between the two segments' right normals
+        p = (v[0] + 0.003 * math.cos(ang), v[1] + 0.003 * math.sin(ang))
+        pr = project(path, *p)
+        assert pr.foot == pytest.approx(v, abs=1e-15)
+        assert pr.e_n == pytest.approx(-0.003, abs=1e-15)     # to the right of the path
+        assert pr.heading == pytest.approx(ang + math.pi / 2, abs=1e-12)
+    inside = [(0.017, 0.001), (0.019, 0.0015), (0.0185, 0.004)]
+    for p in inside:
+        pr = project(path, *p)
+        d = min(p[1], v[0] - p[0])   # the nearer of the two segments
+        assert pr.e_n == pytest.approx(d, abs=1e-15)
+        assert pr.heading == pytest.approx(0.0 if p[1] < v[0] - p[0] else math.pi / 2, abs=1e-15)
+
+
+def test_nearest_point_of_a_sine_beats_dense_sampling():
+    path = make_path(1, y_ref=0.0005, amplitude=0.002, wavelength=0.04, x_start=0.003)
+    xs = np.linspace(-0.02, 0.08, 400001)
+    ys = 0.0005 + 0.002 * np.sin(2 * np.pi * (xs - 0.003) / 0.04)
+    rng = np.random.default_rng(3)
+    for px, py in zip(rng.uniform(0, 0.06, 20), rng.uniform(-0.004, 0.004, 20)):
+        pr = project(path, px, py)
+        brute = np.min(np.hypot(xs - px, ys - py))
+        assert pr.distance(px, py) <= brute + 1e-12
+        assert abs(pr.e_n) == pytest.approx(pr.distance(px, py), rel=1e-12)
+        t = (math.cos(pr.heading), math.sin(pr.heading))
+        assert abs((px - pr.foot[0]) * t[0] + (py - pr.foot[1]) * t[1]) < 1e-15   # perpendicular
+
+
+@pytest.mark.parametrize("kind,kw,p", [(1, {"amplitude": 0.002, "wavelength": 0.04}, (0.011, 0.0007)),
+                                       (2, {"x_start": 0.0, "radius": 0.01}, (0.004, 0.002)),
+                                       (3, {"waypoints": CORNER}, (0.021, -0.0012))])
+def test_projection_derivatives_match_differences(kind, kw, p):
+    """∂e_n/∂(x, y) = n and ∂h/∂(x, y) = κ t / (1 − κ e_n) (the corner's 1/ρ) against central
+    differences of the projection."""
+    path = make_path(kind, **kw)
+    pr = project(path, *p)
+    d = 1e-8
+    for j in range(2):
+        dp = np.zeros(2)
+        dp[j] = d
+        a, b = project(path, *(np.array(p) + dp)), project(path, *(np.array(p) - dp))
+        assert (a.e_n - b.e_n) / (2 * d) == pytest.approx(pr.normal[j], rel=1e-6, abs=1e-9)
+        assert (a.heading - b.heading) / (2 * d) == pytest.approx(pr.dheading[j], rel=1e-6, abs=1e-6)
+    assert any(pr.dheading)
+
+
+def test_progress_is_monotone_round_a_corner_and_a_hairpin():
+    """Searched near the previous piece, the nearest point never goes back to an earlier segment
+    (a robot crossing the corner's bisector back and forth) nor jumps ahead to a later leg that
+    happens to be nearer (the return leg of a hairpin)."""
+    path = make_path(3, waypoints=CORNER)
+    x = np.array([0.017, 0.0185, 0.0186, 0.0185, 0.0186, 0.0187, 0.019, 0.0195])
+    y = np.array([0.0005, 0.0013, 0.0015, 0.0016, 0.0013, 0.0014, 0.003, 0.006])
+    seq = project_many(path, x, y)
+    pieces = [p.piece for p in seq]
+    assert pieces == sorted(pieces) and pieces[-1] == 2
+    # the global nearest point would have gone back to the first segment at sample 4
+    assert project(path, x[4], y[4]).piece == 0 and seq[4].piece == 2
+    s = [p.s for p in seq]
+    assert all(b >= a - 2e-3 for a, b in zip(s, s[1:]))
+    hairpin = make_path(3, waypoints="0 0, 0.02 0, 0.02 0.004, 0 0.004")
+    first = project(hairpin, 0.004, 0.0)
+    near_return = project(hairpin, 0.005, 0.0021, first)
+    assert near_return.piece == 0 and near_return.e_n == pytest.approx(0.0021)
+    assert project(hairpin, 0.005, 0.0021).piece > 2   # what a global search would have taken
+
+
+@pytest.mark.parametrize("text,msg", [
+    ("0 0, 0.02", "point 1 '0.02' is not two finite numbers"),
+    ("0 0", "at least two points"),
+    ("0 0, a b", "point 1 'a b' is not two finite numbers"),
+    ("0 0, 0 0, 0.02 0", "points 0 and 1 coincide"),
+    ("0 0, 0.02 0, 0.01 0", "reverses at point 1"),
+    ("0 0, inf 0", "is not two finite numbers"),
+    (0.02, "must be a string"),
+])
+def test_bad_waypoints_are_refused_naming_the_value(text, msg):
+    u = PidUnit("controller")
+    with pytest.raises(ControllerError) as exc:
+        u.initialize({"ref_kind": 3, "waypoints": text}, 0.0)
+    assert "controller: waypoints = " + repr(text) in str(exc.value)
+    assert msg in str(exc.value)
+    with pytest.raises(ControllerError, match=r"waypoints = "):
+        parse_waypoints(text)
+
+
+def test_bad_path_parameters_are_refused():
+    for kw, msg in (({"ref_kind": 5}, "ref_kind = 5 must be 0 .line., 1 .sine., 2 .arc. or 3"),
+                    ({"ref_kind": 2, "radius": 0.0}, "radius = 0.0 must be a finite non-zero"),
+                    ({"ref_kind": 2, "sweep": 4.0}, r"sweep = 4.0 must be in \(0, π\)")):
+        with pytest.raises(ControllerError, match=msg):
+            PidUnit("controller").initialize(kw, 0.0)
+
+
+def test_scenario_string_parameters_are_typed():
+    """A string is accepted for a Python unit's String parameter only, and named otherwise."""
+    from helixcosim.master import run_scenario
+    from helixcosim.scenario import ScenarioError, _raw_builtin, parse_scenario
+    d = _raw_builtin("turn")
+    d["experiment"]["stop"] = 0.05
+    d["components"]["controller"]["parameters"]["kp"] = "150"
+    with pytest.raises(ScenarioError, match=r"parameters.kp: '150' must be a number or a boolean \(kp is a Real"):
+        run_scenario(parse_scenario(d), inprocess=True)
+    d["components"]["controller"]["parameters"].update(kp=150.0, waypoints=3.0)
+    with pytest.raises(ScenarioError, match=r"parameters.waypoints: 3.0 must be a string"):
+        run_scenario(parse_scenario(d), inprocess=True)
+    d["components"]["plant"]["parameters"]["eta1"] = "five"
+    with pytest.raises(ScenarioError, match="eta1: 'five' must be a number or a boolean"):
+        parse_scenario(d)
+
+
+# ------------------------------------------------------------------ the targets in the loop
+#: run length per scenario [s]: the shortest that shows the targets (the corner is passed at 14 s)
+STOP = {"curve": 40.0, "turn": 50.0, "line": 40.0}
+
+
+def _one(job):
+    spec, controller, seed, label = job
+    from helixcosim.closedloop import _interface_of, _ref_of, closed_and_open_scenarios
+    from helixcosim.master import run_scenario
+    scs, data = closed_and_open_scenarios(spec, controller, STOP[spec], {"tracker.seed": seed})
+    res = run_scenario(scs[label], inprocess=True)
+    assert res.complete, res.error
+    m = path_metrics(res.columns, _ref_of(data), interface_x=_interface_of(data))
+    m["progress_steps"] = np.diff(res.columns["controller.ref_piece"]).min()
+    return job, m
+
+
+@pytest.fixture(scope="module")
+def loop_metrics():
+    """Every run of the targets once: per scenario and seed one open loop (the plan does not
+    depend on the controller) and one closed loop per built-in controller, two at a time."""
+    jobs = [(sc, None if label == "open" else c, seed, label)
+            for sc in STOP for seed in SEEDS
+            for c, label in ((None, "open"), ("pid", "closed"), ("lqr", "closed"))]
+    with ProcessPoolExecutor(2) as ex:
+        return {(sc, c or "open", seed): m for (sc, c, seed, _), m in ex.map(_one, jobs)}
+
+
+def _ratios(loop_metrics, spec, key="rms_error"):
+    return {(c, seed): loop_metrics[(spec, "open", seed)][key] / loop_metrics[(spec, c, seed)][key]
+            for c in ("pid", "lqr") for seed in SEEDS}
+
+
+@pytest.mark.parametrize("spec", ["curve", "turn"])
+def test_curved_paths_meet_the_targets(loop_metrics, spec):
+    """Issue 18: on the sine and on the 90° waypoint path at least one built-in controller cuts
+    the open loop's RMS cross-track error (distance to the nearest point) 5x and both 3x, for
+    each tracker seed."""
+    r = _ratios(loop_metrics, spec)
+    for seed in SEEDS:
+        assert max(r[("pid", seed)], r[("lqr", seed)]) >= 5.0, r
+        assert min(r[("pid", seed)], r[("lqr", seed)]) >= 3.0, r
+    for c in ("pid", "lqr"):
+        for seed in SEEDS:
+            assert loop_metrics[(spec, c, seed)]["progress_steps"] >= 0   # the unit's progress too
+
+
+def test_line_meets_the_target_in_the_gel(loop_metrics):
+    """Issue 18: on `line` (oil -> gel at x = 48 mm, gain-scheduled) both built-in controllers cut
+    the open loop's RMS error 5x overall and in the gel alone."""
+    for key in ("rms_error", "rms_error_gel"):
+        r = _ratios(loop_metrics, "line", key)
+        assert min(r.values()) >= 5.0, (key, r)
+    for c in ("open", "pid", "lqr"):
+        m = loop_metrics[("line", c, 1)]
+        assert m["time_in_gel"] > 10.0 and m["rms_error_oil"] is not None
