@@ -360,7 +360,7 @@ def _add_closed_loop(subparsers) -> argparse.ArgumentParser:
     from . import closedloop
     p = subparsers.add_parser("closed-loop", help="path following: closed loop vs open loop",
                               description=closedloop.__doc__.split("\n\n")[0])
-    p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve) or .toml (default line)")
+    p.add_argument("scenario", nargs="?", default="line", help="built-in (line, curve, turn) or .toml (default line)")
     p.add_argument("--controller", default=None, metavar="pid|lqr|module:attr",
                    help="controller (default: the scenario's own: " + _builtin_controllers() + ")")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder (default results/closed-loop/NAME)")
@@ -380,7 +380,7 @@ def _builtin_controllers() -> str:
     (so that --help names the real default)."""
     from .scenario import raw_scenario
     out = []
-    for name in ("line", "curve"):
+    for name in ("line", "curve", "turn"):
         fmu = raw_scenario(name)["components"]["controller"]["fmu"]
         out.append(f"{fmu.rsplit(':', 1)[-1]} in {name}")
     return ", ".join(out)

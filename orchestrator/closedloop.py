@@ -2,9 +2,12 @@
 
 ``helixcosim closed-loop [SCENARIO] [--controller pid|lqr|module:attr] [--out DIR] [--stop T]
 [--inprocess] [--quiet]`` writes into ``DIR`` (default ``results/closed-loop/NAME``):
-``metrics.json`` (closed and open loop, see :func:`helixcosim.control.path_metrics`),
-``closed/`` and ``open/`` (``RunResult.write``), and ``path.png``, ``error.png``,
-``commands.png``.
+``metrics.json`` (closed and open loop, see :func:`helixcosim.control.path_metrics`; SI units
+named in its ``units`` table, figures rounded to 4 significant digits, and a ``summary`` in mm),
+``closed/`` and ``open/`` (``RunResult.write``), and ``path.png`` (the robot's path over the
+reference and the oil/gel interface), ``error.png`` (the distance to the path over time),
+``commands.png`` (the field axis the plan produces against the path's tangent, the magnet's
+velocity commands).
 """
 from __future__ import annotations
 
@@ -20,7 +23,8 @@ from .control import ENV_CONTROLLER, path_metrics
 from .master import RunResult, run_scenario, write_atomic
 from .scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
-__all__ = ["controller_fmu", "closed_and_open", "main_closed_loop", "plot_study"]
+__all__ = ["controller_fmu", "closed_and_open", "closed_and_open_scenarios", "controller_name", "main_closed_loop",
+           "metrics_document", "plot_study", "summary_text"]
 
 _BUILTIN = {"pid": "python:helixcosim.control:PidUnit", "lqr": "python:helixcosim.control:LqrUnit"}
 
@@ -99,6 +103,11 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
         metrics[label] = path_metrics(r.columns, ref, interface_x=xi) if r.columns else {}
         metrics[label]["complete"] = r.complete
         metrics[label]["error"] = r.error
+    pc = data["components"]["controller"].get("parameters", {})
+    metrics["plan_bias"] = {"yaw": float(pc.get("bias_yaw", 0.0)), "pitch": float(pc.get("bias_pitch", 0.0))}
+    metrics["controller_name"] = controller_name(metrics["controller"])
+    metrics["stop"] = float(data["experiment"]["stop"])
+    metrics["tracker_seed"] = data["components"].get("tracker", {}).get("parameters", {}).get("seed")
     c, o = metrics["closed"].get("rms_error"), metrics["open"].get("rms_error")
     metrics["rms_ratio"] = (o / c) if c and o else None
     if xi is not None:
@@ -133,57 +142,186 @@ def closed_and_open_scenarios(spec: str = "line", controller: str | None = None,
     return scenarios, data
 
 
-def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Path) -> list[Path]:
-    """Write ``path.png`` (y and z against x with the reference), ``error.png`` (cross-track
-    distance over time) and ``commands.png`` (yaw/pitch and magnet velocity commands)."""
+def controller_name(fmu: str) -> str:
+    """A reader's name for a controller: ``LqrUnit``, ``PidUnit`` or the user's ``module:attr``."""
+    if fmu in _BUILTIN:
+        fmu = _BUILTIN[fmu]
+    if fmu.endswith(":UserUnit"):
+        return os.environ.get(ENV_CONTROLLER, "UserUnit")
+    return fmu.rsplit(":", 1)[-1]
+
+
+#: units of the metrics (``metrics.json``'s ``units`` table)
+UNITS = {"rms_error": "m", "max_error": "m", "rms_error_y": "m", "rms_error_z": "m", "final_error": "m",
+         "band": "m", "wobble_box": "m", "distance_x": "m", "progress": "m", "interface_x": "m",
+         "rms_error_oil": "m", "rms_error_gel": "m", "rms_error_y_gel": "m", "max_error_gel": "m",
+         "time_in_gel": "s", "settling_time": "s", "rms_yaw": "rad", "max_yaw": "rad", "rms_pitch": "rad",
+         "max_pitch": "rad", "rms_vel": "m/s", "max_vel": "m/s", "saturations": "1", "saturation_fraction": "1",
+         "rms_ratio": "1", "rms_ratio_gel": "1", "stop": "s", "plan_bias": "rad"}
+
+
+def _round(v: Any, digits: int = 4) -> Any:
+    """``v`` with every float rounded to ``digits`` significant digits (containers recursively)."""
+    if isinstance(v, float) and np.isfinite(v) and v != 0.0:
+        return float(f"{v:.{digits}g}")
+    if isinstance(v, dict):
+        return {k: _round(x, digits) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_round(x, digits) for x in v]
+    return v
+
+
+def metrics_document(metrics: dict[str, Any]) -> dict[str, Any]:
+    """What ``metrics.json`` holds: ``metrics`` rounded (4 significant digits, SI units), their
+    ``units``, and a ``summary`` in mm / s a reader can compare at a glance."""
+    doc = _round(dict(metrics))
+    doc["units"] = UNITS
+
+    def mm(m, k):
+        v = m.get(k)
+        return None if v is None else round(v * 1e3, 3)
+    summary = {}
+    for k in ("closed", "open"):
+        m = metrics.get(k) or {}
+        summary[k] = {"rms_error_mm": mm(m, "rms_error"), "max_error_mm": mm(m, "max_error"),
+                      "rms_cross_track_mm": mm(m, "rms_error_y"), "rms_depth_mm": mm(m, "rms_error_z"),
+                      "settling_time_s": None if m.get("settling_time") is None else round(m["settling_time"], 1)}
+        if metrics.get("interface_x") is not None:
+            summary[k].update(rms_error_oil_mm=mm(m, "rms_error_oil"), rms_error_gel_mm=mm(m, "rms_error_gel"))
+    for k in ("rms_ratio", "rms_ratio_gel"):
+        if metrics.get(k) is not None:
+            summary[k] = round(metrics[k], 2)
+    doc["summary"] = summary
+    return doc
+
+
+def summary_text(metrics: dict[str, Any], out: Path | None = None) -> str:
+    """The printed summary: per loop the RMS and maximum distance to the path [mm] (cross-track,
+    depth, in the gel), the settling time [s], and the open/closed ratios."""
+    seed = metrics.get("tracker_seed")
+    lines = [f"{metrics.get('scenario')}: {metrics.get('controller_name')}, {metrics.get('stop', 0):g} s"
+             + (f", tracker seed {seed}" if seed is not None else "")]
+    for k in ("closed", "open"):
+        m = metrics.get(k) or {}
+        if not m.get("rms_error"):
+            lines.append(f"  {k:6s} loop: failed, no metrics")
+            continue
+        st = m.get("settling_time")
+        gel = (f"; in the gel {m['rms_error_gel'] * 1e3:.2f} mm RMS (oil {m['rms_error_oil'] * 1e3:.2f} mm)"
+               if m.get("rms_error_gel") is not None and m.get("rms_error_oil") is not None else "")
+        lines.append(f"  {k:6s} loop: RMS {m['rms_error'] * 1e3:.2f} mm (cross-track {m['rms_error_y'] * 1e3:.2f} mm, "
+                     f"depth {m['rms_error_z'] * 1e3:.2f} mm), max {m['max_error'] * 1e3:.2f} mm, settling "
+                     + (f"{st:.1f} s" if isinstance(st, (int, float)) else "not reached") + gel)
+    ratio = metrics.get("rms_ratio")
+    text = "  open/closed RMS ratio: " + (f"{ratio:.1f}x" if ratio else "not defined")
+    if metrics.get("rms_ratio_gel"):
+        text += f" (in the gel {metrics['rms_ratio_gel']:.1f}x)"
+    lines.append(text + (f"; wrote {out}" if out is not None else ""))
+    return "\n".join(lines)
+
+
+def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Path,
+               metrics: dict[str, Any] | None = None) -> list[Path]:
+    """Write ``path.png`` (the robot's path from above and its depth, over the reference path and
+    the oil/gel interface, titled with the scenario, the controller and the RMS figures),
+    ``error.png`` (distance to the path's nearest point over time) and ``commands.png`` (the
+    field axis the plan produces, bias included, against the path's tangent at the robot's
+    nearest point, in both loops; the magnet velocity commands)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from .control import reference
+    from .pathmetrics import path_errors
+    from .refpath import path_from_ref, path_points
+    metrics = metrics or {}
     out = Path(out)
     paths = []
+    runs = ((closed, "closed loop", "C0"), (open_, "open loop", "C1"))
+    err = {name: path_errors(r.columns["plant.x"], r.columns["plant.y"], r.columns["plant.z"], ref)
+           for r, name, _ in runs}
+    xi = metrics.get("interface_x")
+    name = metrics.get("controller_name", "controller")
+    ratio = metrics.get("rms_ratio")
+    title = (f"{metrics.get('scenario', '')}: {name}, RMS distance to the path "
+             f"{(metrics.get('closed') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm closed, "
+             f"{(metrics.get('open') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm open"
+             + (f" ({ratio:.1f}x)" if ratio else ""))
 
-    def save(fig, name):
+    def save(fig, fname):
         FigureCanvasAgg(fig)
-        paths.append(write_atomic(out / name, lambda p: fig.savefig(p, format="png", dpi=120)))
+        paths.append(write_atomic(out / fname, lambda p: fig.savefig(p, format="png", dpi=120)))
 
-    fig = Figure(figsize=(8, 6))
-    for i, (c, lab) in enumerate((("y", "y [mm]"), ("z", "z [mm]"))):
-        ax = fig.add_subplot(2, 1, i + 1)
-        for r, name in ((closed, "closed loop"), (open_, "open loop")):
-            ax.plot(r.columns["plant.x"] * 1e3, r.columns[f"plant.{c}"] * 1e3, label=name)
-        x = closed.columns["plant.x"]
-        yr, zr, _ = reference(x, **ref)
-        ax.plot(x * 1e3, (yr if c == "y" else zr) * 1e3, "k--", label="reference")
-        ax.set_ylabel(lab)
-        ax.legend(fontsize=8)
+    fig = Figure(figsize=(8, 8))
+    fig.suptitle(title, fontsize=10)
+    ax = fig.add_subplot(2, 1, 1)
+    xs = np.concatenate([closed.columns["plant.x"], open_.columns["plant.x"]])
+    ys = np.concatenate([closed.columns["plant.y"], open_.columns["plant.y"]])
+    for r, lab, col in runs:
+        ax.plot(r.columns["plant.x"] * 1e3, r.columns["plant.y"] * 1e3, color=col, label=f"{lab} ({name})"
+                if lab == "closed loop" else lab)
+    pts = path_points(path_from_ref(ref), (float(xs.min()), float(xs.max())))
+    ax.plot(pts[:, 0] * 1e3, pts[:, 1] * 1e3, "k--", label="reference path")
+    pad = 0.1 * max(np.ptp(xs), np.ptp(ys), 1e-3)
+    ax.set_xlim((xs.min() - pad) * 1e3, (xs.max() + pad) * 1e3)
+    ax.set_ylim((ys.min() - pad) * 1e3, (ys.max() + pad) * 1e3)
+    if xi is not None:
+        ax.axvline(xi * 1e3, color="tab:brown", ls=":", label=f"oil | gel interface (x = {xi * 1e3:g} mm)")
     ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title("from above", fontsize=9)
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(2, 1, 2)
+    for r, lab, col in runs:
+        ax.plot(err[lab]["s"] * 1e3, r.columns["plant.z"] * 1e3, color=col, label=lab)
+    zr = path_from_ref(ref).z_ref
+    ax.axhline(zr * 1e3, color="k", ls="--", label="reference depth")
+    if xi is not None:
+        ax.text(0.01, 0.02, "gel: plant x >= interface", transform=ax.transAxes, fontsize=7)
+    ax.set_xlabel("progress along the path [mm]")
+    ax.set_ylabel("z [mm]")
+    ax.legend(fontsize=8)
     save(fig, "path.png")
 
     fig = Figure(figsize=(8, 4))
     ax = fig.add_subplot(1, 1, 1)
-    for r, name in ((closed, "closed loop"), (open_, "open loop")):
-        yr, zr, head = reference(r.columns["plant.x"], **ref)
-        d = np.hypot((r.columns["plant.y"] - yr) * np.cos(head), r.columns["plant.z"] - zr)
-        ax.plot(r.columns["time"], d * 1e3, label=name)
+    for r, lab, col in runs:
+        ax.plot(r.columns["time"], err[lab]["distance"] * 1e3, color=col, label=lab)
+    if xi is not None:
+        for r, lab, col in runs:
+            x = r.columns["plant.x"]
+            if np.any(x >= xi):
+                ax.axvline(r.columns["time"][np.argmax(x >= xi)], color=col, ls=":", lw=0.8,
+                           label=f"{lab} enters the gel")
     ax.axhline(1.0, color="k", ls=":", label="1 mm band")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("cross-track distance [mm]")
+    ax.set_ylabel("distance to the path [mm]")
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     save(fig, "error.png")
 
-    fig = Figure(figsize=(8, 6))
+    bias = metrics.get("plan_bias") or {"yaw": 0.0, "pitch": 0.0}
+    fig = Figure(figsize=(8, 7))
+    fig.suptitle(f"{metrics.get('scenario', '')}: commands ({name} closed loop; open loop = the plan)", fontsize=10)
     ax = fig.add_subplot(2, 1, 1)
-    for r, name in ((closed, "closed"), (open_, "open")):
-        ax.plot(r.columns["time"], r.columns["controller.u_yaw"], label=f"yaw ({name})")
-        ax.plot(r.columns["time"], r.columns["controller.u_pitch"], label=f"pitch ({name})")
-    ax.set_ylabel("field-axis angle [rad]")
-    ax.legend(fontsize=8)
+    for r, lab, col in runs:
+        t = r.columns["time"]
+        dyaw = r.columns["controller.u_yaw"] + bias["yaw"] - err[lab]["heading"]
+        dyaw = (dyaw + np.pi) % (2 * np.pi) - np.pi
+        ax.plot(t, np.degrees(dyaw), color=col, label=f"{lab}: field-axis yaw - path tangent")
+        ax.plot(t, np.degrees(r.columns["controller.u_pitch"] + bias["pitch"]), color=col, ls="--",
+                label=f"{lab}: field-axis elevation")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_ylabel("field-axis error [deg]")
+    ax.set_title("the field axis produced (plan bias included) against the path at the robot's nearest point",
+                 fontsize=8)
+    ax.legend(fontsize=7)
     ax = fig.add_subplot(2, 1, 2)
     for c in "xyz":
         ax.plot(closed.columns["time"], closed.columns[f"controller.vel_cmd_{c}"] * 1e3, label=f"v_{c} (closed)")
+    ax.plot(open_.columns["time"], np.hypot(open_.columns["controller.vel_cmd_x"],
+                                            open_.columns["controller.vel_cmd_y"]) * 1e3, "k:",
+            label="|v_xy| (open: v_ff along the plan)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("magnet velocity command [mm/s]")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     save(fig, "commands.png")
     return paths
 
@@ -207,26 +345,17 @@ def main_closed_loop(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     closed.write(out / "closed")
     open_.write(out / "open")
+    doc = metrics_document(metrics)
     write_atomic(out / "metrics.json",
-                 lambda p: p.write_text(json.dumps(metrics, indent=2, default=float)))
+                 lambda p: p.write_text(json.dumps(doc, indent=2, default=float)))
     if closed.columns and open_.columns:
-        plot_study(closed, open_, metrics["reference"], out)
+        plot_study(closed, open_, metrics["reference"], out, metrics)
     failed = [(k, r) for k, r in (("closed", closed), ("open", open_)) if not r.complete]
     for k, r in failed:
         first = str(r.error).strip().splitlines()[0] if r.error else "no reason given"
         print(f"{prog}: the {k}-loop run failed: {first} (rows until then kept in {out / k}; the "
               "full error in its summary.json)", file=sys.stderr)
     if not args.quiet:
-        for k in ("closed", "open"):
-            m = metrics[k]
-            if not m.get("rms_error") and not metrics[k].get("complete"):
-                print(f"{k:6s}: failed, no metrics")
-                continue
-            st = m.get("settling_time")
-            print(f"{k:6s}: RMS {m.get('rms_error', float('nan')) * 1e3:.2f} mm, max "
-                  f"{m.get('max_error', float('nan')) * 1e3:.2f} mm, settling "
-                  + (f"{st:.1f} s" if isinstance(st, (int, float)) else "not reached"))
-        ratio = metrics["rms_ratio"]
-        print("open/closed RMS ratio: " + (f"{ratio:.1f}" if ratio else "not defined") + f"; wrote {out}")
+        print(summary_text(metrics, out))
     return 0 if not failed else 1
 

@@ -159,8 +159,10 @@ def test_scenario_string_parameters_are_typed():
 
 
 # ------------------------------------------------------------------ the targets in the loop
-#: run length per scenario [s]: the shortest that shows the targets (the corner is passed at 14 s)
-STOP = {"curve": 40.0, "turn": 50.0, "line": 40.0}
+#: run length per scenario [s]: the shortest that shows the targets.  The corner is passed at 14 s and
+#: the robot needs the rest of the minute to come back (over 45 s the ratios are 4.3-5.2x, measured);
+#: the robot enters the gel at 16 s on `line`
+STOP = {"curve": 30.0, "turn": 60.0, "line": 30.0}
 
 
 def _one(job):
