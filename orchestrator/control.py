@@ -188,6 +188,9 @@ _PARAMS: dict[str, tuple[float, str]] = {
     "bias_yaw": (0.0, "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
                       "calibration error, present in closed and open loop alike)"),
     "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
+    "schedule": (False, "gain scheduling: step the gel's design once the tracked x passes interface_x "
+                        "(the built-in units; a user's unit steps its one system)"),
+    "interface_x": (0.048, "x of the oil/gel interface plane the schedule switches at [m]"),
 }
 _INPUTS = {"est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
            "est_valid": "tracker estimate valid", "axis_x": "tracked axis x", "axis_y": "tracked axis y",
@@ -612,10 +615,7 @@ def _cached_model(eta1: float, f: float, p: float, eta_gel: float | None = None,
 
 def _schedule_params() -> dict[str, tuple[Any, str]]:
     from helixcosim.helixplant.model import E_GEL_CALIBRATED
-    return {"schedule": (False, "gain scheduling: step the gel's design once the tracked x passes "
-                                "interface_x"),
-            "interface_x": (0.048, "x of the oil/gel interface plane the schedule switches at [m]"),
-            "design_eta_gel": (4.39, "gel viscosity the gel's design is made for [Pa s]"),
+    return {"design_eta_gel": (4.39, "gel viscosity the gel's design is made for [Pa s]"),
             "design_E_gel": (float(E_GEL_CALIBRATED), "gel modulus the gel's design is made for [Pa]")}
 
 
@@ -731,7 +731,10 @@ class UserUnit(ControllerUnit):
 
 
 class OpenLoopUnit(PidUnit):
-    """The open-loop twin: the PID unit with ``closed_loop = false`` (feed-forward only)."""
+    """The open-loop twin: the PID unit with ``closed_loop = false`` (feed-forward only): its plan
+    steers the field axis along the path's tangent at the point nearest to the tracked position
+    (rate-limited by ``max_turn_rate``) and carries the magnet along it at ``v_ff``, without
+    correcting the robot's offset."""
 
     model = "OpenLoopUnit"
     defaults = {"closed_loop": False}
