@@ -132,7 +132,8 @@ def test_closed_loop_cuts_rms_fivefold(controller):
     """Issue 6: each built-in controller in the loop (tracker noise and latency, actuator limits)
     cuts the RMS cross-track error of the open-loop run at least fivefold on the built-in line:
     released 5 deg off the line, with the actuation plan's field axis 3 deg / 2 deg off (measured
-    over 60 s: cascaded PID 6.4x, LQR 5.4x, the same for tracker seeds 1, 2 and 7)."""
+    over 60 s with the head-first robot, the nearest-point errors and the gel schedule of issue 18:
+    cascaded PID 24x, LQR 26x, the same for tracker seeds 1, 2 and 7)."""
     from helixcosim.closedloop import closed_and_open
     _, _, m = closed_and_open("line", controller, stop=60.0)
     assert m["closed"]["complete"] and m["open"]["complete"]

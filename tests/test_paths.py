@@ -216,3 +216,20 @@ def test_line_meets_the_target_in_the_gel(loop_metrics):
     for c in ("open", "pid", "lqr"):
         m = loop_metrics[("line", c, 1)]
         assert m["time_in_gel"] > 10.0 and m["rms_error_oil"] is not None
+
+
+def test_metrics_document_and_summary_name_units_and_round():
+    from helixcosim.closedloop import metrics_document, summary_text
+    m = {"scenario": "line", "controller_name": "LqrUnit", "stop": 60.0, "tracker_seed": 7, "interface_x": 0.048,
+         "closed": {"rms_error": 0.000414259, "max_error": 0.00152, "rms_error_y": 0.0003, "rms_error_z": 0.00028,
+                    "settling_time": 12.345, "rms_error_oil": 0.0007, "rms_error_gel": 0.000121},
+         "open": {"rms_error": 0.0109671, "max_error": 0.0142, "rms_error_y": 0.007, "rms_error_z": 0.0084,
+                  "settling_time": None, "rms_error_oil": 0.005, "rms_error_gel": 0.0124},
+         "rms_ratio": 26.4738, "rms_ratio_gel": 102.48}
+    doc = metrics_document(m)
+    assert doc["closed"]["rms_error"] == 0.0004143 and doc["units"]["rms_error"] == "m"
+    assert doc["summary"]["closed"]["rms_error_gel_mm"] == 0.121 and doc["summary"]["rms_ratio"] == 26.47
+    text = summary_text(m)
+    assert "line: LqrUnit, 60 s, tracker seed 7" in text
+    assert "RMS 0.41 mm (cross-track 0.30 mm, depth 0.28 mm), max 1.52 mm, settling 12.3 s" in text
+    assert "in the gel 0.12 mm RMS" in text and "open/closed RMS ratio: 26.5x (in the gel 102.5x)" in text
