@@ -171,7 +171,8 @@ _PARAMS: dict[str, tuple[float, str]] = {
     "k_follow": (2.0, "gain of the magnet-carrying loop [1/s]"),
     "v_ff": (0.00145, "feed-forward magnet speed along the path's tangent at the nearest point [m/s] "
                       "(open loop: the only motion)"),
-    "max_angle": (0.5, "limit of |yaw - plan heading| and |pitch| [rad]"),
+    "max_angle": (0.5, "limit of |yaw - plan heading| and (max_pitch = 0) of |pitch| [rad]"),
+    "max_pitch": (0.0, "limit of |pitch| [rad]; 0: max_angle"),
     "max_turn_rate": (0.2, "largest rate at which the plan's heading (feed-forward yaw, direction of the "
                            "magnet's feed-forward travel) turns towards the path's tangent [rad/s]; 0: "
                            "no limit (a 90 deg step makes the robot turn the other way, tail first)"),
@@ -303,6 +304,8 @@ class ControllerUnit:
                 raise ControllerError(f"{self.name}: {self.model} has no variable {k!r}")
             self.values[k] = v
         v = self.values
+        if not (isinstance(v["max_pitch"], (int, float)) and math.isfinite(v["max_pitch"]) and v["max_pitch"] >= 0):
+            raise ControllerError(f"{self.name}: max_pitch = {v['max_pitch']!r} must be a finite number >= 0 [rad]")
         for k in ("dt", "p", "max_angle", "arm_v_max", "wavelength"):
             if not (isinstance(v[k], (int, float)) and math.isfinite(v[k]) and v[k] > 0):
                 raise ControllerError(f"{self.name}: {k} = {v[k]!r} must be a finite number > 0")
@@ -521,14 +524,15 @@ class ControllerUnit:
         head = pr.heading if hold or self._hff is None else self._hff
         cmd = dict(zip(self._out, u)) if not hold else {}
         amax = float(v["max_angle"])
+        pmax = float(v["max_pitch"]) or amax
         sat_a = 0
         dyaw = float(cmd.get("yaw", 0.0))
         pitch = float(cmd.get("pitch", 0.0))
-        clip = self._clip = {"yaw": abs(dyaw) > amax, "pitch": abs(pitch) > amax, "vel": [False] * 3}
+        clip = self._clip = {"yaw": abs(dyaw) > amax, "pitch": abs(pitch) > pmax, "vel": [False] * 3}
         if clip["yaw"]:
             dyaw, sat_a = math.copysign(amax, dyaw), sat_a + 1
         if clip["pitch"]:
-            pitch, sat_a = math.copysign(amax, pitch), sat_a + 1
+            pitch, sat_a = math.copysign(pmax, pitch), sat_a + 1
         yaw = head + dyaw
         # the axis the actuator really produces carries the plan's misalignment
         ya, pa = yaw + float(v["bias_yaw"]), pitch + float(v["bias_pitch"])

@@ -56,6 +56,7 @@ NOT_SEEDS = {"closed_loop": "a switch", "ref_kind": "a choice", "dt": "the sampl
              "decouple": "a switch", "amplitude": "not differentiated yet",
              "wavelength": "not differentiated yet", "x_start": "not differentiated yet",
              "radius": "not differentiated yet", "sweep": "not differentiated yet",
+             "max_pitch": "a clip (the derivative of the branch taken is 0 or 1)",
              "max_turn_rate": "a rate limit (the derivative of the branch taken)",
              "interface_x": "where the gain schedule switches (the derivative of the branch taken is 0)"}
 
