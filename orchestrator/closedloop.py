@@ -273,8 +273,10 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
         ax.plot(err[lab]["s"] * 1e3, r.columns["plant.z"] * 1e3, color=col, label=lab)
     zr = path_from_ref(ref).z_ref
     ax.axhline(zr * 1e3, color="k", ls="--", label="reference depth")
-    if xi is not None:
-        ax.text(0.01, 0.02, "gel: plant x >= interface", transform=ax.transAxes, fontsize=7)
+    if xi is not None and np.any(closed.columns["plant.x"] >= xi):
+        i = int(np.argmax(closed.columns["plant.x"] >= xi))
+        ax.axvline(err["closed loop"]["s"][i] * 1e3, color="tab:brown", ls=":",
+                   label="closed loop enters the gel")
     ax.set_xlabel("progress along the path [mm]")
     ax.set_ylabel("z [mm]")
     ax.legend(fontsize=8)
