@@ -625,7 +625,8 @@ def _schedule_params() -> dict[str, tuple[Any, str]]:
 
 def speed_ratio(oil, gel) -> float:
     """How much faster the cross-track error moves per heading angle in the oil than in the gel:
-    the ratio of the linear models' ∂ẏ/∂γ (the swimming speed) [1]."""
+    the ratio of the linear models' ∂ẏ/∂γ [1] (6.4 at the defaults, where the steady swimming
+    speeds differ 5.0x)."""
     return float(np.asarray(oil.A)[0, 3] / np.asarray(gel.A)[0, 3])
 
 

@@ -247,3 +247,19 @@ def test_metrics_document_and_summary_name_units_and_round():
     assert "line: LqrUnit, 60 s, tracker seed 7" in text
     assert "RMS 0.41 mm (cross-track 0.30 mm, depth 0.28 mm), max 1.52 mm, settling 12.3 s" in text
     assert "in the gel 0.12 mm RMS" in text and "open/closed RMS ratio: 26.5x (in the gel 102.5x)" in text
+
+
+def test_linearisation_in_the_gel():
+    """linearise() in the gel (the robot wholly in it): the heading dynamics and the cross-track
+    rate per heading angle are several times slower than in the oil, as the steady speeds are
+    (5.0x slower in the gel at 2 Hz, helixplant.gel)."""
+    from helixcosim.control import _cached_model, speed_ratio
+    from helixcosim.helixplant import PlantParams
+    from helixcosim.helixplant.gel import gel_speed_ratio
+    oil, gel = _cached_model(5.0, 2.0, 0.082), _cached_model(5.0, 2.0, 0.082, 4.39, 950.0)
+    slow = [np.abs(np.linalg.eigvals(np.asarray(G.A)[2:4, 2:4])).max() for G in (oil, gel)]
+    assert 3.0 < slow[0] / slow[1] < 12.0, slow
+    r = speed_ratio(oil, gel)
+    v = gel_speed_ratio(PlantParams(eta1=5.0, eta_gel=4.39, E_gel=950.0), 2.0, 0.082)
+    assert 1.0 / v["ratio"] == pytest.approx(5.0, rel=0.05)
+    assert r == pytest.approx(1.0 / v["ratio"], rel=0.35), (r, v)
