@@ -31,8 +31,9 @@ dF x_p + dM m and dA x_f + dB u, with dF ... dB by central differences of the wh
 (:func:`helixcosim.controltangents.design_derivatives`).
 
 The unit-side hook (:class:`helixcosim.control.ControllerUnit`) is the Boolean parameter
-``kalman``: with it on, the four signals e_y, e_z, beta, gamma_err (and est_y, est_z, rebuilt
-from them) are replaced by the filtered ones before any core system sees them.
+``kalman``: with it on, the four signals e_y, e_z, beta, gamma_err (the errors at the path's
+nearest point) are replaced by the filtered ones before any core system sees them; est_x, est_y,
+est_z stay the tracker's fixes.
 """
 from __future__ import annotations
 

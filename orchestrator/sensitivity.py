@@ -266,9 +266,9 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
                             comparison, ranking, so, tol, failures, breaks, path)
 
 
-#: the controller's reference parameters -> the keywords of helixcosim.refpath.reference
+#: the controller's reference parameters -> the path keywords of helixcosim.refpath.path_from_ref
 _REF_KEYS = {"y_ref": "y0", "z_ref": "z_ref", "amplitude": "amplitude", "wavelength": "wavelength",
-             "x_start": "x_start"}
+             "x_start": "x_start", "radius": "radius", "sweep": "sweep"}
 
 
 def _controller_reference(scenario: Scenario) -> dict[str, Any] | None:
@@ -281,9 +281,13 @@ def _controller_reference(scenario: Scenario) -> dict[str, Any] | None:
     values = {**_defaults(comp.fmu), **comp.parameters}
     if "closed_loop" not in values or "ref_kind" not in values:
         return None
-    return {"kind": int(values["ref_kind"]), "y0": float(values["y_ref"]),
-            "z_ref": float(values["z_ref"]), "amplitude": float(values["amplitude"]),
-            "wavelength": float(values["wavelength"]), "x_start": float(values["x_start"])}
+    ref = {"kind": int(values["ref_kind"]), "y0": float(values["y_ref"]), "z_ref": float(values["z_ref"])}
+    for k in ("amplitude", "wavelength", "x_start", "radius", "sweep"):
+        if k in values:
+            ref[k] = float(values[k])
+    if values.get("waypoints"):
+        ref["waypoints"] = str(values["waypoints"])
+    return ref
 
 
 def path_sensitivities(params, groups, refs, steps, ref, closed, opens, fd_runs) -> list[dict[str, Any]]:
