@@ -201,6 +201,8 @@ _PARAMS: dict[str, tuple[float, str]] = {
     "bias_yaw": (0.0, "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
                       "calibration error, present in closed and open loop alike)"),
     "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
+    "anti_windup": (False, "hold the core system's state in a step whose angle command is clipped "
+                           "(conditional integration: no integrator wind-up while saturated)"),
     "schedule": (False, "gain scheduling: step the gel's design once the tracked x passes interface_x "
                         "(the built-in units; a user's unit steps its one system)"),
     "interface_x": (0.048, "x of the oil/gel interface plane the schedule switches at [m]"),
@@ -304,6 +306,7 @@ class ControllerUnit:
         self._dM: list[tuple[np.ndarray, ...] | None] = [None] * _tan.N_TAN
         self._tx: np.ndarray | None = None      # (N_TAN, nstates) core state tangents
         self._clip = {"yaw": False, "pitch": False, "vel": [False] * 3}
+        self._held = False       # the core's state held this step (anti_windup)
         self._kf: _est.SteadyKalman | None = None   # the state estimator (parameter kalman)
         self._prev = None        # the last step's Projection (monotone progress)
         self._hff = None         # the plan's heading [rad] (None until the first frame)
@@ -469,7 +472,7 @@ class ControllerUnit:
                     xb, ub = state["x_before"], state["u"]
                     ty = ty + dC @ xb + dD @ ub
                     txn = txn + dA @ xb + dB @ ub
-                self._tx[k] = txn
+                self._tx[k] = tx if self._held else txn  # anti-windup: the state held
                 if not bool(v["closed_loop"]):
                     ty = np.zeros_like(ty)
             tcmd = dict(zip(self._out, ty))
@@ -619,6 +622,12 @@ class ControllerUnit:
             raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
         self._set_commands(pr, self._raw["e_y"], self._raw["e_z"],
                            y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
+        # anti-windup (conditional integration): a clipped angle command holds the core's state
+        core = getattr(self._step, "state", None)
+        self._held = bool(v["anti_windup"] and core is not None and bool(v["closed_loop"])
+                          and (self._clip["yaw"] or self._clip["pitch"]))
+        if self._held:
+            core["x"] = core["x_before"]
         self._estimator_predict()
         self._step_tangents(hold=False)
 

@@ -207,3 +207,34 @@ def test_parameter_seeds_on_curved_paths_match_differences(cls, name, path):
     tangent = base[:, len(TAN_OUTPUTS):]
     assert np.abs(fd).max() > 0, "the parameter changes nothing in this run"
     check(tangent, fd, f"{cls.__name__} {name} {path}", tol=1e-6 if not name.startswith("design") else 1e-5)
+
+
+@pytest.mark.parametrize("cls", [PidUnit, LqrUnit])
+def test_anti_windup_tangents_match_differences(cls):
+    """anti_windup holds the core's state in a step whose angle command clips (conditional
+    integration): its tangent is held too (the derivative of the branch taken).  A limit at 0.8 of
+    the largest command clips part of the steps; the tangents then match central differences."""
+    free = run(cls, {})
+    yaw = np.abs(free[:, list(TAN_OUTPUTS).index("u_yaw")])
+    pitch = np.abs(free[:, list(TAN_OUTPUTS).index("u_pitch")])
+    lim = 0.8 * max(yaw.max(), pitch.max())
+    params = {"anti_windup": True, "max_angle": lim, "max_pitch": lim}
+    base = run(cls, params)
+    u = cls("c")
+    u.initialize({"dt": H, **params}, 0.0)
+    clipped = []
+    for i in range(N):
+        vals = inputs_at(i, False)
+        u.set(list(vals), list(vals.values()))
+        u.set(["est_valid"], [True])
+        u.do_step(i * H, H)
+        clipped.append(u._held)
+    assert 0 < sum(clipped) < N, sum(clipped)  # both branches are taken
+    d = 1e-7
+    plus = run(cls, params, delta=d, with_tangents=False)
+    minus = run(cls, params, delta=-d, with_tangents=False)
+    fd = (plus[:, :len(TAN_OUTPUTS)] - minus[:, :len(TAN_OUTPUTS)]) / (2 * d)
+    check(base[:, len(TAN_OUTPUTS):], fd, f"{cls.__name__} anti-windup")
+    # and the held state differs from the wound-up one: the option does something
+    wound = run(cls, {"max_angle": lim, "max_pitch": lim})
+    assert np.abs(wound[:, :len(TAN_OUTPUTS)] - base[:, :len(TAN_OUTPUTS)]).max() > 0

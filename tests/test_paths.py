@@ -212,11 +212,11 @@ def test_curved_paths_at_least_one_controller_cuts_fivefold(loop_metrics, spec):
             assert loop_metrics[(spec, c, seed)]["progress_steps"] >= 0   # the unit's progress too
 
 
-@pytest.mark.parametrize("spec", ["curve", pytest.param("turn", marks=pytest.mark.xfail(
-    strict=True, reason="not met: the PID cuts the turn's RMS error 2.3x / 2.6x / 3.5x (seeds 1, 2, 7; "
-                        "the LQR 9.1x / 8.9x / 7.5x), measured over 60 s"))])
+@pytest.mark.parametrize("spec", ["curve", "turn"])
 def test_curved_paths_both_controllers_cut_threefold(loop_metrics, spec):
-    """Issue 18: both built-in controllers cut the open loop's RMS error 3x, for each seed."""
+    """Issue 18: both built-in controllers cut the open loop's RMS error 3x, for each seed (on
+    `turn` with anti_windup: without it the PID's integrators wind up while its commands clip at
+    the corner, and it made only 2.3x / 2.6x / 3.5x)."""
     r = _ratios(loop_metrics, spec)
     assert min(r.values()) >= 3.0, r
 
