@@ -1,6 +1,6 @@
 """The closed-loop study: run a path-following scenario closed loop and open loop side by side.
 
-``helixcosim closed-loop [SCENARIO] [--controller pid|lqr|module:attr] [--out DIR] [--stop T]
+``helixcosim closed-loop [SCENARIO] [--controller pid|lqr|mpc|module:attr] [--out DIR] [--stop T]
 [--inprocess] [--quiet]`` writes into ``DIR`` (default ``results/closed-loop/NAME``):
 ``metrics.json`` (closed and open loop, see :func:`helixcosim.control.path_metrics`; SI units
 named in its ``units`` table, figures rounded to 4 significant digits, and a ``summary`` in mm),

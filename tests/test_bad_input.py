@@ -377,7 +377,7 @@ CLI_CASES = [
     (["run", "--bogus"], {}, 2, ["unrecognized arguments: --bogus"]),
     # issue 16: usage and scenario errors of every subcommand are exit 2, nothing written
     (["closed-loop", "nosuch"], {}, 2, ["scenario error: scenario: 'nosuch' is not a built-in scenario"]),
-    (["closed-loop", "--controller", "xyz"], {}, 2, ["--controller: 'xyz' must be pid, lqr or module:attr"]),
+    (["closed-loop", "--controller", "xyz"], {}, 2, ["--controller: 'xyz' must be pid, lqr, mpc or module:attr"]),
     (["closed-loop", "plain.toml"], {"plain.toml": 'extends = "fig2"\n'}, 2,
      ["scenario 'plain.toml' has no component 'controller'"]),
     (["export-fmu", "fig2", "--step", "-1", "--out", "s.fmu"], {}, 2,
