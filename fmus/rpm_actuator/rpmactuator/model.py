@@ -66,6 +66,15 @@ __all__ = [
 
 _XYZ = ("x", "y", "z")
 
+
+def _cross(a, b) -> NDArray[np.float64]:
+    """``numpy.cross`` of 3-vectors or rows of 3-vectors (broadcast), the same products and
+    differences, without its axis handling (about ten times faster on these small arrays)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
 #: presets: the paper's experiments (§4.2, Figs. 7-8).  The end-effector speed was
 #: "adjusted experimentally" and not published; the robot's measured maximum speed
 #: in oil stands in for it.
@@ -718,25 +727,25 @@ class RpmActuatorModel:
         if sin_t < 1e-7 and cos_t > 0.0:  # θ → 0: the linearised slerp
             d = t_l - a_l
             an_l = (1.0 - c) * a_l + c * t_l
-            rho_l = c * np.cross(a, d)                 # rotation vector
-            rr_l = u_l + np.cross(rho_l, ref)          # R(ρ) û
+            rho_l = c * _cross(a, d)                 # rotation vector
+            rr_l = u_l + _cross(rho_l, ref)          # R(ρ) û
             # the re-orthonormalisation P⊥a⁺ then unit (at a⁺ = a, û ⊥ a)
             w_l = rr_l - np.outer(an_l @ ref + rr_l @ a, a)
             un_l = w_l - np.outer(w_l @ ref, ref)
-            rate_l = ((1.0 - c) / tau) * np.cross(a, d)
+            rate_l = ((1.0 - c) / tau) * _cross(a, d)
             return tuple(map(tuple, an_l)), tuple(map(tuple, un_l)), tuple(map(tuple, rate_l))
         if sin_t <= 1e-12:  # antipodal: the turn axis û is a choice, not a function
             n = ref
-            b = np.cross(n, a)
+            b = _cross(n, a)
             th_l = np.zeros(nd)
-            b_l = np.cross(u_l, a) + np.cross(n, a_l)
+            b_l = _cross(u_l, a) + _cross(n, a_l)
             n_l = u_l
         else:
             b = (t - a * cos_t) / sin_t
-            n = np.cross(a, b)
+            n = _cross(a, b)
             th_l = -(a_l @ t + t_l @ a) / sin_t
             b_l = (t_l - a_l * cos_t + np.outer(th_l, a * sin_t - b * cos_t)) / sin_t
-            n_l = np.cross(a_l, b) + np.cross(a, b_l)
+            n_l = _cross(a_l, b) + _cross(a, b_l)
         sg = theta * c
         sg_l = th_l * c + theta * c_l
         cs, ss = math.cos(sg), math.sin(sg)
@@ -746,10 +755,10 @@ class RpmActuatorModel:
         an_l = ar_l - np.outer(ar_l @ a_new, a_new)
         # R(nσ) û = û cos σ + (n × û) sin σ + n (n·û)(1 − cos σ)
         nu = float(n @ ref)
-        nxu = np.cross(n, ref)
+        nxu = _cross(n, ref)
         rr = ref * cs + nxu * ss + n * nu * (1.0 - cs)
         rr_l = (u_l * cs + np.outer(sg_l, nxu * cs - ref * ss + n * nu * ss)
-                + (np.cross(n_l, ref) + np.cross(n, u_l)) * ss
+                + (_cross(n_l, ref) + _cross(n, u_l)) * ss
                 + (n_l * nu + np.outer(n_l @ ref + u_l @ n, n)) * (1.0 - cs))
         ar = float(a_new @ rr)
         w = rr - a_new * ar
