@@ -43,7 +43,7 @@ def _first_line(text: str | None) -> str:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .designs import GsaError
     from .master import check_step, run_scenario
-    from .scenario import ScenarioError, load_scenario
+    from .scenario import load_scenario
     from .study import run_sweep, write_sweep
     import contextlib
     import tempfile
@@ -72,9 +72,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
             return 1 if failed else 0
         res = run_scenario(sc, progress=Progress(sc.name, args.quiet), timeout=engine_kw["timeout"], **kw)
         paths = res.write(out)
-    except ScenarioError as exc:
-        print(f"helixcosim run: scenario error: {exc}", file=sys.stderr)
-        return 2
     except GsaError as exc:  # --resume with another run list's checkpoint
         print(f"helixcosim run: {exc}", file=sys.stderr)
         return 2
@@ -92,17 +89,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce, verdict_counts
-    from .scenario import ScenarioError
     out = Path(args.out)
     check_output_folder(out)
     engine_kw = _engine_kw(args)
-    try:
-        doc = reproduce(out, quick=args.quick, **engine_kw,
-                        progress=lambda label: Progress(label, args.quiet),
-                        fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
-    except ScenarioError as exc:
-        print(f"helixcosim reproduce: scenario error: {exc}", file=sys.stderr)
-        return 2
+    doc = reproduce(out, quick=args.quick, **engine_kw,
+                    progress=lambda label: Progress(label, args.quiet),
+                    fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
     for e in doc["errors"]:
         print(f"helixcosim reproduce: {e}", file=sys.stderr)
     if not args.quiet:
@@ -117,7 +109,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_sensitivity(args: argparse.Namespace) -> int:
     from .designs import GsaError
-    from .scenario import ScenarioError, load_scenario
+    from .scenario import load_scenario
     from .sensitivity import local_sensitivity, write_study
     try:
         sc = load_scenario(args.scenario)
@@ -130,9 +122,6 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
                                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None,
                                   progress=Progress(f"{sc.name} sensitivity runs", args.quiet))
         paths = write_study(study, out)
-    except ScenarioError as exc:
-        print(f"helixcosim sensitivity: scenario error: {exc}", file=sys.stderr)
-        return 2
     except RuntimeError as exc:
         print(f"helixcosim sensitivity: {exc}", file=sys.stderr)
         return 1
@@ -149,7 +138,7 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from .export import export_fmu, export_ssp
-    from .scenario import ScenarioError, load_scenario
+    from .scenario import load_scenario
     fmu_dir = Path(args.fmu_dir) if args.fmu_dir else None
     try:
         sc = load_scenario(args.scenario)
@@ -158,9 +147,6 @@ def _cmd_export(args: argparse.Namespace) -> int:
             path = export_fmu(sc, Path(args.out), fmu_dir=fmu_dir, step=args.step)
         else:
             path = export_ssp(sc, Path(args.out), fmu_dir=fmu_dir, for_fmpy=not args.strict_magnet)
-    except ScenarioError as exc:
-        print(f"helixcosim export-{args.kind}: scenario error: {exc}", file=sys.stderr)
-        return 2
     except OSError as exc:
         print(f"helixcosim export-{args.kind}: cannot write {args.out!r}: {exc}", file=sys.stderr)
         return 2
@@ -405,6 +391,7 @@ class _Parser(argparse.ArgumentParser):
 def main(argv: list[str] | None = None) -> int:
     import os
     from .engine import EngineError
+    from .scenario import ScenarioError
     parser = make_parser()
     args = parser.parse_args(argv)
     fd = getattr(args, "fmu_dir", None)
@@ -428,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except (EngineError, UsageError) as exc:  # --workers, --scheduler, --timeout, --out: usage errors
         print(f"helixcosim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ScenarioError as exc:  # every subcommand: a scenario (or its use) that cannot run
+        print(f"helixcosim {args.command}: scenario error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback (HELIXCOSIM_TRACEBACK=1 for it)
         if os.environ.get("HELIXCOSIM_TRACEBACK", "0") == "1":

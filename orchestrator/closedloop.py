@@ -49,15 +49,8 @@ def _raw(spec: str) -> dict:
 
 
 def _ref_of(data: dict) -> dict[str, Any]:
-    pc = data["components"]["controller"].get("parameters", {})
-    ref = {"kind": int(pc.get("ref_kind", 0)), "y0": float(pc.get("y_ref", 0.0)),
-           "z_ref": float(pc.get("z_ref", 0.0))}
-    for k in ("amplitude", "wavelength", "x_start", "radius", "sweep"):
-        if k in pc:
-            ref[k] = float(pc[k])
-    if "waypoints" in pc:
-        ref["waypoints"] = str(pc["waypoints"])
-    return ref
+    from .refpath import ref_from_params
+    return ref_from_params(data["components"]["controller"].get("parameters", {}))
 
 
 def _interface_of(data: dict) -> float | None:
@@ -231,12 +224,13 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from .pathmetrics import path_errors
-    from .refpath import path_from_ref, path_points
+    from .refpath import path_from_ref, path_points, wrap_angle
     metrics = metrics or {}
     out = Path(out)
     paths = []
     runs = ((closed, "closed loop", "C0"), (open_, "open loop", "C1"))
-    err = {name: path_errors(r.columns["plant.x"], r.columns["plant.y"], r.columns["plant.z"], ref)
+    path = path_from_ref(ref)  # built once for every figure
+    err = {name: path_errors(r.columns["plant.x"], r.columns["plant.y"], r.columns["plant.z"], path)
            for r, name, _ in runs}
     xi = metrics.get("interface_x")
     name = metrics.get("controller_name", "controller")
@@ -258,7 +252,7 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     for r, lab, col in runs:
         ax.plot(r.columns["plant.x"] * 1e3, r.columns["plant.y"] * 1e3, color=col, label=f"{lab} ({name})"
                 if lab == "closed loop" else lab)
-    pts = path_points(path_from_ref(ref), (float(xs.min()), float(xs.max())))
+    pts = path_points(path, (float(xs.min()), float(xs.max())))
     ax.plot(pts[:, 0] * 1e3, pts[:, 1] * 1e3, "k--", label="reference path")
     pad = 0.1 * max(np.ptp(xs), np.ptp(ys), 1e-3)
     ax.set_xlim((xs.min() - pad) * 1e3, (xs.max() + pad) * 1e3)
@@ -272,7 +266,7 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax = fig.add_subplot(2, 1, 2)
     for r, lab, col in runs:
         ax.plot(err[lab]["s"] * 1e3, r.columns["plant.z"] * 1e3, color=col, label=lab)
-    zr = path_from_ref(ref).z_ref
+    zr = path.z_ref
     ax.axhline(zr * 1e3, color="k", ls="--", label="reference depth")
     if xi is not None and np.any(closed.columns["plant.x"] >= xi):
         i = int(np.argmax(closed.columns["plant.x"] >= xi))
@@ -306,8 +300,7 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax = fig.add_subplot(2, 1, 1)
     for r, lab, col in runs:
         t = r.columns["time"]
-        dyaw = r.columns["controller.u_yaw"] + bias["yaw"] - err[lab]["heading"]
-        dyaw = (dyaw + np.pi) % (2 * np.pi) - np.pi
+        dyaw = wrap_angle(r.columns["controller.u_yaw"] + bias["yaw"] - err[lab]["heading"])
         ax.plot(t, np.degrees(dyaw), color=col, label=f"{lab}: field-axis yaw - path tangent")
         ax.plot(t, np.degrees(r.columns["controller.u_pitch"] + bias["pitch"]), color=col, ls="--",
                 label=f"{lab}: field-axis elevation")
@@ -337,14 +330,10 @@ def main_closed_loop(args: argparse.Namespace) -> int:
     from .fileio import check_output_folder
     out = Path(args.out) if args.out else Path("results") / "closed-loop" / Path(args.scenario).stem
     check_output_folder(out)  # before the runs (a usage error: exit 2, nothing written)
-    try:
-        from .engine import Progress
-        closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
-                                                 inprocess=not getattr(args, "cosim", False),
-                                                 progress=lambda label: Progress(label, args.quiet))
-    except ScenarioError as exc:
-        print(f"{prog}: scenario error: {exc}", file=sys.stderr)
-        return 2
+    from .engine import Progress
+    closed, open_, metrics = closed_and_open(args.scenario, args.controller, args.stop,
+                                             inprocess=not getattr(args, "cosim", False),
+                                             progress=lambda label: Progress(label, args.quiet))
     out.mkdir(parents=True, exist_ok=True)
     closed.write(out / "closed")
     open_.write(out / "open")

@@ -294,7 +294,7 @@ class ControllerUnit:
 
     # -- Unit interface
     def outputs(self) -> list[str]:
-        return list(_OUTPUTS) + [f"tan{k}_{n}" for k in range(_tan.N_TAN) for n in _tan.TAN_OUTPUTS]
+        return list(_OUTPUTS) + [name for names in _tan.OUT_NAMES for name in names.values()]
 
     def reset(self) -> None:
         self.values: dict[str, Any] = dict(self._defaults)
@@ -421,7 +421,7 @@ class ControllerUnit:
     def _tangents_active(self) -> list[int]:
         v = self.values
         return [k for k in range(_tan.N_TAN)
-                if self._seeds[k] or any(v[f"tan{k}_{n}"] != 0.0 for n in _tan.TAN_INPUTS)]
+                if self._seeds[k] or any(v[name] != 0.0 for name in _tan.IN_NAMES[k].values())]
 
     def _step_tangents(self, hold: bool) -> None:
         """The output tangents of this step (after :meth:`_set_commands`; see the module
@@ -442,7 +442,7 @@ class ControllerUnit:
         sa = self._axis_sign(plan)
         for k in active:
             seed = self._seeds[k]
-            t = {n: float(v[f"tan{k}_{n}"]) for n in _tan.TAN_INPUTS}
+            t = {n: float(v[name]) for n, name in _tan.IN_NAMES[k].items()}
             one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
             # the projection's derivative: de_n/dp = n, dh/dp = dheading; y_ref shifts the path in y
             t_head = hx * t["est_x"] + hy * (t["est_y"] - one("y_ref"))
@@ -504,7 +504,8 @@ class ControllerUnit:
                        + float(tcmd.get("vel_z", 0.0))]
             for i, c in enumerate("xyz"):
                 out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
-            v.update({f"tan{k}_{n}": val for n, val in out.items()})
+            names = _tan.OUT_NAMES[k]
+            v.update({names[n]: val for n, val in out.items()})
 
     def setter(self, names: Sequence[str]) -> Callable:
         return lambda values, time=None: self.values.update(zip(names, values))
@@ -831,8 +832,8 @@ class MpcUnit(ControllerUnit):
     def do_step(self, t: float, h: float) -> None:
         super().do_step(t, h)
         mpc = getattr(self, "mpc", None)
-        if mpc is not None and mpc.solve_times:
-            self.values["mpc_solve_time"] = mpc.solve_times[-1]
+        if mpc is not None and mpc.solve_time is not None:
+            self.values["mpc_solve_time"] = mpc.solve_time
             self.values["mpc_failures"] = float(mpc.failures)
 
 

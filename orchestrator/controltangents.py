@@ -28,7 +28,6 @@ What is differentiated, step by step, exactly as :meth:`ControllerUnit.do_step` 
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -36,8 +35,7 @@ import numpy as np
 from .refpath import ControllerError
 from .units import VarInfo
 
-__all__ = ["N_TAN", "TAN_INPUTS", "TAN_OUTPUTS", "tangent_variables", "reference_slopes",
-           "design_derivatives"]
+__all__ = ["N_TAN", "TAN_INPUTS", "TAN_OUTPUTS", "tangent_variables", "design_derivatives"]
 
 #: tangent directions per unit (the same build constant as the FMUs', fmus/TANGENTS.md)
 N_TAN = 4
@@ -46,9 +44,10 @@ TAN_INPUTS = ("est_x", "est_y", "est_z", "axis_x", "axis_y", "axis_z", "magnet_x
 #: the outputs whose tangents it publishes
 TAN_OUTPUTS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z", "field_axis_x", "field_axis_y", "field_axis_z",
                "u_yaw", "u_pitch")
-#: own parameters whose effect on the commands is differentiated in closed form (any parameter
-#: may also change the core system's design: that part goes through :func:`design_derivatives`)
-ANALYTIC = ("k_follow", "v_ff", "p", "bias_yaw", "bias_pitch", "y_ref", "z_ref")
+#: per direction k, the variable names of its input tangents {input: tan<k>_input} and outputs
+#: (made once: the unit reads them every camera frame)
+IN_NAMES = tuple({n: f"tan{k}_{n}" for n in TAN_INPUTS} for k in range(N_TAN))
+OUT_NAMES = tuple({n: f"tan{k}_{n}" for n in TAN_OUTPUTS} for k in range(N_TAN))
 #: parameters that cannot seed a direction, and why
 NOT_SEEDS = {"closed_loop": "a switch", "ref_kind": "a choice", "dt": "the sample time",
              "max_angle": "a clip (the derivative of the branch taken is 0 or 1)",
@@ -81,20 +80,6 @@ def tangent_variables(vr: int, inputs: Mapping[str, str], outputs: Mapping[str, 
                                f"tan{k}_param)", 0.0))
             vr += 1
     return out
-
-
-def reference_slopes(x, kind: int, amplitude: float, wavelength: float, x_start: float):
-    """(dy_ref/dx, d heading/dx) of :func:`helixcosim.refpath.reference` at ``x`` [1, 1/m]
-    (floats for a float ``x``, arrays for an array)."""
-    xa = np.asarray(x, float)
-    if kind == 0:
-        s = ds = np.zeros_like(xa)
-    else:
-        k = 2 * math.pi / wavelength
-        s = amplitude * k * np.cos(k * (xa - x_start))
-        ds = -amplitude * k * k * np.sin(k * (xa - x_start))
-    out = (s, ds / (1.0 + s * s))
-    return tuple(float(v) for v in out) if xa.ndim == 0 else out
 
 
 def design_derivatives(build: Callable[[dict], tuple[np.ndarray, ...]], values: Mapping[str, Any],

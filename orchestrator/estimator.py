@@ -424,7 +424,7 @@ def estimate_errors(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], d
     columns : mapping
         Recorded columns (``time``, ``plant.x/y/z/beta/gamma`` and :data:`COLUMNS`).
     ref : mapping
-        The reference path (:func:`helixcosim.refpath.reference` keywords).
+        The reference path (keywords of :func:`helixcosim.refpath.path_from_ref`).
     dt : float
         Camera period [s].
     t_from : float
@@ -436,7 +436,8 @@ def estimate_errors(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], d
         ``{"fed": {signal: rms}, "raw": {signal: rms}, "ratio": {signal: raw/fed}, "n": steps}``
         with signals e_y, e_z [m], beta, gamma_err [rad].
     """
-    from .refpath import reference
+    from .pathmetrics import path_errors
+    from .refpath import wrap_angle
     t = np.asarray(columns["time"], float)
     if len(t) < 3 or not math.isclose(t[1] - t[0], dt, rel_tol=1e-6):
         raise ControllerError(f"estimate_errors: the rows are {t[1] - t[0] if len(t) > 1 else None!r} s apart, "
@@ -447,10 +448,10 @@ def estimate_errors(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any], d
     if not keep.any():
         raise ControllerError(f"estimate_errors: no controller step at t >= {t_from!r} s")
     i, j = i[keep], j[keep]
-    x = np.asarray(columns["plant.x"])[j]
-    yr, zr, head = reference(x, **ref)
-    true = {"e_y": np.asarray(columns["plant.y"])[j] - yr, "e_z": np.asarray(columns["plant.z"])[j] - zr,
-            "beta": np.asarray(columns["plant.beta"])[j], "gamma_err": np.asarray(columns["plant.gamma"])[j] - head}
+    # the truth as the controller measures it: the errors at the path's nearest point
+    err = path_errors(*(np.asarray(columns[f"plant.{c}"])[j] for c in "xyz"), ref)
+    true = {"e_y": err["e_n"], "e_z": err["e_z"], "beta": np.asarray(columns["plant.beta"])[j],
+            "gamma_err": wrap_angle(np.asarray(columns["plant.gamma"])[j] - err["heading"])}
     fed = {n: np.asarray(columns[f"controller.sig_{n}"])[i] for n in FILTERED}
     raw = {"e_y": columns["controller.err_y"], "e_z": columns["controller.err_z"],
            "beta": columns["controller.meas_beta"], "gamma_err": columns["controller.meas_gamma_err"]}

@@ -243,10 +243,8 @@ class MpcCore:
         self.a = np.zeros(2)
         self.u_prev = np.zeros(2)
         self.plan = np.zeros(2 * (self.N + 1))
-        self.solve_times: list[float] = []   # wall time of each solve [s]
-        self.evaluations: list[int] = []     # cost evaluations (simulations) of each solve
+        self.solve_time: float | None = None  # wall time of the last solve [s]
         self.failures = 0
-        self.last = None
 
     def state(self, signals: np.ndarray) -> np.ndarray:
         """The prediction model's initial state from (e_y, e_z, beta, gamma_err)."""
@@ -266,12 +264,10 @@ class MpcCore:
         guess = np.hstack([guess[:, 1:], guess[:, -1:]])
         if self.fast:
             self.ocp.constraints = self._linear_constraints()
-        n0 = self.ocp.cost_evaluations
         t0 = time.perf_counter()
         with one_blas_thread():
             res = self.ocp.compute_trajectory(x0, initial_guess=guess, print_summary=False)
-        self.solve_times.append(time.perf_counter() - t0)
-        self.evaluations.append(self.ocp.cost_evaluations - n0)
+        self.solve_time = time.perf_counter() - t0
         U = np.asarray(res.inputs, float).reshape(2, N + 1)
         ok = bool(res.success) and np.all(np.isfinite(U))
         if ok:
@@ -287,7 +283,6 @@ class MpcCore:
             U[:, 0] = self.u_prev + np.clip(U[:, 0] - self.u_prev, -self.du, self.du)
             U = np.clip(U, -self.amax, self.amax)
         self.plan = U.reshape(-1)
-        self.last = res
         return U
 
     def step(self, signals: np.ndarray) -> np.ndarray:

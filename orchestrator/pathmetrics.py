@@ -8,12 +8,11 @@ true positions; :func:`path_errors` gives the errors sample by sample.  Re-expor
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from .refpath import RefPath, path_from_ref, project_many
+from .refpath import RefPath, path_from_ref, project_many, wrap_angle
 
 __all__ = ["path_metrics", "path_errors"]
 
@@ -111,8 +110,7 @@ def path_metrics(columns: Mapping[str, np.ndarray], ref: Mapping[str, Any] | Ref
                             None if outside[-1] == len(t) - 1 else float(t[outside[-1] + 1]))
     u = f"{unit}."
     if f"{u}u_yaw" in columns:
-        dyaw = np.asarray(columns[f"{u}u_yaw"], float) - head
-        dyaw = (dyaw + math.pi) % (2 * math.pi) - math.pi
+        dyaw = wrap_angle(np.asarray(columns[f"{u}u_yaw"], float) - head)
         pitch = np.asarray(columns[f"{u}u_pitch"], float)
         vel = np.column_stack([np.asarray(columns[f"{u}vel_cmd_{c}"], float) for c in "xyz"])
         out.update(rms_yaw=float(np.sqrt(np.mean(dyaw ** 2))), max_yaw=float(np.max(np.abs(dyaw))),

@@ -47,13 +47,13 @@ class ControllerError(ValueError):
     """A controller that cannot be used; the message names the controller and the value."""
 
 
-def wrap_angle(a: float) -> float:
-    """``a`` [rad] wrapped into [−π, π)."""
+def wrap_angle(a):
+    """``a`` [rad] (a float or an array) wrapped into [−π, π)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def reference(x: np.ndarray | float, kind: int = 0, y0: float = 0.0, z_ref: float = 0.0,
-              amplitude: float = 0.0, wavelength: float = 0.05, x_start: float = 0.0, **_):
+              amplitude: float = 0.0, wavelength: float = 0.05, x_start: float = 0.0):
     """The reference path y_ref(x), z_ref and its heading, over x (lines and sines only).
 
     Parameters
@@ -402,6 +402,20 @@ def make_path(kind: int = 0, y_ref: float = 0.0, z_ref: float = 0.0, amplitude: 
 _REF_KEYS = {"kind": "kind", "y0": "y_ref", "z_ref": "z_ref", "amplitude": "amplitude",
              "wavelength": "wavelength", "x_start": "x_start", "radius": "radius", "sweep": "sweep",
              "waypoints": "waypoints"}
+
+
+def ref_from_params(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The path keywords of :func:`path_from_ref` from a controller unit's parameter values
+    (``ref_kind``, ``y_ref``, ``z_ref``, the shape's ``amplitude`` … ``sweep`` where given,
+    ``waypoints``): what the unit follows, for the metrics and the figures."""
+    ref = {"kind": int(values.get("ref_kind", 0)), "y0": float(values.get("y_ref", 0.0)),
+           "z_ref": float(values.get("z_ref", 0.0))}
+    for k in ("amplitude", "wavelength", "x_start", "radius", "sweep"):
+        if k in values:
+            ref[k] = float(values[k])
+    if values.get("waypoints"):
+        ref["waypoints"] = str(values["waypoints"])
+    return ref
 
 
 def path_from_ref(ref: Mapping[str, Any] | RefPath | None) -> RefPath:

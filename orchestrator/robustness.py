@@ -105,9 +105,6 @@ def main_robustness(args) -> int:
         return 2
     try:
         doc = robustness(args.scenario, params, controller=args.controller, stop=args.stop)
-    except ScenarioError as exc:
-        print(f"{prog}: scenario error: {exc}", file=sys.stderr)
-        return 2
     except RuntimeError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 1

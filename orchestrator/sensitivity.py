@@ -281,13 +281,8 @@ def _controller_reference(scenario: Scenario) -> dict[str, Any] | None:
     values = {**_defaults(comp.fmu), **comp.parameters}
     if "closed_loop" not in values or "ref_kind" not in values:
         return None
-    ref = {"kind": int(values["ref_kind"]), "y0": float(values["y_ref"]), "z_ref": float(values["z_ref"])}
-    for k in ("amplitude", "wavelength", "x_start", "radius", "sweep"):
-        if k in values:
-            ref[k] = float(values[k])
-    if values.get("waypoints"):
-        ref["waypoints"] = str(values["waypoints"])
-    return ref
+    from .refpath import ref_from_params
+    return ref_from_params(values)
 
 
 def path_sensitivities(params, groups, refs, steps, ref, closed, opens, fd_runs) -> list[dict[str, Any]]:

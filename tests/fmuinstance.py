@@ -2,9 +2,11 @@
 tangent tests of the three FMUs share it)."""
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
-from fmpy import calloc, free, read_model_description
+import pytest
+from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
@@ -53,3 +55,13 @@ class FmuInstance:
     def close(self) -> None:
         self.fmu.terminate()
         self.fmu.freeInstance()
+
+
+def unzip_fixture(model: str):
+    """A module-scoped fixture ``unzip``: the built ``model`` FMU extracted once (removed after)."""
+    @pytest.fixture(scope="module")
+    def unzip(fmu_path, tmp_path_factory):
+        path = extract(str(fmu_path(model)), str(tmp_path_factory.mktemp(f"{model}_unzip")))
+        yield Path(path)
+        shutil.rmtree(path, ignore_errors=True)
+    return unzip

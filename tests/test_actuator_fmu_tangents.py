@@ -10,18 +10,15 @@ tested on the pure model: ``tests/test_actuator_tangents.py``.)
 from __future__ import annotations
 
 import math
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract
 from fmpy.fmi1 import FMICallException
 
 from helixcosim.rpmactuator.interface import INPUTS, N_TAN, STATE_OUTPUTS, tangent_name
 from helixcosim.rpmactuator.model import (OUTPUT_NAMES, TANGENT_OUTPUT_NAMES, ActuatorInputs,
                                           ActuatorParams, RpmActuatorModel)
-from fmuinstance import FmuInstance
+from fmuinstance import FmuInstance, unzip_fixture
 from test_actuator_tangents import _inputs
 
 H = 0.01
@@ -85,11 +82,7 @@ def _Run(unzip, params):
     return FmuInstance(unzip, params, "act")
 
 
-@pytest.fixture(scope="module")
-def unzip(fmu_path, tmp_path_factory):
-    path = extract(str(fmu_path("RpmActuator")), str(tmp_path_factory.mktemp("act_tan")))
-    yield Path(path)
-    shutil.rmtree(path, ignore_errors=True)
+unzip = unzip_fixture("RpmActuator")
 
 
 def _fmu_inputs(t: float, dirs: tuple[int, ...]) -> dict[str, float]:

@@ -11,16 +11,13 @@ The runs that give the differences integrate no tangents, so the test cannot pas
 """
 from __future__ import annotations
 
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract
 
 from helixcosim.helixplant import (MAGNET_INPUTS, N_TAN, SENS_PARAMS, STATE_NAMES, MagnetState,
                                    PlantIntegrator, PlantModel, PlantParams, tangent_magnet)
-from fmuinstance import FmuInstance
+from fmuinstance import FmuInstance, unzip_fixture
 
 STEPS, H = 50, 0.02
 RTOL = 1e-6
@@ -186,11 +183,7 @@ def _Run(unzip, start):
     return FmuInstance(unzip, start, "plant", initialise=False)
 
 
-@pytest.fixture(scope="module")
-def unzip(fmu_path, tmp_path_factory):
-    path = extract(str(fmu_path("HelixPlant")), str(tmp_path_factory.mktemp("plant_tan")))
-    yield Path(path)
-    shutil.rmtree(path, ignore_errors=True)
+unzip = unzip_fixture("HelixPlant")
 
 
 @pytest.mark.parametrize("case", ["pm0_interface", "gel_interface"])

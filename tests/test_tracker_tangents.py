@@ -10,16 +10,13 @@ Quantisation is off (``resolution = inf``) except where the test is about it.
 from __future__ import annotations
 
 import math
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract
 
 from helixcosim import camtracker
 from helixcosim.camtracker import N_TAN, StereoTracker, default_parameters
-from fmuinstance import FmuInstance
+from fmuinstance import FmuInstance, unzip_fixture
 
 OUT = ("cam1_x", "cam1_y", "cam2_y", "cam2_z", "est_x", "est_y", "est_z",
        "axis_x", "axis_y", "axis_z")
@@ -218,11 +215,7 @@ def _Run(unzip, params):
     return FmuInstance(unzip, params, "trk")
 
 
-@pytest.fixture(scope="module")
-def unzip(fmu_path, tmp_path_factory):
-    path = extract(str(fmu_path("Tracker")), str(tmp_path_factory.mktemp("trk_tan")))
-    yield Path(path)
-    shutil.rmtree(path, ignore_errors=True)
+unzip = unzip_fixture("Tracker")
 
 
 def test_fmu_tangents_equal_the_pure_model(unzip):
