@@ -23,8 +23,8 @@ import textwrap
 import time
 from pathlib import Path
 
-from helixcosim.build import FMUS, build_fmu
-from helixcosim.fileio import write_json
+from helixcosim.cosim.build import FMUS, build_fmu
+from helixcosim.cosim.fileio import write_json
 
 _COLD = textwrap.dedent("""
     import sys, tempfile, time

@@ -21,10 +21,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from helixcosim import control
-from helixcosim.closedloop import closed_and_open_scenarios
-from helixcosim.fileio import write_json
-from helixcosim.master import FmuUnit, fmu_file, run_scenario
+from helixcosim.control import controllers as control
+from helixcosim.control.closedloop import closed_and_open_scenarios
+from helixcosim.cosim.fileio import write_json
+from helixcosim.cosim.master import FmuUnit, fmu_file, run_scenario
 
 CASES = {"PID": ("pid", {}), "LQR": ("lqr", {}), "LQR + Kalman": ("lqr", {"controller.kalman": True}),
          "MPC (+ Kalman)": ("mpc", {})}

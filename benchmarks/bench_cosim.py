@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from helixcosim.fileio import write_json
-from helixcosim.master import fmu_file, run_scenario
-from helixcosim.scenario import load_scenario
+from helixcosim.cosim.fileio import write_json
+from helixcosim.cosim.master import fmu_file, run_scenario
+from helixcosim.cosim.scenario import load_scenario
 
 
 def main(argv: list[str] | None = None) -> dict:

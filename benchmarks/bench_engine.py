@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from helixcosim import gsa, study
-from helixcosim.engine import Engine, usable_cpus
-from helixcosim.master import run_scenario
-from helixcosim.scenario import Component, load_scenario
-from helixcosim.sensitivity import local_sensitivity
+from helixcosim.studies import gsa, study
+from helixcosim.studies.engine import Engine, usable_cpus
+from helixcosim.cosim.master import run_scenario
+from helixcosim.cosim.scenario import Component, load_scenario
+from helixcosim.studies.sensitivity import local_sensitivity
 
 
 def _short(name: str, stop: float):
@@ -52,7 +52,7 @@ def _points(sc, n: int):
 def _cluster(k: int):
     from distributed import Client, LocalCluster
     import dask
-    from helixcosim.engine import LOCAL_CONFIG
+    from helixcosim.studies.engine import LOCAL_CONFIG
     with dask.config.set(LOCAL_CONFIG):  # the engine's own local cluster
         cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, silence_logs=logging.ERROR)
@@ -116,8 +116,8 @@ def main(argv: list[str] | None = None) -> dict:
         a = time.perf_counter()
         bare = [run_scenario(s, point=p) for p, s in many]
         t_bare = time.perf_counter() - a
-        from helixcosim.master import fmu_file
-        from helixcosim.units import UnitPool
+        from helixcosim.cosim.master import fmu_file
+        from helixcosim.cosim.units import UnitPool
         pool = UnitPool(fmu_file)
         run_scenario(many[0][1], point=many[0][0], pool=pool)  # warm: FMUs extracted once
         a = time.perf_counter()

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from helixcosim import gsa
-from helixcosim.fileio import write_json
-from helixcosim.scenario import load_scenario
+from helixcosim.studies import gsa
+from helixcosim.cosim.fileio import write_json
+from helixcosim.cosim.scenario import load_scenario
 
 
 def main(argv: list[str] | None = None) -> dict:

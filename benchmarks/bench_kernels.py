@@ -3,7 +3,7 @@ the Jacobian) and per RK4 substep of [x, S] with 4 sensitivities, and the real-t
 20 s of Fig. 2 swimming; optionally side by side with the numba kernels they replaced.
 
 The numba kernels are not part of the project any more; ``--numba-rev REV`` takes their source
-from the git history (``fmus/helix_plant/helixplant/kernels.py`` at REV, e.g. the commit before
+from the git history (``units/plant/helixplant/kernels.py`` at REV, e.g. the commit before
 the port) into a temporary folder and runs it beside the C kernels, on the same model arrays, in
 this process (numba must be installed: ``pip install numba``; its compile time is excluded).
 
@@ -22,16 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from helixcosim.helixplant import PlantModel, PlantParams, radial_magnet
-from helixcosim.helixplant import kernels as C
-from helixcosim.fileio import write_json
+from helixcosim.units.plant.helixplant import PlantModel, PlantParams, radial_magnet
+from helixcosim.units.plant.helixplant import kernels as C
+from helixcosim.cosim.fileio import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def numba_kernels(rev: str):
     """The numba kernels module at git revision ``rev`` (imported from a temporary copy)."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:fmus/helix_plant/helixplant/kernels.py"],
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:units/plant/helixplant/kernels.py"],
                          check=True, capture_output=True, text=True).stdout
     folder = Path(tempfile.mkdtemp(prefix="bench_numba_kernels_"))
     path = folder / "numba_kernels.py"

@@ -16,15 +16,15 @@ import time
 
 import numpy as np
 
-from helixcosim.helixplant import PlantModel, PlantParams, radial_magnet, simulate
-from helixcosim.fileio import write_json
+from helixcosim.units.plant.helixplant import PlantModel, PlantParams, radial_magnet, simulate
+from helixcosim.cosim.fileio import write_json
 
 
-def run(active: tuple[str, ...], t_end: float, h: float) -> tuple[float, int]:
+def run(tangents: tuple[str, ...], t_end: float, h: float) -> tuple[float, int]:
     model = PlantModel(PlantParams(eta1=5.0, eta2=10.0, position_mode=1))
     mag = radial_magnet(5.0, 0.075, 18.89, sense=-1.0, offset_mode=True)
     t0 = time.perf_counter()
-    res = simulate(model, np.zeros(6), mag, t_end=t_end, h=h, active=active, record_every=10)
+    res = simulate(model, np.zeros(6), mag, t_end=t_end, h=h, tangents=tangents, record_every=10)
     return time.perf_counter() - t0, res["n_rhs"]
 
 
@@ -35,11 +35,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeat", type=int, default=3, help="repetitions, best kept (default 3)")
     ap.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = ap.parse_args(argv)
-    cases = {"nominal": (), "sensitivities f,p,eta1,eta2": ("f", "p", "eta1", "eta2")}
+    cases = {"nominal": (), "tangents f,p,eta1,eta2": ("f", "p", "eta1", "eta2")}
     best = {name: (np.inf, 0) for name in cases}
     for _ in range(args.repeat):  # interleaved, so both see the same machine state
-        for name, active in cases.items():
-            wall, n = run(active, args.t_end, args.h)
+        for name, tangents in cases.items():
+            wall, n = run(tangents, args.t_end, args.h)
             if wall < best[name][0]:
                 best[name] = (wall, n)
     out = {"python": platform.python_version(), "t_end_s": args.t_end, "cases": {}}
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> dict:
         rtf = args.t_end / wall
         out["cases"][name] = {"wall_s": wall, "realtime_factor": rtf, "rhs_evals": n}
         print(f"{name:32s} {wall:9.3f} {rtf:12.2f} {n:10d} {1e6 * wall / n:8.1f}")
-    ratio = best["sensitivities f,p,eta1,eta2"][0] / best["nominal"][0]
+    ratio = best["tangents f,p,eta1,eta2"][0] / best["nominal"][0]
     out["ratio_sens_to_nominal"] = ratio
     print(f"ratio sensitivities / nominal: {ratio:.2f} (target <= 2; central differences: 9 runs)")
     if args.json:

@@ -8,7 +8,7 @@ Two measurements, each reported as a short table:
      instantiate -> setupExperiment -> enter/exit initialisation (parameters and inputs set)
      -> ``--steps`` doSteps -> getReal -> terminate -> the bare fmi2FreeInstance (fmpy's
      ``freeInstance()`` also unloads the library);
-   - ``unzip``: the orchestrator's whole unit life, :class:`helixcosim.units.FmuUnit`
+   - ``unzip``: the orchestrator's whole unit life, :class:`helixcosim.cosim.units.FmuUnit`
      (read the model description, extract the FMU into a fresh temporary folder, load the
      library, instantiate, initialise, step, free the instance, unload the library, remove
      the folder).
@@ -20,7 +20,7 @@ Two measurements, each reported as a short table:
    the FMU's ``resources`` folder at every fmi2Instantiate; FmuUnit takes it off again), of the
    process's mapped files (a library never unmapped would show there), of the live copies of
    the slave class and of the references to its module's globals (pythonfmu re-executes the
-   slave script at every fmi2Instantiate; see ``helixcosim.fmuglue._OnceSlaveMeta``).
+   slave script at every fmi2Instantiate; see ``helixcosim.units.glue._OnceSlaveMeta``).
 
 2. **Long run.**  ``--hours`` of simulated time of an open-loop scenario (default ``fig2``, see
    :func:`long_run_scenario`: stop time and step overridden, the robot, est_x and the tracker's
@@ -152,9 +152,9 @@ class InstanceCycler:
 
 
 def unit_cycle(path: str | Path, model: str, n_steps: int, h: float = 0.01) -> list[float]:
-    """One whole :class:`~helixcosim.units.FmuUnit` life: extract, load, instantiate,
+    """One whole :class:`~helixcosim.cosim.units.FmuUnit` life: extract, load, instantiate,
     initialise, step, free (instance, library and extracted folder)."""
-    from helixcosim.units import FmuUnit
+    from helixcosim.cosim.units import FmuUnit
 
     params, inputs = SINGLE[model]
     unit = FmuUnit(path, model)
@@ -258,7 +258,7 @@ def long_run_scenario(hours: float = 1.0, scenario: str = "fig2", step: float = 
     seconds (so that memory taken by the results does not hide a leak), and the actuator's
     workspace box widened to +-5 m (at h = 0.05 s fig2's robot swims about 0.4 mm/s along x and
     drifts along y: it leaves the default +-0.5 m box after about 22 min)."""
-    from helixcosim.scenario import Component, Outputs, load_scenario
+    from helixcosim.cosim.scenario import Component, Outputs, load_scenario
 
     sc = load_scenario(scenario)
     ex = replace(sc.experiment, stop=sc.experiment.start + 3600.0 * hours, step=step)
@@ -297,7 +297,7 @@ def long_run(hours: float = 1.0, scenario: str = "fig2", step: float = 0.05, sam
     """``hours`` of simulated time of an open-loop scenario through the three FMUs
     (:func:`long_run_scenario`), with RSS sampled ``samples`` times through the run; returns
     the report and the recorded columns."""
-    from helixcosim.master import run_scenario
+    from helixcosim.cosim.master import run_scenario
 
     sc = long_run_scenario(hours, scenario, step)
     ex = sc.experiment
@@ -335,7 +335,7 @@ def long_run(hours: float = 1.0, scenario: str = "fig2", step: float = 0.05, sam
 
 # ------------------------------------------------------------------------- main
 def _fmu_paths(models, fmu_dir: Path | None) -> dict[str, Path]:
-    from helixcosim.master import fmu_file
+    from helixcosim.cosim.master import fmu_file
     return {m: fmu_file(m, fmu_dir) for m in models}
 
 
@@ -392,7 +392,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{r.rss_last_quarter_mib:.1f} MiB: growth {r.growth_mib:+.2f} MiB")
         out["long_run"] = asdict(r)
     if args.json:
-        from helixcosim.fileio import write_json
+        from helixcosim.cosim.fileio import write_json
         write_json(args.json, out)
     return out
 

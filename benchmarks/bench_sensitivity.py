@@ -4,7 +4,7 @@ side by side in one run (best of ``--repeat``, interleaved).  Target: analytic <
 
 Open loop (default): the tangents of f, p, eta1, eta2 on fig5.  ``--closed-loop``: the
 tangents of plant.eta_gel, plant.E_gel, actuator.moment and controller.design_eta1 carried
-along every connection of the ``line`` loop (fmus/TANGENTS.md).
+along every connection of the ``line`` loop (units/TANGENTS.md).
 
 Usage: python benchmarks/bench_sensitivity.py [--closed-loop] [--scenario NAME] [--stop 10] [--repeat 3]
 """
@@ -14,10 +14,10 @@ import argparse
 import time
 from dataclasses import replace
 
-from helixcosim.fileio import write_json
-from helixcosim.master import fmu_file, run_scenario
-from helixcosim.scenario import load_scenario
-from helixcosim.sensitivity import _defaults, _difference_step, _param_info, _with_param
+from helixcosim.cosim.fileio import write_json
+from helixcosim.cosim.master import fmu_file, run_scenario
+from helixcosim.cosim.scenario import load_scenario
+from helixcosim.studies.sensitivity import _defaults, _difference_step, _param_info, _with_param
 
 PARAMS = ("f", "p", "eta1", "eta2")
 CLOSED = ("plant.eta_gel", "plant.E_gel", "actuator.moment", "controller.design_eta1")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from helixcosim.build import FMUS, build_fmu
+from helixcosim.cosim.build import FMUS, build_fmu
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""The RpmActuator FMU's tangent variables (fmus/TANGENTS.md, issue 17) through fmpy.
+"""The RpmActuator FMU's tangent variables (units/TANGENTS.md, issue 17) through fmpy.
 
 The built FMU (FMU2Slave), driven ~50 steps with time-varying inputs and input tangents, must
 publish exactly the tangent outputs of the pure model (``RpmActuatorModel.step(..., tangents)``)
@@ -15,11 +15,14 @@ import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 
-from helixcosim.rpmactuator.interface import INPUTS, N_TAN, STATE_OUTPUTS, tangent_name
-from helixcosim.rpmactuator.model import (OUTPUT_NAMES, TANGENT_OUTPUT_NAMES, ActuatorInputs,
+from helixcosim.units.actuator.rpmactuator.interface import INPUTS, STATE_OUTPUTS
+from helixcosim.units.glue.tangents import N_TAN, tangent_name, tangent_names
+from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, TANGENT_STATE_NAMES, ActuatorInputs,
                                           ActuatorParams, RpmActuatorModel)
 from fmuinstance import FmuInstance, unzip_fixture
 from test_actuator_tangents import _inputs
+
+TANGENT_OUTPUT_NAMES = tangent_names(TANGENT_STATE_NAMES)
 
 H = 0.01
 N_STEPS = 50
@@ -138,8 +141,9 @@ def test_fmu_tangents_equal_the_pure_model(unzip, case):
     r.close()
 
 
-@pytest.mark.parametrize("name,word", [("spin_sign", "Integer parameter, not a Real one"),
-                                       ("nope", "is not a parameter of RpmActuator"),
+@pytest.mark.parametrize("name,word", [("spin_sign", "is not a Real parameter of the RpmActuator (it is an "
+                                                     "Integer parameter)"),
+                                       ("nope", "is not a Real parameter of the RpmActuator: expected"),
                                        ("offset_x", "cannot seed a direction in the radial mode 2")])
 def test_fmu_refuses_a_bad_tangent_parameter(unzip, name, word):
     r = _Run(unzip, {"tan2_param": name})

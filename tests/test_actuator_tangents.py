@@ -1,4 +1,4 @@
-"""Tangent directions of the RpmActuator (issue 17, fmus/TANGENTS.md) against central differences.
+"""Tangent directions of the RpmActuator (issue 17, units/TANGENTS.md) against central differences.
 
 Each case runs the pure model ~50 steps with time-varying inputs, once with tangents (a seed
 parameter and/or random input tangents) and twice with the seed parameter, or the inputs along
@@ -13,8 +13,8 @@ import zlib
 import numpy as np
 import pytest
 
-from helixcosim.rpmactuator.interface import INPUTS, STATE_OUTPUTS
-from helixcosim.rpmactuator.model import (OUTPUT_NAMES, ActuatorInputs, ActuatorParams,
+from helixcosim.units.actuator.rpmactuator.interface import INPUTS, STATE_OUTPUTS
+from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, ActuatorInputs, ActuatorParams,
                                           ActuatorParameterError, RpmActuatorModel)
 
 H = 0.01
@@ -211,9 +211,10 @@ def test_a_wrong_sign_is_caught():
 
 
 def test_bad_tangent_param_is_refused():
-    for name, word in (("spin_sign", "Integer"), ("nope", "not a parameter"),
-                       ("offset_x", "cannot seed a direction in the radial mode 2")):
-        with pytest.raises(ActuatorParameterError, match=f"tan1_param = '{name}'.*{word}"):
+    for name, word in (("spin_sign", "tangent direction 1: 'spin_sign' is not one of the actuator's seeds"),
+                       ("nope", "tangent direction 1: 'nope' is not one of the actuator's seeds"),
+                       ("offset_x", "tan1_param = 'offset_x' cannot seed a direction in the radial mode 2")):
+        with pytest.raises(ActuatorParameterError, match=word):
             RpmActuatorModel(ActuatorParams.from_mapping({}), ("", name))
 
 
@@ -273,7 +274,7 @@ def test_braking_curve_is_a_kink():
     short of it (g < 0) by braking as before and coming back (the velocity over the step does
     not change).  A target whose tangent keeps changing (a ramp) crosses the curve each step,
     so the map of the whole run has two one-sided derivatives.  The tangent is the derivative
-    of the branch taken (fmus/TANGENTS.md): here, the forward one (measured: forward
+    of the branch taken (units/TANGENTS.md): here, the forward one (measured: forward
     differences 8e-6 from it at δ = 1e-10, converging like sqrt(δ); backward ones 2.4e-3 away;
     central ones, their mean, 1.2e-3)."""
     params = {**MODES["m0_pos_field"], "magnet0_y": -0.005}

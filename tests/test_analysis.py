@@ -369,7 +369,7 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def _fig_calls():
-    from helixcosim import figures as fg
+    from helixcosim.paper import figures as fg
 
     short = crossing_run(t_end=10.0, dt=0.02, wobble=0.3e-3, t_contact=3.0, t_full=6.0)
     n = short["time"].size
@@ -396,7 +396,7 @@ def test_figure_smoke(tmp_path, name):
 
 
 def test_figure_rejects_bad_input(tmp_path):
-    from helixcosim import figures as fg
+    from helixcosim.paper import figures as fg
 
     with pytest.raises(ValueError, match="grid\\[0\\] has no key 'rmse'"):
         fg.fig4_rmse_grid([{"f": 3, "p": 0.075, "eta_ratio": 1.3}], tmp_path / "x.png")

@@ -24,8 +24,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helixcosim.master import INCOMPLETE_MARKER, run_scenario
-from helixcosim.scenario import Event, ScenarioError, load_scenario, parse_scenario
+from helixcosim.cosim.master import INCOMPLETE_MARKER, run_scenario
+from helixcosim.cosim.scenario import Event, ScenarioError, load_scenario, parse_scenario
 
 NAN, INF = math.nan, math.inf
 
@@ -75,6 +75,8 @@ def check_incomplete(res, out, must: list[str], t_last: float | None) -> None:
 PLANT, ACT, TRACK = ("plant", "HelixPlant"), ("actuator", "RpmActuator"), ("tracker", "Tracker")
 INIT = "fmi2ExitInitializationMode failed at t = 0 s"
 STEP0 = "fmi2DoStep failed at t = 0 s"
+#: the plant's magnet as a point (no body, so no contact ends the run: today's refusals)
+POINT = {"magnet_radius": 0.0, "magnet_height": 0.0}
 
 PARAMETER_CASES = [
     # (unit, parameters, call, substrings naming the thing and the value)
@@ -91,8 +93,9 @@ PARAMETER_CASES = [
     (PLANT, {"max_step": 1e-12}, STEP0, ["max_step = 1e-12 s needs 10000000000 RK4 substeps"]),
     # out of range: a viscosity a million times below any liquid's makes the dynamics far faster
     # than the RK4 substep (new refusal; before, the robot was thrown metres away)
-    (PLANT, {"eta1": 1e-6, "eta2": 1e-6}, STEP0, ["the integrator cannot follow the dynamics",
-                                                  "more than max_substeps = 20000"]),
+    (PLANT, {"eta1": 1e-6, "eta2": 1e-6}, STEP0, ["the RK4 substeps cannot meet the tolerance",
+                                                  "within max_substeps = 20000", "error estimate",
+                                                  "from the magnet's centre"]),
     (ACT, {"moment": 0.0}, INIT, ["moment = 0.0 must be > 0"]),
     (ACT, {"p": -0.075}, INIT, ["p = -0.075 must be > 0"]),
     (ACT, {"f": NAN}, INIT, ["f = nan is not finite"]),
@@ -139,15 +142,17 @@ INPUT_CASES = [
      ["actuator magnet at [0.0, 0.0, 0.0] m is at the robot's head"]),
     (PLANT, {}, [ev("plant.magnet_my", 0.0)],
      ["actuator dipole moment (magnet_mx, magnet_my, magnet_mz) = [0.0, 0.0, 0.0] is zero"]),
-    # the magnet teleported from 75 mm to 3 mm above the robot: a field above 100 T; the RK4
-    # substeps are refined to follow it, and the robot is pulled onto the magnet within the step
-    # (before the refinement, the next state had the robot 0.8 m away and angles of -200 rad)
-    (PLANT, {"position_mode": 0}, [ev("plant.magnet_z", 0.003)],
-     ["actuator magnet at [0.0, 0.0, 0.003] m", "robot's head"]),
-    # ... and to 2 cm with the substeps capped at one: dynamics faster than that substep allows
-    (PLANT, {"position_mode": 0, "max_substeps": 2}, [ev("plant.magnet_z", 0.02)],
-     ["the integrator cannot follow the dynamics", "magnet at [0.0, 0.0, 0.02] m",
-      "more than max_substeps = 2"]),
+    # a point magnet (no body) teleported from 75 mm to 3 mm above the robot: a field above
+    # 0.1 T pulls the robot onto it; the error control (step doubling) refines to max_substeps and
+    # refuses the step naming the distance (the fixed policy's next state had the robot 0.8 m away,
+    # a jump its own FSAL estimate alone did not see)
+    (PLANT, {"position_mode": 0, **POINT}, [ev("plant.magnet_z", 0.003)],
+     ["the RK4 substeps cannot meet the tolerance", "within max_substeps = 20000",
+      "from the magnet's centre"]),
+    # ... and to 2 cm with the substeps capped at two: the error estimate cannot be met
+    (PLANT, {"position_mode": 0, "max_substeps": 2, **POINT}, [ev("plant.magnet_z", 0.02)],
+     ["the RK4 substeps cannot meet the tolerance", "within max_substeps = 2",
+      "from the magnet's centre"]),
     (ACT, {"use_f_cmd": True}, [ev("actuator.f_cmd", INF)], ["f_cmd = inf is not finite"]),
     (ACT, {}, [ev("actuator.robot_x", NAN)], ["robot_x = nan is not finite"]),
     (ACT, {}, [ev("actuator.robot_x", 1.0)], ["x = 1.0 m is outside the workspace [ws_xmin, ws_xmax]"]),
@@ -171,20 +176,37 @@ def test_fmu_input_refused_mid_run(fmus, tmp_path, private_tmp, unit, params, ev
 def test_refused_step_leaves_the_state_and_the_host_usable(fmus):
     """After a refused teleport the recorded state is the last good one (no jump), and the
     process runs the same FMU again normally."""
-    sc = one_unit("plant", "HelixPlant", {"position_mode": 0}, stop=0.05,
-                  events=[ev("plant.magnet_z", 0.003)])
+    sc = one_unit("plant", "HelixPlant", {"position_mode": 0, "max_substeps": 2, **POINT}, stop=0.05,
+                  events=[ev("plant.magnet_z", 0.02)])
     sc = replace(sc, outputs=replace(sc.outputs, variables=("plant.x", "plant.z", "plant.alpha")))
     res = run_scenario(sc, fmu_dir=fmus)
     assert not res.complete
+    assert "cannot meet the tolerance" in res.error, res.error
     assert max(abs(res.columns["plant.z"]).max(), abs(res.columns["plant.x"]).max()) < 1e-4
     again = run_scenario(replace(sc, events=()), fmu_dir=fmus)
     assert again.complete, again.error
 
 
-def test_a_jump_within_max_substeps_is_followed(fmus):
-    """The magnet teleported from 75 mm to 2 cm: the RK4 substeps are refined (|lambda| dt <= 1)
-    instead of the step being refused, and the state stays finite and near the magnet."""
+def test_a_magnet_teleported_onto_the_robot_ends_the_run_at_its_body(fmus):
+    """With the magnet's body (the default 35 mm x 20 mm disk), the same teleport puts the robot
+    inside the disk: the plant ends its run (terminated, outcome 1 reached_magnet) at the step
+    of the event and holds its state; no field inside the body is evaluated."""
     sc = one_unit("plant", "HelixPlant", {"position_mode": 0}, stop=0.05,
+                  events=[ev("plant.magnet_z", 0.003)])
+    res = run_scenario(sc, fmu_dir=fmus)
+    assert res.error is None, res.error
+    term, outcome = res.columns["plant.terminated"], res.columns["plant.outcome"]
+    assert term[0] == 0 and term[-1] == 1 and outcome[-1] == 1
+    assert res.columns["plant.valid"][-1] == 1
+    assert res.columns["plant.outcome_time"][-1] == pytest.approx(0.02)
+    z = res.columns["plant.z"]
+    assert z[-1] == z[-2]  # held
+
+
+def test_a_jump_within_max_substeps_is_followed(fmus):
+    """A point magnet teleported from 75 mm to 2 cm: the error control refines the RK4 substeps
+    instead of the step being refused, and the state stays finite and near the magnet."""
+    sc = one_unit("plant", "HelixPlant", {"position_mode": 0, **POINT}, stop=0.05,
                   events=[ev("plant.magnet_z", 0.02)])
     sc = replace(sc, outputs=replace(sc.outputs, variables=("plant.x", "plant.z", "plant.n_rhs")))
     res = run_scenario(sc, fmu_dir=fmus)
@@ -193,11 +215,13 @@ def test_a_jump_within_max_substeps_is_followed(fmus):
     assert abs(res.columns["plant.z"]).max() < 0.02 and abs(res.columns["plant.x"]).max() < 0.02
 
 
-def test_low_viscosity_is_refined_with_a_warning_and_converges(fmus):
-    """At 0.1 Pa s the default max_step (5 ms) is beyond RK4's stability: the plant refines the
-    substeps, warns once with the max_step accuracy needs, and with that max_step the run agrees
-    with one at a tenth of it."""
-    from helixcosim.units import FmuUnit
+def test_low_viscosity_is_refined_by_the_error_control_and_converges(fmus):
+    """At 0.1 Pa s the default max_step (5 ms) is beyond RK4's stability: the error estimate
+    rejects the first attempts and the plant refines the substeps (no refinement warning: it is
+    the tolerance that decides), and the run agrees with one at a tenth of max_step.  The robot
+    then swims at centimetres per second, a Reynolds number above 0.1: the one warning is the
+    plant saying its results leave the Stokes regime (valid false, outcome 2)."""
+    from helixcosim.cosim.units import FmuUnit
 
     def run(max_step):
         unit = FmuUnit(fmus / "HelixPlant.fmu", "plant")
@@ -206,22 +230,20 @@ def test_low_viscosity_is_refined_with_a_warning_and_converges(fmus):
             rows = []
             for k in range(30):
                 unit.do_step(k * 0.01, 0.01)
-                rows.append(unit.get(["x", "z", "beta", "n_rhs"]))
+                rows.append(unit.get(["x", "z", "beta", "n_rhs", "substeps", "error_estimate", "valid",
+                                      "outcome"]))
             return np.array(rows), [m for s_, m in unit.messages if s_ == 1]
         finally:
             unit.free()
 
     coarse, warnings = run(5e-3)
-    assert coarse[-1, 3] > 4 * 2 * 30 and np.all(np.isfinite(coarse))
-    assert len(warnings) == 1 and "refined" in warnings[0], warnings
-    m = re.search(r"for accuracy set max_step <= ([0-9.e+-]+) s", warnings[0])
-    assert m, warnings[0]
-    advised = float(m.group(1))
-    assert 1e-5 < advised < 5e-3
-    good, more = run(advised), run(advised / 10)
-    assert good[1] == [] and more[1] == []  # no refinement needed at the advised max_step
-    scale = np.abs(more[0][:, :3]).max(axis=0)
-    assert np.all(np.abs(good[0][:, :3] - more[0][:, :3]).max(axis=0) < 1e-3 * scale)
+    assert coarse[-1, 3] > 5 * 2 * 30 and np.all(np.isfinite(coarse))
+    assert coarse[:, 4].max() > 2 and coarse[:, 5].max() <= 1.0
+    assert len(warnings) == 1 and "Reynolds number" in warnings[0], warnings
+    assert coarse[-1, 6] == 0 and coarse[-1, 7] == 2  # invalid, outcome 2 (reynolds)
+    more, _ = run(5e-4)
+    scale = np.abs(more[:, :3]).max(axis=0)
+    assert np.all(np.abs(coarse[:, :3] - more[:, :3]).max(axis=0) < 1e-3 * scale)
 
 
 # ------------------------------------------------------------------- (c) scenario files
@@ -267,7 +289,7 @@ FILE_CASES = [
 RUN_CASES = [
     # (text, substrings) -- loaded fine, refused when the run starts (names checked against the FMUs)
     (HEAD + COMPONENTS.replace('"RpmActuator"', '"RpmActuatr"'),
-     ["components.actuator.fmu: 'RpmActuatr' is neither a built-in model (HelixPlant, RpmActuator, Tracker) "
+     ["components.actuator.fmu: 'RpmActuatr' is neither a built-in model (HelixPlant, RpmActuator, Tracker, HelixPlantNative) "
       "nor an existing .fmu file"]),
     (HEAD + COMPONENTS.replace('"RpmActuator"', '"no/such/file.fmu"'),
      ["components.actuator.fmu: 'no/such/file.fmu' is neither a built-in model"]),
@@ -464,7 +486,7 @@ def test_every_subcommand_has_its_refusals_swept():
 def test_the_step_bound_is_raised_in_the_scenario():
     """experiment.max_steps raises the 1e8 bound (the refusal names it): the check passes and the
     run would take 1e11 steps; nothing is run here."""
-    from helixcosim.master import check_step
+    from helixcosim.cosim.master import check_step
     base = {"name": "t", "components": {"plant": {"fmu": "HelixPlant"}}}
     with pytest.raises(ScenarioError, match=r"gives 1e\+11 steps over stop - start = 1000000000.0 s, more than "
                                             r"experiment.max_steps = 1e\+08 \(set experiment.max_steps"):
@@ -495,7 +517,7 @@ def test_extends_names_a_toml_file_relative_to_the_extending_file(tmp_path, fmus
     (tmp_path / "sub" / "short.toml").write_text('extends = "fig2"\nname = "short"\n[experiment]\nstop = 0.2\n')
     (tmp_path / "rel.toml").write_text('extends = "sub/short.toml"\nname = "rel"\n')
     (tmp_path / "abs.toml").write_text(f'extends = "{tmp_path / "rel.toml"}"\nname = "abs"\n')
-    from helixcosim.scenario import load_scenario
+    from helixcosim.cosim.scenario import load_scenario
     sc = load_scenario(tmp_path / "abs.toml")
     assert sc.name == "abs" and sc.experiment.stop == 0.2 and "plant" in sc.components
 
@@ -522,8 +544,8 @@ def test_a_result_set_is_replaced_whole_or_not_at_all(tmp_path):
     """issue 16, cases 5 and 6: a folder named summary.json in --out refuses the new set before
     any file is replaced; a complete run whose write fails keeps the INCOMPLETE marker that
     agrees with the old summary."""
-    from helixcosim.master import INCOMPLETE_MARKER, RunResult
-    from helixcosim.scenario import load_scenario
+    from helixcosim.cosim.master import INCOMPLETE_MARKER, RunResult
+    from helixcosim.cosim.scenario import load_scenario
     sc = load_scenario("fig2")
     cols = {"time": np.arange(3) * 0.01, "plant.x": np.ones(3)}
     out = tmp_path / "out"
@@ -537,7 +559,7 @@ def test_a_result_set_is_replaced_whole_or_not_at_all(tmp_path):
     assert (out / INCOMPLETE_MARKER).is_file()
     (out / "summary.json").rmdir()
     RunResult(sc, cols, False, "old failure").write(out)
-    import helixcosim.master as master
+    import helixcosim.cosim.master as master
 
     def failing(files):
         raise OSError("file size limit exceeded")
@@ -557,7 +579,7 @@ def test_a_refused_fmu_leaves_no_extraction_folder(tmp_path, fmus, monkeypatch):
     was extracted into is removed."""
     import tempfile
     import zipfile
-    from helixcosim.units import FmuUnit
+    from helixcosim.cosim.units import FmuUnit
     from pathlib import Path as _P
     src = _P(fmus) / "Tracker.fmu"
     bad = tmp_path / "NoLinux.fmu"

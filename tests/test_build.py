@@ -6,7 +6,7 @@ import shutil
 import zipfile
 from pathlib import Path
 
-from helixcosim.build import FMUS, STAMP_FILE, build_all, fmu_stamp, stale, up_to_date
+from helixcosim.cosim.build import FMUS, STAMP_FILE, build_all, fmu_stamp, stale, up_to_date
 
 
 def _restamp(src: Path, dst: Path, digest: str) -> None:
@@ -27,6 +27,7 @@ def test_fresh_fmus_are_up_to_date_and_others_stale(fmu_path, tmp_path):
     assert stale(folder) == []
     assert all(fmu_stamp(p) == FMUS[m].stamp() for m, p in built.items())
     shutil.copy2(built["Tracker"], tmp_path / "Tracker.fmu")
+    shutil.copy2(built["HelixPlantNative"], tmp_path / "HelixPlantNative.fmu")
     _restamp(built["HelixPlant"], tmp_path / "HelixPlant.fmu", "0" * 64)
     (tmp_path / "RpmActuator.fmu").write_bytes(b"not a zip")
     assert not up_to_date(FMUS["HelixPlant"], tmp_path / "HelixPlant.fmu")

@@ -3,7 +3,7 @@
 ``tests/chost/fmi2host.c`` is compiled with the system C compiler against the FMI 2 headers fmpy
 ships (``fmpy/c-code``).  For each FMI 2 FMU: a fresh extraction, instantiate, initialise,
 50 steps, terminate, free, ``dlclose``, return: the process must exit with status 0 (pythonfmu's
-wrapper used to corrupt the heap at exit, see :func:`helixcosim.fmuglue.guard_library_exit`),
+wrapper used to corrupt the heap at exit, see :func:`helixcosim.units.glue.guard_library_exit`),
 and every Real output must equal fmpy's for the same steps to 1e-12.  The FMI 3 plant runs the same
 way through ``tests/chost/fmi3host.c``, and a package missing from the Python the FMUs run in is a
 failed instantiation with the reason logged, in both FMI versions, not a crash.  The host preloads the
@@ -80,7 +80,7 @@ def run_host(host: Path, env: dict, folder: Path, md, vrs: list[int]) -> subproc
 
 def fmpy_reference(fmu: Path, folder: Path, md, vrs: list[int]) -> np.ndarray:
     from fmpy.fmi2 import FMU2Slave
-    from helixcosim.units import _forget_path
+    from helixcosim.cosim.units import _forget_path
     slave = FMU2Slave(guid=md.guid, unzipDirectory=str(extract(fmu, folder)),
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="host")
     slave.instantiate()
@@ -133,7 +133,7 @@ def host3(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def plant3(tmp_path_factory) -> Path:
-    from helixcosim.build import FMUS, build_fmu
+    from helixcosim.cosim.build import FMUS, build_fmu
     return build_fmu(FMUS["HelixPlant"], tmp_path_factory.mktemp("fmus3"), fmi=3)
 
 

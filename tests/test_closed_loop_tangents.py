@@ -1,5 +1,5 @@
 """Sensitivities through the closed loop (issue 17): the tangents carried along every connection
-(tracker -> controller -> actuator -> plant -> tracker, fmus/TANGENTS.md) against central
+(tracker -> controller -> actuator -> plant -> tracker, units/TANGENTS.md) against central
 differences of whole closed-loop FMU co-simulations (tracker noise on, the same seed in every
 run, pixel rounding off), with the LQR and with the PID."""
 from __future__ import annotations
@@ -8,8 +8,8 @@ import dataclasses
 
 import pytest
 
-from helixcosim.scenario import load_scenario
-from helixcosim.sensitivity import local_sensitivity, write_study
+from helixcosim.cosim.scenario import load_scenario
+from helixcosim.studies.sensitivity import local_sensitivity, write_study
 
 
 def short_line(controller: str, stop: float = 1.0):
@@ -20,7 +20,7 @@ def short_line(controller: str, stop: float = 1.0):
     plant = comps["plant"]
     comps["plant"] = dataclasses.replace(plant, parameters={**plant.parameters, "interface_x": 0.027})
     ctrl = comps["controller"]
-    comps["controller"] = dataclasses.replace(ctrl, fmu=f"python:helixcosim.control:{controller}")
+    comps["controller"] = dataclasses.replace(ctrl, fmu=f"python:helixcosim.control.controllers:{controller}")
     return dataclasses.replace(sc, components=comps,
                                experiment=dataclasses.replace(sc.experiment, stop=stop))
 

@@ -103,7 +103,7 @@ def test_sweep_and_sensitivity_on_a_command_line_cluster_equal_local(cluster, tm
     # the runs really went to the cluster's two workers (3 sweep points, 1 + 2 x 2 x 2 sensitivity
     # runs), each keeping its FMU pool, and the workers are still alive
     from distributed import Client
-    from helixcosim.pools import pool_stats
+    from helixcosim.studies.pools import pool_stats
     with Client(addr, timeout="30s") as c:
         stats = c.run(pool_stats)
     assert sum(s["runs"] for s in stats.values()) == 12 and all(s["runs"] > 0 for s in stats.values())

@@ -1,14 +1,14 @@
-"""Tests of helixcosim.control / helixcosim.closedloop (issue 6)."""
+"""Tests of helixcosim.control.controllers / helixcosim.control.closedloop (issue 6)."""
 import json
 
 import control as ct
 import numpy as np
 import pytest
 
-from helixcosim.control import (ControllerError, ControllerUnit, linearise, pid_controller,
+from helixcosim.control.controllers import (ControllerError, ControllerUnit, linearise, pid_controller,
                                   _spin_axis, steady_state)
-from helixcosim.scenario import _raw_builtin, parse_scenario
-from helixcosim.master import run_scenario
+from helixcosim.cosim.scenario import _raw_builtin, parse_scenario
+from helixcosim.cosim.master import run_scenario
 
 
 PID_INPUTS = ("e_y", "e_z", "beta", "gamma_err")  # the cascaded PID also reads the heading
@@ -89,9 +89,9 @@ def test_latency_is_honoured():
 def test_linearisation_matches_finite_differences():
     """Plant-level: rotate the magnet's spin axis (Eq. 3 for a field-axis yaw/pitch of 0.02 rad)
     and compare the period-averaged change after 1 s with the linear model's prediction."""
-    from helixcosim.helixplant import PlantIntegrator, radial_magnet
-    from helixcosim.helixplant.simulate import rotation_matrix_axis_angle
-    from helixcosim.control import _plant_model
+    from helixcosim.units.plant.helixplant import PlantIntegrator, radial_magnet
+    from helixcosim.units.plant.helixplant.simulate import rotation_matrix_axis_angle
+    from helixcosim.control.controllers import _plant_model
     G = linearise(include_actuator=False)
     x0, t0 = steady_state()
     model = _plant_model(5.0)
@@ -134,7 +134,7 @@ def test_closed_loop_cuts_rms_fivefold(controller):
     released 5 deg off the line, with the actuation plan's field axis 3 deg / 2 deg off (measured
     over 60 s with the head-first robot, the nearest-point errors and the gel schedule of issue 18:
     cascaded PID 24x, LQR 26x, the same for tracker seeds 1, 2 and 7)."""
-    from helixcosim.closedloop import closed_and_open
+    from helixcosim.control.closedloop import closed_and_open
     _, _, m = closed_and_open("line", controller, stop=60.0)
     assert m["closed"]["complete"] and m["open"]["complete"]
     assert m["rms_ratio"] >= 5.0, json.dumps(m, default=float)
@@ -148,9 +148,9 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
     field period ending at t, against the linear model's step response averaged the same way."""
     from scipy.linalg import expm
 
-    from helixcosim.closedloop import _raw
-    from helixcosim.master import run_scenario
-    from helixcosim.scenario import parse_scenario
+    from helixcosim.control.closedloop import _raw
+    from helixcosim.cosim.master import run_scenario
+    from helixcosim.cosim.scenario import parse_scenario
     fmu_dir = fmu_path("HelixPlant").parent
     fmu_path("RpmActuator")
     fmu_path("Tracker")
@@ -186,7 +186,7 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
 
 def test_cosimulation_path_equals_inprocess(fmu_path, monkeypatch):
     """`closed-loop --cosim` runs plant, actuator and tracker as FMUs: the same numbers."""
-    from helixcosim.closedloop import closed_and_open
+    from helixcosim.control.closedloop import closed_and_open
     for m in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_path(m)
     monkeypatch.setenv("HELIXCOSIM_FMU_DIR", str(fmu_path("Tracker").parent))
@@ -203,8 +203,8 @@ def user_pid(dt):
 
 
 def test_user_controller_by_import_path(monkeypatch):
-    from helixcosim.closedloop import closed_and_open
-    from helixcosim.control import ENV_CONTROLLER
+    from helixcosim.control.closedloop import closed_and_open
+    from helixcosim.control.controllers import ENV_CONTROLLER
     monkeypatch.delenv(ENV_CONTROLLER, raising=False)
     _, _, m = closed_and_open("line", "test_control:user_pid", stop=20.0)
     monkeypatch.delenv(ENV_CONTROLLER, raising=False)
@@ -218,7 +218,7 @@ def test_closed_loop_help_names_the_controller_each_scenario_runs():
     import subprocess
     import sys
 
-    from helixcosim.scenario import load_scenario
+    from helixcosim.cosim.scenario import load_scenario
     text = " ".join(subprocess.run([sys.executable, "-m", "helixcosim", "closed-loop", "--help"],
                                    capture_output=True, text=True, timeout=60).stdout.split())
     for name in ("line", "curve"):
@@ -232,7 +232,7 @@ def test_systems_without_a_timebase_are_accepted():
     is taken as continuous (sampled with ZOH), a nonlinear one is integrated like a continuous one."""
     import control as ct
 
-    from helixcosim.control import _wrap_system
+    from helixcosim.control.controllers import _wrap_system
     dt = 1 / 60
     gain = ct.ss([], [], [], [[2.0, 0.0], [0.0, -3.0]])
     assert gain.dt is None

@@ -1,4 +1,4 @@
-"""Tangents through the controller unit (issue 17, fmus/TANGENTS.md): the unit's output tangents
+"""Tangents through the controller unit (issue 17, units/TANGENTS.md): the unit's output tangents
 against central differences of the same unit run with its inputs moved along their tangents or
 its own parameter perturbed."""
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helixcosim.control import ControllerError, LqrUnit, PidUnit
-from helixcosim.controltangents import N_TAN, TAN_INPUTS, TAN_OUTPUTS
+from helixcosim.control.controllers import ControllerError, LqrUnit, PidUnit
+from helixcosim.control.tangents import N_TAN, TAN_INPUTS, TAN_OUTPUTS
 
 N, H = 60, 1 / 60
 
@@ -125,7 +125,7 @@ def test_clipped_commands_have_zero_tangent():
 
 @pytest.mark.parametrize("name,msg", [("nosuch", "is not a Real parameter"),
                                       ("closed_loop", "is not a Real parameter"),
-                                      ("max_angle", "cannot seed a tangent direction: a clip"),
+                                      ("max_angle", "cannot seed a tangent direction of the PidUnit: a clip"),
                                       ("ref_kind", "is not a Real parameter")])
 def test_bad_seed_is_refused(name, msg):
     u = PidUnit("c")
@@ -148,8 +148,8 @@ def test_master_wires_tangents_and_names_what_breaks_them(fmu_dir):
     connection whose two ends carry them, record them, and name the connections that do not."""
     import dataclasses
 
-    from helixcosim.master import run_scenario
-    from helixcosim.scenario import ScenarioError, load_scenario, parse_scenario
+    from helixcosim.cosim.master import run_scenario
+    from helixcosim.cosim.scenario import ScenarioError, load_scenario, parse_scenario
 
     sc = load_scenario("line")
     sc = dataclasses.replace(sc, experiment=dataclasses.replace(sc.experiment, stop=0.3),

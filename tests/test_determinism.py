@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixcosim.master import _link_position_mode, fmu_file, recorded_by_default, run_scenario
-from helixcosim.scenario import load_scenario
-from helixcosim.units import FmuUnit
+from helixcosim.cosim.master import _link_position_mode, fmu_file, recorded_by_default, run_scenario
+from helixcosim.cosim.scenario import load_scenario
+from helixcosim.cosim.units import FmuUnit
 
 SCENARIO = """\
 extends = "fig2"
@@ -138,8 +138,8 @@ def test_in_a_fresh_process(reference, fmus, scenario_file, tmp_path):
 def _run_on_worker(scenario_file: str, fmu_dir: str, out: str) -> dict:
     """On a Dask worker: run the scenario, write its files into ``out``, return the columns and
     the worker's process id."""
-    from helixcosim.master import run_scenario
-    from helixcosim.scenario import load_scenario
+    from helixcosim.cosim.master import run_scenario
+    from helixcosim.cosim.scenario import load_scenario
     res = run_scenario(load_scenario(scenario_file), fmu_dir=Path(fmu_dir))
     if not res.complete:
         raise RuntimeError(res.error)
@@ -155,7 +155,7 @@ def test_on_dask_workers(reference, fmus, scenario_file, tmp_path):
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     res, ref = reference
     # rebuild here if the sources changed since the fixture built the FMUs: two workers finding
-    # them stale at once would both rebuild into one folder (helixcosim.master.fmu_file)
+    # them stale at once would both rebuild into one folder (helixcosim.cosim.master.fmu_file)
     for model in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_file(model, fmus)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -180,7 +180,7 @@ def test_on_dask_workers(reference, fmus, scenario_file, tmp_path):
 
 # ---------------------------------------------------------------------------- state
 class Cosim:
-    """The three FMUs as :func:`helixcosim.master.run_scenario` wires and steps them
+    """The three FMUs as :func:`helixcosim.cosim.master.run_scenario` wires and steps them
     (Gauss-Seidel in the scenario's order, every unit every step, every output recorded),
     one macro step at a time, so that the run can be stopped, saved and restored."""
 

@@ -1,5 +1,5 @@
 """The steady-state Kalman filter between the tracker and the controllers (issue 18,
-helixcosim.estimator): its gain against the discrete Riccati equation, its delay model, its
+helixcosim.control.estimator): its gain against the discrete Riccati equation, its delay model, its
 estimates against the plant's true states in a closed-loop run, its tangents against central
 differences of the unit alone, and the refusal of bad parameters."""
 from __future__ import annotations
@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixcosim.control import ControllerError, LqrUnit, PidUnit, UserUnit
-from helixcosim.controltangents import TAN_OUTPUTS
-from helixcosim import estimator as est
+from helixcosim.control.controllers import ControllerError, LqrUnit, PidUnit, UserUnit
+from helixcosim.control.tangents import TAN_OUTPUTS
+from helixcosim.control import estimator as est
 
 sys.path.insert(0, str(Path(__file__).parent))
 import test_controller_tangents as tct  # noqa: E402  (the tangent harness of issue 17)
@@ -48,7 +48,7 @@ def test_augmented_model_delays_the_measurement(delay, harmonics):
     """The augmented model's measurement at step n is the plant's outputs (and wobble) at
     step n - delay, and H x gives them at step n."""
     import control as ct
-    from helixcosim.linearise import linearise
+    from helixcosim.control.linearise import linearise
     sysd = ct.sample_system(linearise(), H)
     A, B, C, G, Hm = est.augmented_model(sysd, delay, True, harmonics, 2.0)
     rng = np.random.default_rng(3)
@@ -175,8 +175,8 @@ def test_estimates_beat_the_raw_camera_in_a_closed_loop_run(fmu_dir):
     """On ``line`` (LQR, 0.2 mm tracker noise, one frame of latency, seed 7) the signals the
     filter feeds the controller are closer to the plant's true states (at the time of the
     controller's step) than the raw camera's, position and angles alike."""
-    from helixcosim.closedloop import _ref_of, closed_and_open_scenarios
-    from helixcosim.master import run_scenario
+    from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
+    from helixcosim.cosim.master import run_scenario
     sc, data = closed_and_open_scenarios("line", "lqr", 14.0, {"controller.kalman": True})
     s = sc["closed"]
     cols = tuple(dict.fromkeys(list(s.outputs.variables) + list(est.COLUMNS)))
@@ -197,7 +197,7 @@ def test_closed_loop_tangents_with_the_filter_match_differences_of_whole_runs(fm
     """Issue 17's closed-loop check with the filter on: the tangents carried around the loop
     (through the filter's update and prediction) against central differences of whole FMU
     co-simulations, for plant, actuator, controller-design and filter parameters."""
-    from helixcosim.sensitivity import local_sensitivity
+    from helixcosim.studies.sensitivity import local_sensitivity
     from test_closed_loop_tangents import short_line
     sc = short_line("LqrUnit")
     comps = dict(sc.components)

@@ -21,9 +21,9 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-from helixcosim.export import export_fmu, export_ssp, load_ssp
-from helixcosim.master import run_scenario
-from helixcosim.scenario import Event, ScenarioError, load_scenario
+from helixcosim.cosim.export import export_fmu, export_ssp, fmpy_parameter_set, load_ssp
+from helixcosim.cosim.master import run_scenario
+from helixcosim.cosim.scenario import Event, ScenarioError, load_scenario
 
 STOP = 0.6      # simulated time of the comparisons [s]
 H = 0.01
@@ -163,7 +163,7 @@ def test_ssp_is_schema_valid_and_complete(system_ssp):
         "tracker": "resources/Tracker.fmu"}
     with zipfile.ZipFile(system_ssp) as z:
         assert {"SystemStructure.ssd", "resources/HelixPlant.fmu", "resources/Tracker.fmu"} <= set(z.namelist())
-    params = {p.name: p.value for p in ssd.system.parameterBindings[0].parameterValues[0].parameters}
+    params = {p.name: p.value for p in fmpy_parameter_set(system_ssp).parameters}
     assert float(params["plant.eta2"]) == 10.0 and float(params["actuator.p"]) == 0.075
     assert params["plant.zero_moment_no_magnet"] == "true"
     assert len(ssd.system.connections) == 21
@@ -174,7 +174,7 @@ def test_fmpy_ssp_simulator_equals_helixcosim_run_of_the_package(system_ssp, tmp
     from fmpy.ssp.ssd import read_ssd
     ssd = read_ssd(str(system_ssp))
     r = simulate_ssp(str(system_ssp), stop_time=STOP, step_size=H,
-                     parameter_set=ssd.system.parameterBindings[0].parameterValues[0])
+                     parameter_set=fmpy_parameter_set(system_ssp))
     n = round(STOP / H)
     assert len(r) == n
     sc = load_ssp(system_ssp, tmp_path / "fmus")
@@ -218,7 +218,7 @@ def test_fmpy_ssp_simulator_fails_cleanly_with_the_strict_magnet(tmp_path, fmu_p
         fmu_path(m)
     out = export_ssp(_short(), tmp_path / "strict.ssp", fmu_dir=fmu_dir, for_fmpy=False)
     ssd = read_ssd(str(out))
-    params = ssd.system.parameterBindings[0].parameterValues[0]
+    params = fmpy_parameter_set(out)
     assert "plant.zero_moment_no_magnet" not in {p.name for p in params.parameters}
     with pytest.raises(FMICallException, match="fmi2DoStep"):
         simulate_ssp(str(out), stop_time=0.05, step_size=H, parameter_set=params)
@@ -368,7 +368,7 @@ def test_ssp_sources_stay_inside_the_package(case, system_ssp, tmp_path, fmu_dir
 
 def test_ssp_round_trip_keeps_what_is_recorded(tmp_path, fmu_path, fmu_dir):
     """issue 16, case 17: ``outputs`` (variables, decimate) survive export-ssp and run X.ssp."""
-    from helixcosim.scenario import Outputs
+    from helixcosim.cosim.scenario import Outputs
     for m in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_path(m)
     sc = dataclasses.replace(_short(), outputs=Outputs(("plant.x", "plant.y"), 2))

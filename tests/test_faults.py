@@ -27,10 +27,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helixcosim.master import INCOMPLETE_MARKER, run_scenario
-from helixcosim.scenario import parse_scenario
-from helixcosim.study import run_many, run_sweep, write_sweep
-from helixcosim.units import CosimError, VarInfo
+from helixcosim.cosim.master import INCOMPLETE_MARKER, run_scenario
+from helixcosim.cosim.scenario import parse_scenario
+from helixcosim.studies.study import run_many, run_sweep, write_sweep
+from helixcosim.cosim.units import CosimError, VarInfo
 
 #: fault kinds (the ``kind`` parameter of both faulty units)
 OK, RAISE, DISCARD, SLEEP, NAN_OUT, NAN_INIT, STALL, CRASH, GET_RAISES = range(9)
@@ -244,7 +244,7 @@ class FaultyFmu(Fmi2Slave):
 
 @pytest.fixture(scope="module")
 def faulty_fmu(tmp_path_factory):
-    """FaultyFmu.fmu, built in a child process (as helixcosim.build does)."""
+    """FaultyFmu.fmu, built in a child process (as helixcosim.cosim.build does)."""
     folder = tmp_path_factory.mktemp("faulty_fmu")
     (folder / "FaultyFmu.py").write_text(textwrap.dedent(FAULTY_FMU))
     code = ("from pythonfmu.builder import FmuBuilder; import sys; "
@@ -285,9 +285,9 @@ def test_stall_inside_a_glue_fmu_step_is_a_discard(fmus, monkeypatch):
     first copy it imported (the slave class is created once per process), else it is the copy
     the FMU bundles, which this test makes this process's own; every copy is patched."""
     import sys
-    from helixcosim import camtracker
+    from helixcosim.units.tracker import camtracker
     for name, mod in list(sys.modules.items()):
-        if name == "helixcosim.camtracker" or name.startswith("helixcosim.camtracker."):
+        if name == "helixcosim.units.tracker.camtracker" or name.startswith("helixcosim.units.tracker.camtracker."):
             monkeypatch.setitem(sys.modules, name[len("helixcosim."):], mod)
 
     def patch(cls):
@@ -367,7 +367,7 @@ def test_study_interrupts_a_python_stall_itself(fmus):
 def test_a_failed_write_leaves_the_previous_set_and_no_partial_file(tmp_path, monkeypatch):
     sc = scenario()
     cols = {"time": np.arange(3) * 0.01, "fault.y": np.ones(3)}
-    from helixcosim.master import RunResult
+    from helixcosim.cosim.master import RunResult
     out = tmp_path / "out"
     RunResult(sc, cols, True).write(out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
@@ -383,7 +383,7 @@ def test_a_failed_write_leaves_the_previous_set_and_no_partial_file(tmp_path, mo
 
 
 def test_non_finite_summary_values_are_written_as_null(tmp_path):
-    from helixcosim.master import RunResult
+    from helixcosim.cosim.master import RunResult
     res = RunResult(scenario(), {"time": np.zeros(1)}, False, "x: failed")
     paths = res.write(tmp_path, summary={"mean_speed": math.nan, "peak": np.float64(math.inf), "n": np.int64(3)})
     doc = json.loads(paths["summary"].read_text())
@@ -391,7 +391,7 @@ def test_non_finite_summary_values_are_written_as_null(tmp_path):
 
 
 def test_a_complete_write_removes_a_stale_incomplete_marker(tmp_path):
-    from helixcosim.master import RunResult
+    from helixcosim.cosim.master import RunResult
     sc = scenario()
     cols = {"time": np.zeros(2)}
     RunResult(sc, cols, False, "x: failed").write(tmp_path)

@@ -1,4 +1,4 @@
-"""The file-writing helpers (helixcosim.fileio) and the orchestrator's import graph: fileio imports
+"""The file-writing helpers (helixcosim.cosim.fileio) and the package's import graph: fileio imports
 nothing of the package, and no two modules import each other, directly or in a circle."""
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import helixcosim
-from helixcosim import fileio, master
-from helixcosim.fileio import finite_or_none, jsonable, write_atomic, write_atomic_set, write_json
+from helixcosim.cosim import fileio, master
+from helixcosim.cosim.fileio import finite_or_none, jsonable, write_atomic, write_atomic_set, write_json
 
 PACKAGE = Path(helixcosim.__file__).resolve().parent
 
@@ -79,28 +79,44 @@ def test_master_still_exports_the_helpers():
 
 
 # ----------------------------------------------------------------------------- imports
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+#: every module of the package by its dotted name (a package by its own name)
+MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
 def _package_imports(module: str) -> set[str]:
-    """The orchestrator modules ``module`` imports, at the top or inside functions."""
-    modules = {p.stem for p in PACKAGE.glob("*.py")}
+    """The package's modules that ``module`` imports, at the top or inside functions (``from P
+    import N`` counts ``P.N`` where that is a module, else ``P``; a package's ``__init__`` is
+    the package)."""
+    path = MODULES[module]
+    here = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = set()
-    for node in ast.walk(ast.parse((PACKAGE / f"{module}.py").read_text(encoding="utf-8"))):
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name in MODULES)
+            continue
         if not isinstance(node, ast.ImportFrom):
             continue
-        if node.level == 1:
-            names = [node.module] if node.module else [a.name for a in node.names]
-        elif (node.module or "").startswith("helixcosim."):
-            names = [node.module.split(".")[1]]
-        elif node.module == "helixcosim":
-            names = [a.name for a in node.names]
-        else:
+        base = node.module or ""
+        if node.level:
+            pkg = here.rsplit(".", node.level - 1)[0] if node.level > 1 else here
+            base = f"{pkg}.{base}" if base else pkg
+        if base not in MODULES:
             continue
-        found.update(n.split(".")[0] for n in names if n.split(".")[0] in modules - {"__init__"})
+        for a in node.names:
+            found.add(f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base)
+    found.discard(module)
     return found
 
 
-def test_the_orchestrator_modules_import_each_other_without_a_circle():
-    graph = {p.stem: _package_imports(p.stem) for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
-    assert graph["fileio"] == set()
+def test_the_package_modules_import_each_other_without_a_circle():
+    graph = {m: _package_imports(m) for m in MODULES}
+    assert graph["helixcosim.cosim.fileio"] == set()
+    assert len(graph) > 70 and graph["helixcosim.cosim.master"]  # the scan sees the tree
     state: dict[str, int] = {}  # 1: on the current path, 2: done
 
     def visit(m: str, path: list[str]) -> None:
@@ -118,7 +134,7 @@ def test_the_orchestrator_modules_import_each_other_without_a_circle():
             visit(m, [])
 
 
-@pytest.mark.parametrize("module", ["fileio", "build", "units", "master"])
+@pytest.mark.parametrize("module", ["cosim.fileio", "cosim.build", "cosim.units", "cosim.master"])
 def test_each_module_imports_alone(module):
     proc = subprocess.run([sys.executable, "-c", f"import helixcosim.{module}"], capture_output=True,
                           text=True)

@@ -1,5 +1,5 @@
 """FMI 3.0 variants of the three FMUs (issue 7, optional part): HelixPlant3, RpmActuator3 and
-Tracker3, built with pythonfmu3 from the FMI 2 slave classes (fmus/helixcosim_fmuglue/fmi3.py).
+Tracker3, built with pythonfmu3 from the FMI 2 slave classes (units/glue/fmi3.py).
 
 Each is valid (fmpy validate), declares the FMI 2 FMU's variables (same names, value references,
 causalities, variabilities, start values, descriptions, SI units, output dependencies) plus the
@@ -21,11 +21,11 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from helixcosim import helixplant
-from helixcosim.fmuglue import SI_UNITS
-from helixcosim.fmuglue.fmi3 import FMI3_TYPES, TIME
-from helixcosim.build import FMI_VERSIONS, FMUS, FMUS3, build_fmu
-from helixcosim.units import load_slave_class
+from helixcosim.units.plant import helixplant
+from helixcosim.units.glue import SI_UNITS
+from helixcosim.units.glue.fmi3 import FMI3_TYPES, TIME
+from helixcosim.cosim.build import FMI_VERSIONS, FMUS, FMUS3, build_fmu
+from helixcosim.cosim.units import load_slave_class
 
 MODELS = tuple(FMUS)
 MAGNET = ["magnet_x", "magnet_y", "magnet_z", "magnet_vx", "magnet_vy", "magnet_vz",
@@ -197,6 +197,7 @@ SCENARIOS = {
                  "tan0_param": "cam1_sigma"},
                 _tracker_inputs, 0.005, 200),
 }
+SCENARIOS["HelixPlantNative"] = SCENARIOS["HelixPlant"]  # the native C plant: the same variables
 
 
 def run(inst: Instance, model: str, k0: int = 0, n: int | None = None) -> np.ndarray:
@@ -262,7 +263,7 @@ def test_variables_and_units_equal_the_fmi2_fmus(model, fmu_path, fmu3_path):
                 assert math.isclose(float(a.start), var.start, rel_tol=1e-15, abs_tol=0), a.name
         else:
             assert b.start is None and a.start is None, b.name
-        if var.type == "Real":  # a tangent has no unit (fmus/TANGENTS.md): None in both
+        if var.type == "Real":  # a tangent has no unit (units/TANGENTS.md): None in both
             assert a.unit == b.unit == (var.unit or None), b.name
         if var.unit:
             assert b.description.endswith(f"[{var.unit}]")
@@ -311,10 +312,10 @@ def test_results_are_bit_identical_to_the_fmi2_fmu(model, fmu_path, fmu3_path, u
     assert not any(s >= 3 for s, _ in a.messages + b.messages), a.messages + b.messages
     assert [m for _, m in b.messages] == [m for _, m in a.messages]  # same log (no fmi2 names)
     assert r2.std(axis=0).max() > 0  # the scenario does move something
-    # the tangents (fmus/TANGENTS.md) through an FMI 3 host: String seeds, input and output
+    # the tangents (units/TANGENTS.md) through an FMI 3 host: String seeds, input and output
     # tangents, every direction the scenario uses moving
     names = a.outputs()
-    used = {"HelixPlant": (0, 1, 2), "RpmActuator": (0, 1, 2), "Tracker": (0, 1)}[model]
+    used = {"HelixPlant": (0, 1, 2), "HelixPlantNative": (0, 1, 2), "RpmActuator": (0, 1, 2), "Tracker": (0, 1)}[model]
     for k in used:
         cols = [i for i, n in enumerate(names) if n.startswith(f"tan{k}_")]
         assert cols and np.abs(r2[:, cols]).max() > 0, (model, k)
@@ -397,7 +398,7 @@ def test_bad_input_and_misuse_are_logged_errors(fmu3_path, unzipped):
     assert not any("fmi2" in m for m in errors), errors
 
 
-@pytest.mark.parametrize("model", ("HelixPlant", "Tracker"))
+@pytest.mark.parametrize("model", ("HelixPlant", "HelixPlantNative", "Tracker"))
 def test_state_save_restore_and_reset_reproduce_the_run(model, fmu3_path, unzipped):
     path = fmu3_path(model)
     params = SCENARIOS[model][0]
@@ -429,10 +430,11 @@ def test_state_save_restore_and_reset_reproduce_the_run(model, fmu3_path, unzipp
     assert inst.errors() == []
 
 
+@pytest.mark.parametrize("model", ("HelixPlant", "HelixPlantNative"))
 @pytest.mark.parametrize("source", (2, 3))
-def test_serialized_states_are_interchangeable_between_fmi2_and_fmi3(source, fmu_path, fmu3_path, unzipped):
-    """Both variants serialise the FMI 2 slave's state: the bytes restore into the other one."""
-    model = "HelixPlant"
+def test_serialized_states_are_interchangeable_between_fmi2_and_fmi3(source, model, fmu_path, fmu3_path,
+                                                                     unzipped):
+    """Both variants serialise the same state: the bytes restore into the other one."""
     a, b = _pair(model, fmu_path, fmu3_path, unzipped)
     if source == 3:
         a, b = b, a

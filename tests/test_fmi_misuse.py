@@ -5,7 +5,7 @@ What pythonfmu 0.7 lets an FMU report (found with a probe FMU, see the glue's Ta
 its C++ wrapper returns fmi2OK from every call whose Python method returns, whatever it
 returns, except fmi2DoStep, where ``False`` becomes fmi2Discard; a Python exception becomes
 fmi2Fatal, after which the instance is unusable and a later call or the process exit can crash.
-So the glue (a lifecycle state machine in ``helixcosim.fmuglue.TableSlave``) never raises:
+So the glue (a lifecycle state machine in ``helixcosim.units.glue.TableSlave``) never raises:
 
 * a refused fmi2DoStep returns fmi2Discard (fmpy raises ``FMICallException`` with status 2),
   and leaves the instance as it was (a correct step still works afterwards);
@@ -43,7 +43,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
-from helixcosim.units import FmuUnit
+from helixcosim.cosim.units import FmuUnit
 
 MODELS = ("HelixPlant", "RpmActuator", "Tracker")
 OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4

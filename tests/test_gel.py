@@ -6,10 +6,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helixcosim.helixplant import kernels as K
-from helixcosim.helixplant.drag import head_matrices, segment_matrices
-from helixcosim.helixplant.gel import calibrate_gel_modulus, gel_speed_ratio
-from helixcosim.helixplant.model import E_GEL_CALIBRATED, PlantModel, PlantParams
+from helixcosim.units.plant.helixplant import kernels as K
+from helixcosim.units.plant.helixplant.drag import head_matrices, segment_matrices
+from helixcosim.units.plant.helixplant.gel import calibrate_gel_modulus, gel_speed_ratio
+from helixcosim.units.plant.helixplant.model import E_GEL_CALIBRATED, PlantModel, PlantParams
 
 # a straddled, oblique interface: segments in both media, the head in the gel
 GEL = PlantParams(medium2_model="gel", interface_point=(0.003, 0.0, 0.0),

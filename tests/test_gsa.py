@@ -1,4 +1,4 @@
-"""Global sensitivity studies (helixcosim.gsa): SALib designs evaluated on a local Dask
+"""Global sensitivity studies (helixcosim.studies.gsa): SALib designs evaluated on a local Dask
 cluster of two worker processes, checkpointed, resumed and analysed.
 
 Known answers: the Ishigami function's analytic Sobol' indices (through the whole
@@ -21,8 +21,8 @@ import SALib  # noqa: F401,E402 - declared dependencies: missing, the tests fail
 import distributed  # noqa: E402
 import cloudpickle  # noqa: E402 - installed with distributed
 
-from helixcosim import gsa  # noqa: E402
-from helixcosim.scenario import load_scenario  # noqa: E402
+from helixcosim.studies import gsa  # noqa: E402
+from helixcosim.cosim.scenario import load_scenario  # noqa: E402
 
 # The evaluators defined here travel to the workers by value (the workers cannot import
 # this test module).
@@ -196,7 +196,7 @@ def test_scenario_study_on_two_worker_processes(scenario_run, scenario_study):
 
 def test_pooled_runs_equal_a_fresh_run(scenario_run, scenario_evaluator):
     """A run on a worker's reused instances gives the same output as a fresh run here."""
-    from helixcosim.master import run_scenario
+    from helixcosim.cosim.master import run_scenario
     res = scenario_run[0]
     i = 11
     fresh = run_scenario(scenario_evaluator.scenario_at(res.X[i]), fmu_dir=Path(scenario_evaluator.fmu_dir))
@@ -260,15 +260,21 @@ def test_resume_after_interruption(kind, client, tmp_path, scenario_run, scenari
 
 def test_failing_scenario_runs_are_recorded(client, tmp_path, short_scenario, fmu_dir):
     """Negative viscosities are refused by the plant: those runs are recorded with their
-    parameters and reason, and the Sobol' analysis is refused naming them."""
+    parameters and reason, and the Sobol' analysis is refused naming them.  A viscosity so low
+    that the robot's Reynolds number passes 0.1 (0.37 Pa s: 15 mm/s in the release transient) is
+    no failure of the plant but a run outside its model: not scored either, with that reason."""
     params = gsa.parse_params("actuator.f=3:7,plant.eta1=-4:8")
     study = gsa.Study("sobol", params, 4, "mean_speed", seed=0)
     ev = gsa.ScenarioEvaluator(short_scenario, tuple(study.names), "mean_speed", fmu_dir=str(fmu_dir))
     res = gsa.run_study(study, ev, tmp_path, client=client)
     bad = np.flatnonzero(res.X[:, 1] <= 0)
-    assert bad.size > 0 and np.array_equal(np.flatnonzero(res.failed), bad)
-    assert res.complete and res.indices is None and np.all(np.isnan(res.y[bad]))
+    failed = np.flatnonzero(res.failed)
+    assert bad.size > 0 and set(bad) <= set(failed)
+    for i in sorted(set(failed) - set(bad)):  # outside Stokes flow: the low viscosities only
+        assert 0 < res.X[i, 1] < 1.0 and "Reynolds number" in res.reasons[i], (res.X[i], res.reasons[i])
     assert all("eta1" in res.reasons[i] and "plant" in res.reasons[i] for i in bad)
+    bad = failed
+    assert res.complete and res.indices is None and np.all(np.isnan(res.y[bad]))
     recs = [json.loads(line) for line in (tmp_path / gsa.CHECKPOINT).read_text().splitlines()[1:]]
     failed = {r["i"]: r for r in recs if "error" in r}
     assert sorted(failed) == bad.tolist()
@@ -279,7 +285,7 @@ def test_failing_scenario_runs_are_recorded(client, tmp_path, short_scenario, fm
     assert doc["failures"]["count"] == bad.size
     ex = doc["failures"]["examples"][0]
     assert ex["index"] == bad[0] and ex["params"]["plant.eta1"] == res.X[bad[0], 1]
-    assert "eta1" in ex["reason"]
+    assert ("eta1" in ex["reason"]) if res.X[bad[0], 1] <= 0 else ("Reynolds number" in ex["reason"])
     assert not (tmp_path / "indices.png").exists()
 
 

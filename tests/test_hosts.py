@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixcosim.export import export_fmu, export_ssp
-from helixcosim.scenario import ScenarioError, load_scenario, parse_scenario
+from helixcosim.cosim.export import export_fmu, export_ssp, fmpy_parameter_set
+from helixcosim.cosim.scenario import ScenarioError, load_scenario, parse_scenario
 
 MODELS = ("HelixPlant", "RpmActuator", "Tracker")
 H = 0.01
@@ -58,7 +58,7 @@ def test_failed_initialisation_is_logged_as_error_and_the_step_says_terminate(fm
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                            fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Terminated)
     from fmpy import calloc, free
-    from helixcosim.units import _forget_path
+    from helixcosim.cosim.units import _forget_path
 
     path = fmus / "HelixPlant.fmu"
     md = read_model_description(str(path))
@@ -104,7 +104,7 @@ def test_ssp_package_runs_in_fmpy_as_exported(fmus, tmp_path):
     ssd = read_ssd(str(out))
     plain = simulate_ssp(str(out), stop_time=0.3, step_size=H)
     bound = simulate_ssp(str(out), stop_time=0.3, step_size=H,
-                         parameter_set=ssd.system.parameterBindings[0].parameterValues[0])
+                         parameter_set=fmpy_parameter_set(out))
     cols = [c for c in plain.dtype.names if c != "time"]
     assert len(plain) == round(0.3 / H) and "plant.x" in cols
     for c in cols:

@@ -22,7 +22,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from helixcosim.units import _forget_path
+from helixcosim.cosim.units import _forget_path
 
 MODELS = ("HelixPlant", "RpmActuator", "Tracker")
 
@@ -40,7 +40,7 @@ def declared(fmu: Path) -> dict[str, tuple[str, ...] | None]:
     return out
 
 
-#: per FMU, two valid values of its String parameters tan{k}_param (fmus/TANGENTS.md): own Real
+#: per FMU, two valid values of its String parameters tan{k}_param (units/TANGENTS.md): own Real
 #: parameters it accepts as a tangent direction's seed
 STRING_VALUES = {"Tracker": ("cam1_sigma", "cam2_fov"), "RpmActuator": ("p", "f"),
                  "HelixPlant": ("eta1", "eta2")}
@@ -51,7 +51,7 @@ def perturbed(v, large: bool, model: str = "Tracker") -> object:
         return not (str(v.start).lower() in ("true", "1"))
     if v.type == "Integer":
         return int(v.start) + 1
-    if v.type == "String":  # tan{k}_param: a valid direction (fmus/TANGENTS.md)
+    if v.type == "String":  # tan{k}_param: a valid direction (units/TANGENTS.md)
         return STRING_VALUES[model][0 if large else 1]
     x = float(v.start)
     if large:

@@ -77,7 +77,7 @@ def _run(args, user, timeout=600) -> subprocess.CompletedProcess:
 
 def test_installed_from_a_wheel_not_the_checkout(user):
     cwd, env = user
-    proc = subprocess.run([_bin("python"), "-c", "import helixcosim, helixcosim.helixplant.kernels as k; "
+    proc = subprocess.run([_bin("python"), "-c", "import helixcosim, helixcosim.units.plant.helixplant.kernels as k; "
                            "print(helixcosim.__file__); print(k.library_path())"],
                           cwd=cwd, env=env, capture_output=True, text=True, check=True)
     pkg, lib = proc.stdout.split()
@@ -98,13 +98,16 @@ def test_every_subcommand_leaves_the_install_tree_unchanged(user):
     cwd, env = user
     site = _site_packages()
     before = snapshot(site)
-    assert any(k.startswith("helixcosim/helixplant/_libhelixplant") for k in before)
+    assert any(k.startswith("helixcosim/units/plant/helixplant/_libhelixplant") for k in before)
 
     out = _run([_bin("helixcosim"), "build"], user)
     fmus = Path(env["XDG_CACHE_HOME"]) / "helixcosim" / "fmus"
-    assert out.stdout.count("built ") == 3 and str(fmus) in out.stdout + out.stderr
+    # the three pythonfmu FMUs and the native plant, compiled from the C sources the wheel carries
+    # (this venv has no ziglang: the host's binaries only, and it says so)
+    assert out.stdout.count("built ") == 4 and str(fmus) in out.stdout + out.stderr
+    assert "HelixPlantNative.fmu" in out.stdout and "this host's binaries only" in out.stderr
     again = _run([_bin("helixcosim"), "build"], user)
-    assert again.stdout.count("up to date ") == 3 and "built " not in again.stdout
+    assert again.stdout.count("up to date ") == 4 and "built " not in again.stdout
     assert "everything was up to date" in again.stderr
 
     (cwd / "short.toml").write_text('extends = "fig2"\nname = "short"\n[experiment]\nstop = 2.0\n')

@@ -26,9 +26,9 @@ from libcosimpy.CosimLogging import CosimLogLevel, log_output_level  # noqa: E40
 from libcosimpy.CosimObserver import CosimObserver  # noqa: E402
 from libcosimpy.CosimSlave import CosimLocalSlave  # noqa: E402
 
-from helixcosim.master import run_scenario  # noqa: E402
-from helixcosim.scenario import parse_scenario  # noqa: E402
-from helixcosim.units import FmuUnit  # noqa: E402
+from helixcosim.cosim.master import run_scenario  # noqa: E402
+from helixcosim.cosim.scenario import parse_scenario  # noqa: E402
+from helixcosim.cosim.units import FmuUnit  # noqa: E402
 
 log_output_level(CosimLogLevel.WARNING)  # libcosim logs every FMI call at its default level
 
@@ -182,7 +182,7 @@ def _libcosim_three(fmu_path, n: int) -> dict:
     lc = LibcosimRun()
     for unit, model in (("plant", "HelixPlant"), ("actuator", "RpmActuator"), ("tracker", "Tracker")):
         lc.add(unit, fmu_path(model), THREE_PARAMS[unit])
-    # the default wiring (helixcosim.scenario.default_connections, sensitivities off)
+    # the default wiring (helixcosim.cosim.scenario.default_connections, sensitivities off)
     for m in MAGNET:
         lc.connect(f"actuator.{m}", f"plant.{m}")
     for c in ("x", "y", "z"):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from helixcosim.helixplant import PlantModel, PlantParams
+from helixcosim.units.plant.helixplant import PlantModel, PlantParams
 
 L, LAM, R_H, A_F = 11.7e-3, 3.0e-3, 0.6e-3, 0.06e-3
 R_HEAD, RHO_HEAD, RHO_TAIL, RHO_OIL, G = 0.5715e-3, 7500.0, 1200.0, 971.0, 9.81

@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helixcosim.master import run_scenario
-from helixcosim.scenario import Event, ScenarioError, load_scenario, parse_scenario
+from helixcosim.cosim.master import run_scenario
+from helixcosim.cosim.scenario import Event, ScenarioError, load_scenario, parse_scenario
 
 BASE = {
     "name": "t",
@@ -52,7 +52,7 @@ def test_cosim_equals_inprocess_at_same_step(fmus):
 
 def test_explicit_wiring_by_name_equals_default(fmus):
     default = run_scenario(scenario(), fmu_dir=fmus)
-    from helixcosim.scenario import default_connections
+    from helixcosim.cosim.scenario import default_connections
     comps = scenario().components
     conns = [{"from": c.src, "to": c.dst} for c in default_connections(comps)]
     explicit = run_scenario(scenario(default_wiring=False, connections=conns), fmu_dir=fmus)
@@ -196,7 +196,7 @@ def test_malformed_toml_file(tmp_path):
 
 
 def test_builtin_scenarios_load():
-    from helixcosim.scenario import builtin_scenarios
+    from helixcosim.cosim.scenario import builtin_scenarios
     names = builtin_scenarios()
     assert "fig2" in names
     for n in names:
@@ -213,8 +213,8 @@ def test_extends_overrides_key_by_key(tmp_path):
 
 
 def test_unit_pool_reuses_instances_and_reproduces_runs(fmus):
-    from helixcosim.master import fmu_file
-    from helixcosim.units import UnitPool
+    from helixcosim.cosim.master import fmu_file
+    from helixcosim.cosim.units import UnitPool
     pool = UnitPool(lambda m: fmu_file(m, fmus))
     try:
         sc = scenario()
@@ -237,7 +237,7 @@ class ConstantSpin:
     """A minimal Python unit (the interface controllers use): outputs f_cmd = its parameter."""
 
     def __init__(self, name):
-        from helixcosim.units import VarInfo
+        from helixcosim.cosim.units import VarInfo
         self.name, self.model, self.messages = name, "ConstantSpin", []
         self.variables = {"f": VarInfo("f", 0, "Real", "parameter", "fixed", "frequency [Hz]", 3.0),
                           "f_cmd": VarInfo("f_cmd", 1, "Real", "output", "discrete", "command [Hz]")}

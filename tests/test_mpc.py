@@ -1,4 +1,4 @@
-"""Model-predictive control (issue 18, helixcosim.mpc, MpcUnit): the first move against the same
+"""Model-predictive control (issue 18, helixcosim.control.mpc, MpcUnit): the first move against the same
 QP solved independently with scipy, the condensed cost against python-control's own, the
 constraints in a closed-loop run where they are active (no clipped command), the refusal of
 bad parameters and of tangents."""
@@ -9,8 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from helixcosim.control import ControllerError, MpcUnit
-from helixcosim.mpc import PARAMS, MpcCore
+from helixcosim.control.controllers import ControllerError, MpcUnit
+from helixcosim.control.mpc import PARAMS, MpcCore
 
 H = 1 / 60
 NOMINAL = {k: v for k, (v, _) in PARAMS.items()} | {"max_angle": 0.5, "p": 0.082}
@@ -36,7 +36,7 @@ def test_condensed_cost_is_python_controls_cost():
 
 
 def _gc(core):
-    from helixcosim.mpc import condensed
+    from helixcosim.control.mpc import condensed
     return condensed(core.A, core.B, core.Q, core.R, core.P, core.N)[2]
 
 
@@ -103,8 +103,8 @@ def test_never_clipped_in_a_closed_loop_run_where_the_limits_bind(fmu_dir):
     """On ``line`` with a tight angle limit (0.06 rad: the LQR clips against it) the MPC's
     commands touch the limit yet sat_angle stays 0 in every step, and the rate limit holds
     between steps."""
-    from helixcosim.closedloop import closed_and_open_scenarios
-    from helixcosim.master import run_scenario
+    from helixcosim.control.closedloop import closed_and_open_scenarios
+    from helixcosim.cosim.master import run_scenario
     amax, rate = 0.06, 1.0
     cols = ["controller.u_yaw", "controller.u_pitch", "controller.sat_angle", "controller.active",
             "controller.mpc_failures", "controller.mpc_solve_time"]
@@ -154,8 +154,8 @@ def test_tangents_are_refused_naming_the_core():
 
 def test_mpc_is_a_builtin_of_the_cli():
     from helixcosim.cli import make_parser
-    from helixcosim.closedloop import controller_fmu
-    assert controller_fmu("mpc") == "python:helixcosim.control:MpcUnit"
+    from helixcosim.control.closedloop import controller_fmu
+    assert controller_fmu("mpc") == "python:helixcosim.control.controllers:MpcUnit"
     sub = next(a for a in make_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
     help_text = sub.choices["closed-loop"].format_help()
     assert "pid|lqr|mpc|module:attr" in help_text

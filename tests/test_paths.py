@@ -1,5 +1,5 @@
 """Path following on curves and the medium change (issue 18): the nearest-point geometry of
-helixcosim.refpath against closed forms, monotone progress, refused waypoints, and the built-in
+helixcosim.control.refpath against closed forms, monotone progress, refused waypoints, and the built-in
 controllers' targets in the loop (tracker noise and latency on, tracker seeds 1, 2 and 7)."""
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from helixcosim.control import ControllerError, PidUnit
-from helixcosim.pathmetrics import path_metrics
-from helixcosim.refpath import make_path, parse_waypoints, project, project_many
+from helixcosim.control.controllers import ControllerError, PidUnit
+from helixcosim.control.pathmetrics import path_metrics
+from helixcosim.control.refpath import make_path, parse_waypoints, project, project_many
 
 SEEDS = (1, 2, 7)
 CORNER = "0 0, 0.02 0, 0.02 0.02"   # a 90° left turn at (20 mm, 0)
@@ -143,8 +143,8 @@ def test_bad_path_parameters_are_refused():
 
 def test_scenario_string_parameters_are_typed():
     """A string is accepted for a Python unit's String parameter only, and named otherwise."""
-    from helixcosim.master import run_scenario
-    from helixcosim.scenario import ScenarioError, _raw_builtin, parse_scenario
+    from helixcosim.cosim.master import run_scenario
+    from helixcosim.cosim.scenario import ScenarioError, _raw_builtin, parse_scenario
     d = _raw_builtin("turn")
     d["experiment"]["stop"] = 0.05
     d["components"]["controller"]["parameters"]["kp"] = "150"
@@ -168,8 +168,8 @@ STOP = {"curve": 30.0, "turn": 60.0, "line": 30.0}
 
 def _one(job):
     spec, controller, seed, label = job
-    from helixcosim.closedloop import _interface_of, _ref_of, closed_and_open_scenarios
-    from helixcosim.master import run_scenario
+    from helixcosim.control.closedloop import _interface_of, _ref_of, closed_and_open_scenarios
+    from helixcosim.cosim.master import run_scenario
     scs, data = closed_and_open_scenarios(spec, controller, STOP[spec], {"tracker.seed": seed})
     res = run_scenario(scs[label], inprocess=True)
     assert res.complete, res.error
@@ -233,7 +233,7 @@ def test_line_meets_the_target_in_the_gel(loop_metrics):
 
 
 def test_metrics_document_and_summary_name_units_and_round():
-    from helixcosim.closedloop import metrics_document, summary_text
+    from helixcosim.control.closedloop import metrics_document, summary_text
     m = {"scenario": "line", "controller_name": "LqrUnit", "stop": 60.0, "tracker_seed": 7, "interface_x": 0.048,
          "closed": {"rms_error": 0.000414259, "max_error": 0.00152, "rms_error_y": 0.0003, "rms_error_z": 0.00028,
                     "settling_time": 12.345, "rms_error_oil": 0.0007, "rms_error_gel": 0.000121},
@@ -253,9 +253,9 @@ def test_linearisation_in_the_gel():
     """linearise() in the gel (the robot wholly in it): the heading dynamics and the cross-track
     rate per heading angle are several times slower than in the oil, as the steady speeds are
     (5.0x slower in the gel at 2 Hz, helixplant.gel)."""
-    from helixcosim.control import _cached_model, speed_ratio
-    from helixcosim.helixplant import PlantParams
-    from helixcosim.helixplant.gel import gel_speed_ratio
+    from helixcosim.control.controllers import _cached_model, speed_ratio
+    from helixcosim.units.plant.helixplant import PlantParams
+    from helixcosim.units.plant.helixplant.gel import gel_speed_ratio
     oil, gel = _cached_model(5.0, 2.0, 0.082), _cached_model(5.0, 2.0, 0.082, 4.39, 950.0)
     slow = [np.abs(np.linalg.eigvals(np.asarray(G.A)[2:4, 2:4])).max() for G in (oil, gel)]
     assert 3.0 < slow[0] / slow[1] < 12.0, slow

@@ -10,7 +10,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                         fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
-from helixcosim.helixplant import PlantModel, PlantParams, STATE_NAMES, radial_magnet, simulate
+from helixcosim.units.plant.helixplant import PlantModel, PlantParams, STATE_NAMES, radial_magnet, simulate
 
 MAGNET = ["magnet_x", "magnet_y", "magnet_z", "magnet_vx", "magnet_vy", "magnet_vz",
           "magnet_mx", "magnet_my", "magnet_mz", "magnet_wx", "magnet_wy", "magnet_wz"]
@@ -88,7 +88,7 @@ def test_fmu_is_valid(plant):
     # issue 17: the tangent directions are the only sensitivity interface (no sens_*, S_*, d*_d*)
     assert not [n for n in names if n.startswith(("sens_", "S_", "dmagnet_"))]
     for v in md.modelVariables:
-        if v.name.startswith("tan"):  # fmus/TANGENTS.md: no unit attribute; the unit in words
+        if v.name.startswith("tan"):  # units/TANGENTS.md: no unit attribute; the unit in words
             assert v.unit is None, v.name
             k = v.name[3]
             assert v.name == f"tan{k}_param" and v.type == "String" or (
@@ -99,7 +99,7 @@ def test_fmu_is_valid(plant):
 
 
 def test_readme_documents_every_variable(plant):
-    from helixcosim.build import FMUS
+    from helixcosim.cosim.build import FMUS
     readme = (FMUS["HelixPlant"].folder / "README.md").read_text()
     _, md, _ = plant
     missing = [v.name for v in md.modelVariables
@@ -146,13 +146,13 @@ def test_fmu_matches_in_process_physics(plant):
         fmu = drive(inst, mag, n, h, active=active)
     finally:
         inst.close()
-    # the pure package's prescribed-motion sensitivities (its own f column, the θ column of eta1)
+    # the pure package's tangents of the prescribed motion (its own f column, the θ column of eta1)
     ref = simulate(PlantModel(PlantParams(position_mode=1)), np.zeros(6), mag, n * h, h,
-                   active=active)
+                   tangents=active)
     assert np.array_equal(fmu[:, :6], ref["x"][1:])
     got = fmu[:, 6:].reshape(n, 2, 6).transpose(0, 2, 1)
-    assert np.abs(ref["S"][1:]).max(axis=(0, 1)).min() > 0  # both columns move
-    assert np.allclose(got, ref["S"][1:], rtol=1e-13, atol=1e-13 * np.abs(ref["S"]).max())
+    assert np.abs(ref["T"][1:]).max(axis=(0, 1)).min() > 0  # both columns move
+    assert np.allclose(got, ref["T"][1:], rtol=1e-13, atol=1e-13 * np.abs(ref["T"]).max())
 
 
 def test_internal_magnet_mode_with_fmpy_simulate(plant):

@@ -11,11 +11,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helixcosim.helixplant import (PLANT_PARAMS, HelixGeometry, PlantModel, PlantParams, axial_magnet,
+from helixcosim.units.plant.helixplant import (PLANT_PARAMS, HelixGeometry, PlantModel, PlantParams, axial_magnet,
                         discretise, local_coefficients, purcell_abd, radial_magnet, simulate)
-from helixcosim.helixplant.drag import head_matrices, segment_matrices
-from helixcosim.helixplant.magnet import K_MU, field, field_and_jacobians, force
-from helixcosim.helixplant.model import NZ, EulerSingularityError
+from helixcosim.units.plant.helixplant.drag import head_matrices, segment_matrices
+from helixcosim.units.plant.helixplant.magnet import K_MU, field, field_and_jacobians, force
+from helixcosim.units.plant.helixplant.model import NZ, EulerSingularityError
 
 PAPER = HelixGeometry()
 M_ACT = 18.89
@@ -303,7 +303,7 @@ def test_magnet_at_robot_is_refused():
 def run_with(params: PlantParams, f: float, p: float, moment: float, active=(), t_end=0.6):
     model = PlantModel(params)
     mag = radial_magnet(f, p, moment, sense=-1.0, offset_mode=True)
-    return simulate(model, np.zeros(6), mag, t_end=t_end, h=0.01, active=active)
+    return simulate(model, np.zeros(6), mag, t_end=t_end, h=0.01, tangents=active)
 
 
 SENS_CASES = {
@@ -332,7 +332,7 @@ def test_sensitivities_match_central_differences_of_runs(case):
             plus = run_with(replace(params, **{q: v0 + dq}), **nominal)
             minus = run_with(replace(params, **{q: v0 - dq}), **nominal)
         fd = (plus["x"] - minus["x"]) / (2 * dq)
-        an = res["S"][:, :, j]
+        an = res["T"][:, :, j]
         for i in range(6):
             scale = np.abs(fd[:, i]).max()
             if scale < 1e-12:
@@ -367,7 +367,7 @@ def test_result_independent_of_communication_step():
 
 
 def test_rotation_matrix_is_zyx_product():
-    from helixcosim.helixplant.model import rotation_zyx
+    from helixcosim.units.plant.helixplant.model import rotation_zyx
 
     def rx(t):
         return np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
@@ -449,7 +449,7 @@ def test_default_robot_swims_head_first():
     assert x[-1, 0] - x[50, 0] > 1e-3  # swims along +x: > 1 mm in 2.5 s
     tail_end = model.points[np.argmin(model.points[:, 0])]  # the tail's free end, body frame
     for k in range(50, len(x), 25):
-        from helixcosim.helixplant.model import rotation_zyx
+        from helixcosim.units.plant.helixplant.model import rotation_zyx
         R, _ = rotation_zyx(*x[k, 3:6], derivatives=False)
         head_x = x[k, 0] + (R @ model.head)[0]
         tail_x = x[k, 0] + (R @ tail_end)[0]

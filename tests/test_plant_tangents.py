@@ -1,4 +1,4 @@
-"""The HelixPlant's tangent directions (fmus/TANGENTS.md, issue 17) against central differences.
+"""The HelixPlant's tangent directions (units/TANGENTS.md, issue 17) against central differences.
 
 The pure integrator is driven over 50 communication steps with magnet inputs u(t) that change
 from step to step (position, velocity, moment and spin all vary, held over each step and moved
@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helixcosim.helixplant import (MAGNET_INPUTS, N_TAN, SENS_PARAMS, STATE_NAMES, MagnetState,
+from helixcosim.units.glue.tangents import N_TAN
+from helixcosim.units.plant.helixplant import (MAGNET_INPUTS, STATE_NAMES, MagnetState,
                                    PlantIntegrator, PlantModel, PlantParams, tangent_magnet)
 from fmuinstance import FmuInstance, unzip_fixture
 
@@ -75,12 +76,12 @@ def mag_of(u: np.ndarray) -> MagnetState:
 
 
 def run(p: PlantParams, tangent_params=("",) * N_TAN, delta: float = 0.0, direction: int = -1,
-        with_tangents: bool = True, active=()):
+        with_tangents: bool = True):
     """The states (STEPS + 1, 6) and tangents (STEPS + 1, 6, N_TAN) of a run whose inputs are
     u + delta u_direction (the tangents integrated only with ``with_tangents``)."""
-    integ = PlantIntegrator(PlantModel(p), np.zeros(6), active,
+    integ = PlantIntegrator(PlantModel(p), np.zeros(6),
                             tangent_params if with_tangents else ("",) * N_TAN)
-    xs, Ts, Ss = [integ.x.copy()], [integ.T.copy()], [integ.S.copy()]
+    xs, Ts = [integ.x.copy()], [integ.T.copy()]
     for i in range(STEPS):
         t = i * H
         u = magnet_inputs(t, p.position_mode)
@@ -88,11 +89,10 @@ def run(p: PlantParams, tangent_params=("",) * N_TAN, delta: float = 0.0, direct
         if direction >= 0:
             u = u + delta * d[direction]
         mag = mag_of(u)
-        integ.advance(H, mag, tan=tangent_magnet(mag, d) if with_tangents else None)
+        integ.advance(H, tangent_magnet(mag, d) if with_tangents else mag)
         xs.append(integ.x.copy())
         Ts.append(integ.T.copy())
-        Ss.append(integ.S.copy())
-    return np.array(xs), np.array(Ts), np.array(Ss)
+    return np.array(xs), np.array(Ts)
 
 
 def central(case: str, k: int, seed: str) -> np.ndarray:
@@ -121,8 +121,8 @@ def rel_error(tan: np.ndarray, fd: np.ndarray) -> float:
 def test_state_tangents_equal_central_differences(case):
     p = params(case)
     sd = seeds(case)
-    x, T, _ = run(p, sd)
-    x_plain, T_plain, _ = run(p, with_tangents=False)
+    x, T = run(p, sd)
+    x_plain, T_plain = run(p, with_tangents=False)
     assert np.array_equal(x, x_plain)  # the tangents do not touch the state
     assert np.all(T_plain == 0.0)
     assert np.all(T[:, :, 3] == 0.0)  # "" without input tangents: exactly zero
@@ -133,48 +133,44 @@ def test_state_tangents_equal_central_differences(case):
               f"max relative deviation {err:.2e}")
         assert err < RTOL, (case, k, err)
     # the seed and the inputs add up: direction 2 (seed + inputs) = the seed alone (1) + inputs
-    _, T_in, _ = run(p, ("", "", "", ""))  # direction 2's inputs without its seed
+    _, T_in = run(p, ("", "", "", ""))  # direction 2's inputs without its seed
     np.testing.assert_allclose(T[:, :, 2], T[:, :, 1] + T_in[:, :, 2],
                                atol=1e-12 * np.abs(T[:, :, 2]).max())
 
 
 def test_the_tangents_are_not_trivially_small():
     """The differences compared above are large: the inputs and the seed really move the robot."""
-    _, T, _ = run(params("pm1_interface"), seeds("pm1_interface"))
+    _, T = run(params("pm1_interface"), seeds("pm1_interface"))
     assert np.abs(T[-1, :3, 0]).max() > 3e-5  # m per unit λ_0 (measured 5.1e-5)
     assert np.abs(T[-1, :3, 1]).max() > 3e-5  # m per Pa s (measured 5.2e-5)
     assert np.abs(T[-1, 3, 0]).max() > 0.05  # rad per unit λ_0 (measured 0.13)
 
 
-def test_sensitivities_are_unchanged_by_the_tangents():
-    """The pure integrator's prescribed-motion columns (``active``: the magnet's own f, p, moment
-    derivatives and θ columns) are bit-identical with tangent directions carried beside them."""
+def test_a_direction_is_unchanged_by_the_others():
+    """Each tangent column is its own: direction 1 (seeded by eta1, no input tangents) and
+    direction 2 (seeded by m_head, with input tangents) are bit-identical whether integrated alone or beside the
+    other directions, and the state does not depend on which directions are carried."""
     p = params("pm1_interface")
-    active = SENS_PARAMS
 
-    def go(with_tangents):
-        integ = PlantIntegrator(PlantModel(p), np.zeros(6), active,
-                                ("", "eta1", "m_head", "") if with_tangents else ("",) * N_TAN)
+    def go(seeds, rows):
+        integ = PlantIntegrator(PlantModel(p), np.zeros(6), seeds)
         out = []
         for i in range(10):
-            u = magnet_inputs(i * H, 1)
-            mag = mag_of(u)
-            rng = np.random.default_rng(i)
-            mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin = (rng.normal(size=(3, 3)) for _ in range(4))
-            integ.advance(H, mag, tan=tangent_magnet(mag, input_tangents(i * H)) if with_tangents else None)
-            out.append(integ.S.copy())
-        return np.array(out), integ
-    S0, _ = go(False)
-    S1, integ = go(True)
-    assert np.array_equal(S0, S1)
-    # and a seeded direction with no inputs equals the S column of the same parameter
-    # (direction 1 has no input tangents)
-    assert np.array_equal(integ.T[:, 1], integ.S[:, SENS_PARAMS.index("eta1")])
+            mag = mag_of(magnet_inputs(i * H, 1))
+            integ.advance(H, tangent_magnet(mag, input_tangents(i * H)[list(rows)]))
+            out.append(integ.T.copy())
+        return np.array(out), integ.x
+    all4, x4 = go(("", "eta1", "m_head", ""), range(N_TAN))
+    one, x1 = go(("eta1",), (1,))
+    two, x2 = go(("m_head",), (2,))
+    assert np.abs(all4[-1, :, 1]).max() > 0 and np.abs(all4[-1, :, 2]).max() > 0
+    assert np.array_equal(all4[:, :, 1], one[:, :, 0]) and np.array_equal(all4[:, :, 2], two[:, :, 0])
+    assert np.array_equal(x4, x1) and np.array_equal(x4, x2)
 
 
 def test_bad_tangent_parameter_is_refused_by_the_integrator():
-    with pytest.raises(ValueError, match="tan2_param = 'rho1'"):
-        PlantIntegrator(PlantModel(PlantParams()), np.zeros(6), (), ("", "", "rho1", ""))
+    with pytest.raises(ValueError, match="tangent direction 2: 'rho1' is not a plant parameter"):
+        PlantIntegrator(PlantModel(PlantParams()), np.zeros(6), ("", "", "rho1", ""))
 
 
 # ----------------------------------------------------------------------------- through the FMU
@@ -190,7 +186,7 @@ unzip = unzip_fixture("HelixPlant")
 def test_fmu_tangents_equal_the_pure_integrator(unzip, case):
     p = params(case)
     sd = seeds(case)
-    x, T, _ = run(p, sd)
+    x, T = run(p, sd)
     start = {"position_mode": p.position_mode, "interface_x": p.interface_point[0],
              "interface_width": p.interface_width, "n_segments": p.n_segments,
              "medium2_model": 1 if p.medium2_model == "gel" else 0,
@@ -225,7 +221,7 @@ def test_fmu_tangents_equal_the_pure_integrator(unzip, case):
 
 
 @pytest.mark.parametrize("value,must", [
-    ("rho1", "tan3_param = 'rho1' is a Real parameter of the HelixPlant the plant does not "
+    ("rho1", "tan3_param = 'rho1' is a Real parameter of the HelixPlant that its tangents do not "
              "differentiate"),
     ("viscosity", "tan3_param = 'viscosity' is not a Real parameter of the HelixPlant"),
     ("n_segments", "tan3_param = 'n_segments' is not a Real parameter of the HelixPlant"),
@@ -245,14 +241,14 @@ def test_fmu_refuses_a_bad_tangent_parameter(unzip, value, must):
 def run_internal(p: PlantParams, delta: float = 0.0, with_tangents: bool = True):
     """The internal_magnet mode: the magnet (and its input tangents) given once at t = 0 and
     moved by the plant itself, step after step, as the FMU does."""
-    integ = PlantIntegrator(PlantModel(p), np.zeros(6), (), ("", "eta2", "", "") if with_tangents
+    integ = PlantIntegrator(PlantModel(p), np.zeros(6), ("", "eta2", "", "") if with_tangents
                             else ("",) * N_TAN)
     d = input_tangents(0.0)
     mag = mag_of(magnet_inputs(0.0, p.position_mode) + delta * d[0])
     tan = tangent_magnet(mag, d) if with_tangents else None
     xs, Ts = [], []
     for _ in range(STEPS):
-        integ.advance(H, mag, tan=tan)
+        integ.advance(H, mag if tan is None else tan)
         mag = mag.advanced(H)
         tan = tan.advanced(H) if tan is not None else None
         xs.append(integ.x.copy())

@@ -16,12 +16,12 @@ import pytest
 from hypothesis import HealthCheck, Phase, assume, given, settings
 from hypothesis import strategies as st
 
-from helixcosim.helixplant import HelixGeometry, PlantModel, PlantParams
-from helixcosim.helixplant import kernels as K
-from helixcosim.helixplant.magnet import field as plant_field
-from helixcosim.rpmactuator import (ActuatorInputs, ActuatorParams, RpmActuatorModel, dipole_field,
+from helixcosim.units.plant.helixplant import HelixGeometry, PlantModel, PlantParams
+from helixcosim.units.plant.helixplant import kernels as K
+from helixcosim.units.plant.helixplant.magnet import field as plant_field
+from helixcosim.units.actuator.rpmactuator import (ActuatorInputs, ActuatorParams, RpmActuatorModel, dipole_field,
                          field_axis_for_spin_axis, h_inverse, spin_axis_for_field_axis)
-from helixcosim.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker, fuse,
+from helixcosim.units.tracker.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker, fuse,
                         helix_axis)
 
 #: shared settings: deterministic (derandomised, no database), no deadline (slow CI)
@@ -548,7 +548,7 @@ def test_advance_accepts_plain_index_tuples_like_a_sens_index():
     """kernels.advance with a plain tuple of index arrays (converted for the call) gives the
     same step as with the integrator's prebuilt SensIndex."""
     import gc
-    from helixcosim.helixplant import radial_magnet
+    from helixcosim.units.plant.helixplant import radial_magnet
     model = PlantModel(PlantParams(eta1=5.0, eta2=5.0))
     mag = radial_magnet(3.0, 0.075, 18.89, sense=-1.0, offset_mode=True)
     c = np.ascontiguousarray

@@ -1,4 +1,4 @@
-"""`helixcosim.reproduce`: one quick reproduction (module fixture), checked file by file.
+"""`helixcosim.paper.reproduce`: one quick reproduction (module fixture), checked file by file.
 
 The quick run shortens every scenario and shrinks the Fig. 4 grid to 2 x 2 x 2, so the numbers
 are not the reproduction; what is checked is the machinery: every paper quantity in both reports,
@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from helixcosim import study
+from helixcosim.studies import study
 from helixcosim.cli import make_parser
-from helixcosim.reproduce import PAPER, SCENARIOS, reproduce
-from helixcosim.scenario import load_scenario
+from helixcosim.paper.reproduce import PAPER, SCENARIOS, reproduce
+from helixcosim.cosim.scenario import load_scenario
 
 FIGURES = ("fig2", "fig3", "fig4", "fig7", "fig8")
 
@@ -198,7 +198,7 @@ def test_step_out_frequency_is_measured_by_bisection(quick):
 def test_every_quantity_has_a_verdict(quick):
     """agrees (within the stated tolerance), differs (with its reason) or not comparable (why), or
     not measured; the table says which."""
-    from helixcosim.reproduce import VERDICTS, verdict_counts
+    from helixcosim.paper.reproduce import VERDICTS, verdict_counts
     doc = json.loads((quick["out"] / "report.json").read_text())
     md = (quick["out"] / "report.md").read_text()
     assert "| verdict |" in md

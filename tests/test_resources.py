@@ -8,7 +8,7 @@ bounds that a real leak breaks:
 - before the fixes of issue 8 every fmi2Instantiate kept a new copy of the slave class alive
   (pythonfmu 0.7 re-executes the slave script and leaks its MRO list: 16, 32 and 70 KiB per
   instance for Tracker, RpmActuator and HelixPlant, i.e. 16-70 MiB per 1000 cycles; see
-  ``helixcosim.fmuglue._OnceSlaveMeta``).  The copies and the references to the slave module's
+  ``helixcosim.units.glue._OnceSlaveMeta``).  The copies and the references to the slave module's
   globals are counted exactly; RSS growth over 1000 cycles must stay below :data:`RSS_BOUND_MIB`
   (what pythonfmu still leaks per instance, about 1-5 KiB of repr strings and a ``sys.path``
   entry, is about 1-5 MiB per 1000);
@@ -96,8 +96,8 @@ def test_run_scenario_leaves_no_temporary_folder_or_path(fmus):
     """A whole co-simulation (three units) and a failing one leave no folder and no sys.path entry."""
     from dataclasses import replace
 
-    from helixcosim.master import run_scenario
-    from helixcosim.scenario import Component, load_scenario
+    from helixcosim.cosim.master import run_scenario
+    from helixcosim.cosim.scenario import Component, load_scenario
 
     sc = load_scenario("fig2")
     sc = replace(sc, experiment=replace(sc.experiment, stop=0.1))

@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from helixcosim import study
-from helixcosim.checkpoint import CHECKPOINT
-from helixcosim.designs import GsaError
-from helixcosim.scenario import load_scenario
+from helixcosim.studies import study
+from helixcosim.studies.checkpoint import CHECKPOINT
+from helixcosim.studies.designs import GsaError
+from helixcosim.cosim.scenario import load_scenario
 
 
 def sweep(fs=(2.0, 3.0, 4.0, 5.0)):
@@ -63,7 +63,7 @@ def test_resume_refuses_another_sweeps_checkpoint_and_a_new_run_replaces_it(tmp_
 
 
 def test_sensitivity_resume_reads_every_run_back(tmp_path, fmu_dir):
-    from helixcosim.sensitivity import local_sensitivity
+    from helixcosim.studies.sensitivity import local_sensitivity
     sc = load_scenario("fig5")
     sc = dataclasses.replace(sc, experiment=dataclasses.replace(sc.experiment, stop=0.3))
     out = tmp_path / "sens"

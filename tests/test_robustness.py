@@ -6,11 +6,11 @@ import dataclasses
 
 import pytest
 
-from helixcosim.closedloop import _ref_of, closed_and_open_scenarios
-from helixcosim.master import run_scenario
-from helixcosim.pathmetrics import path_metrics
-from helixcosim.robustness import max_error_tangent, rms_error_tangent, robustness, robustness_markdown
-from helixcosim.sensitivity import _with_param, without_pixel_rounding
+from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
+from helixcosim.cosim.master import run_scenario
+from helixcosim.control.pathmetrics import path_metrics
+from helixcosim.studies.robustness import max_error_tangent, rms_error_tangent, robustness, robustness_markdown
+from helixcosim.studies.sensitivity import _with_param, without_pixel_rounding
 
 
 @pytest.mark.parametrize("q,value,step", [("actuator.moment", 18.89, 1e-3), ("controller.bias_yaw", 0.0523598775598, 1e-6),

@@ -22,13 +22,13 @@ from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2Ca
 from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
 
-from helixcosim.rpmactuator import (MU0, ActuatorInputs, ActuatorParameterError, ActuatorParams,
+from helixcosim.units.actuator.rpmactuator import (MU0, ActuatorInputs, ActuatorParameterError, ActuatorParams,
                          FollowerLimits, FollowerState, RpmActuatorModel, dipole_field,
                          field_axis_for_spin_axis, h_matrix, parabola_response, ramp_response,
                          spin_axis_for_field_axis)
-from helixcosim.rpmactuator.follower import advance, position_profile
-from helixcosim.rpmactuator.interface import (INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS,
-                                              TANGENT_INPUTS, TANGENT_OUTPUTS, TANGENT_PARAMETERS)
+from helixcosim.units.actuator.rpmactuator.follower import advance, position_profile
+from helixcosim.units.actuator.rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS
+from helixcosim.units.glue.tangents import SEED_NAMES, tangent_names
 
 DEFAULTS = {s.name: s.start for s in PARAMETERS}
 GEAR = DEFAULTS["gear_ratio"]
@@ -37,7 +37,7 @@ MAG_ACC = DEFAULTS["motor_acc_max"] / GEAR   # magnet-side acceleration limit [r
 MAG_SPEED = DEFAULTS["motor_speed_max"] / GEAR
 ARM_WN, ARM_V, ARM_A = DEFAULTS["arm_wn"], DEFAULTS["arm_v_max"], DEFAULTS["arm_a_max"]
 CONTRACT = [s.name for s in STATE_OUTPUTS]
-#: the actuation parameters, each seeding the tangent direction of its index (fmus/TANGENTS.md):
+#: the actuation parameters, each seeding the tangent direction of its index (units/TANGENTS.md):
 #: the derivatives of the magnet outputs are tan{k}_magnet_*
 ACTUATION = ("f", "p", "moment")
 SEEDS = {f"tan{k}_param": q for k, q in enumerate(ACTUATION)}
@@ -491,17 +491,21 @@ def test_interface_contract(unzipped):
             assert (v.causality, v.unit) == ("output", unit)
     # issue 17: the tangents are the only derivative outputs (no dmagnet_*_d<q>)
     assert not [n for n in vars_ if n.startswith("dmagnet_")]
+    tangent_outputs = tangent_names(s.name for s in STATE_OUTPUTS)
+    tangent_inputs = tangent_names(s.name for s in INPUTS)
     assert [v.name for v in md.modelVariables if v.causality == "output"] == [
-        s.name for s in OUTPUTS + TANGENT_OUTPUTS]
+        s.name for s in OUTPUTS] + list(tangent_outputs)
     assert all(not u.dependencies for u in md.outputs)  # no direct feedthrough
     assert [v.name for v in md.modelVariables if v.causality == "input"] == [
-        s.name for s in INPUTS + TANGENT_INPUTS]
-    # the tangent variables (fmus/TANGENTS.md): a String seed per direction, no unit on the rest
-    for s in TANGENT_PARAMETERS:
-        v = vars_[s.name]
+        s.name for s in INPUTS] + list(tangent_inputs)
+    # the tangent variables (units/TANGENTS.md): a String seed per direction, no unit on the rest
+    assert [n for n in vars_ if n.endswith("_param")] == ["tan0_param", "tan1_param", "tan2_param",
+                                                           "tan3_param"] == list(SEED_NAMES)
+    for name in SEED_NAMES:
+        v = vars_[name]
         assert (v.causality, v.variability, v.type, v.start) == ("parameter", "fixed", "String", "")
-    for s in TANGENT_INPUTS + TANGENT_OUTPUTS:
-        v = vars_[s.name]
+    for name in tangent_inputs + tangent_outputs:
+        v = vars_[name]
         assert (v.type, v.unit) == ("Real", None) and "per unit of the parameter named by" in (
             v.description)
     assert [v.name for v in md.modelVariables][:len(PARAMETERS) + len(INPUTS) + len(OUTPUTS)] == [

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from helixcosim.scenario import ScenarioError, parse_scenario
-from helixcosim.sensitivity import fig5_claim, local_sensitivity, write_study
+from helixcosim.cosim.scenario import ScenarioError, parse_scenario
+from helixcosim.studies.sensitivity import fig5_claim, local_sensitivity, write_study
 
 
 def short(f=2.0, eta2=10.0, stop=0.5, interface_x=0.0005):
@@ -92,7 +92,7 @@ def _differences(fun, lam, t, eps):
 def test_verdicts_are_made_only_where_the_differences_resolve_S(case):
     """x(λ, t) = sin(λ t) on 0..T: S = t cos(λ t) exactly; the differences' error is ε²λ²t³/6.
     Small T: resolved; a wrong S fails.  Large T: the step's error exceeds the tolerance."""
-    from helixcosim.sensitivity import compare
+    from helixcosim.studies.sensitivity import compare
 
     T = {"pass": 1.0, "fail": 1.0, "not applicable": 3e3}[case]
     t = np.linspace(0.0, T, 2001)
@@ -141,3 +141,27 @@ def test_cli_writes_the_study(tmp_path, fmu_path):
     doc = json.loads((tmp_path / "out" / "sensitivity.json").read_text())
     assert doc["params"] == ["f", "eta1"] and doc["verdict"] == "pass"
     assert main(["sensitivity", str(toml), "--params", "nope", "--quiet"]) == 2
+
+
+def test_rows_resting_on_a_run_that_left_its_model_are_flagged(fmu_path, monkeypatch):
+    """A finite-difference run marked invalid (units/OUTCOMES.md) is not scored as if it were
+    valid: the rows of its parameter say "not comparable" with the run, the others are judged."""
+    import helixcosim.studies.sensitivity as sens
+    real = sens.run_many
+
+    def marking(runs, **kw):
+        results = real(runs, **kw)
+        for r in results:
+            if r.point.get("param") == "p" and r.point.get("sign") == 1:
+                r.invalid = {"unit": "plant", "time": 0.2, "code": 2, "reason": "Re = 2 > 0.1 at t = 0.2 s"}
+        return results
+    monkeypatch.setattr(sens, "run_many", marking)
+    d = fmu_path("HelixPlant").parent
+    fmu_path("RpmActuator")
+    st = local_sensitivity(short(stop=0.2), ["f", "p"], jobs=1, fmu_dir=d)
+    by = {(r["state"], r["param"]): r for r in st.comparison}
+    assert all(by[(s, "p")]["verdict"] == "not comparable" and by[(s, "p")]["scorable"] is False
+               for s in ("x", "y", "z"))
+    assert "the run is invalid from t = 0.2 s (plant: Re = 2 > 0.1" in by[("x", "p")]["reason"]
+    assert all(by[(s, "f")]["verdict"] == "pass" for s in ("x", "y", "z"))
+    assert sens._overall(st).startswith("not comparable: 6 of 12 rows")

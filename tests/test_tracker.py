@@ -15,10 +15,11 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
 
-from helixcosim import camtracker
-from helixcosim.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker,
+from helixcosim.units.tracker import camtracker
+from helixcosim.units.glue.tangents import N_TAN, SEED_NAMES, tangent_names
+from helixcosim.units.tracker.camtracker import (CAM1_AXES, CAM2_AXES, Camera, CameraConfig, StereoTracker,
                         axis_from_views, fuse, helix_axis, projected_axis, quantise)
-from helixcosim.helixplant.model import rotation_zyx
+from helixcosim.units.plant.helixplant.model import rotation_zyx
 
 README = Path(camtracker.__file__).resolve().parent.parent / "README.md"
 
@@ -240,16 +241,14 @@ def test_validate_fmu_clean(fmu_path):
 def test_model_description_matches_tables(unzip_dir):
     md = read_model_description(str(unzip_dir))
     by_name = {v.name: v for v in md.modelVariables}
-    for sig, causality in ([(s, "parameter") for s in camtracker.PARAMETERS
-                            + camtracker.TANGENT_PARAMETERS]
-                           + [(s, "input") for s in camtracker.INPUTS + camtracker.TANGENT_INPUTS]
-                           + [(s, "output") for s in camtracker.OUTPUTS
-                              + camtracker.TANGENT_OUTPUTS]
+    for sig, causality in ([(s, "parameter") for s in camtracker.PARAMETERS]
+                           + [(s, "input") for s in camtracker.INPUTS]
+                           + [(s, "output") for s in camtracker.OUTPUTS]
                            + [(s, "local") for s in camtracker.LOCALS]):
         var = by_name[sig.name]
         assert var.causality == causality
         assert var.type == sig.type
-        if sig.type == "Real":  # a tangent has no unit (fmus/TANGENTS.md)
+        if sig.type == "Real":  # a tangent has no unit (units/TANGENTS.md)
             assert var.unit == (sig.unit or None)
         if causality in ("parameter", "input") and sig.type == "String":
             assert var.start == sig.default
@@ -257,7 +256,14 @@ def test_model_description_matches_tables(unzip_dir):
             assert float(var.start) == pytest.approx(float(sig.default), rel=1e-15)
     inputs = ["x", "y", "z", "alpha", "beta", "gamma"]
     assert [v.name for v in md.modelVariables if v.causality == "input"] == inputs + [
-        f"tan{k}_{u}" for k in range(camtracker.N_TAN) for u in inputs]
+        f"tan{k}_{u}" for k in range(N_TAN) for u in inputs]
+    # the tangent variables (units/TANGENTS.md): a String seed per direction, Real tangents
+    # without a unit, of the outputs that have them
+    assert [(by_name[n].type, by_name[n].start) for n in SEED_NAMES] == [("String", "")] * N_TAN
+    assert [v.name for v in md.modelVariables if v.causality == "output"] == [
+        s.name for s in camtracker.OUTPUTS] + list(tangent_names(camtracker.TANGENT_OUTPUT_NAMES))
+    assert all(by_name[n].type == "Real" and by_name[n].unit is None
+               for n in tangent_names(camtracker.TANGENT_OUTPUT_NAMES + tuple(inputs)))
     # no direct feedthrough: every output has an empty dependency list
     assert md.outputs and all(u.dependencies == [] for u in md.outputs)
 

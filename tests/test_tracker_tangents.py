@@ -1,4 +1,4 @@
-"""The Tracker's tangents (fmus/TANGENTS.md, issue 17) against central differences of whole runs.
+"""The Tracker's tangents (units/TANGENTS.md, issue 17) against central differences of whole runs.
 
 The pure tracker is driven over ~100 communication steps of mixed sizes (shorter and longer than
 both cameras' frame periods, cameras with different rates and latencies, dropped frames and
@@ -14,9 +14,20 @@ import math
 import numpy as np
 import pytest
 
-from helixcosim import camtracker
-from helixcosim.camtracker import N_TAN, StereoTracker, default_parameters
+from helixcosim.units.tracker import camtracker
+from helixcosim.units.glue.tangents import N_TAN, SEED_NAMES
+from helixcosim.units.tracker.camtracker import StereoTracker, default_parameters
 from fmuinstance import FmuInstance, unzip_fixture
+
+
+def tracker(params: dict) -> StereoTracker:
+    """The pure model with the parameters and the seeds ``tan{k}_param`` of ``params``."""
+    return StereoTracker.from_parameters(params, tuple(params.get(n, "") for n in SEED_NAMES))
+
+
+def named_tangents(m: StereoTracker) -> dict[str, float]:
+    d = m.output_tangents()
+    return {f"tan{k}_{y}": float(d[y][k]) for k in range(N_TAN) for y in d}
 
 OUT = ("cam1_x", "cam1_y", "cam2_y", "cam2_z", "est_x", "est_y", "est_z",
        "axis_x", "axis_y", "axis_z")
@@ -56,7 +67,7 @@ def dpose(t: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
 def run(params: dict, lam: float, input_dirs: tuple[int, ...] = (0,), steps=STEPS):
     """Outputs (n_points, len(OUT)) and tangents (n_points, N_TAN, len(OUT)) after each step;
     the input tangents dpose/dλ are fed into the directions ``input_dirs``."""
-    tr = StereoTracker.from_parameters(params)
+    tr = tracker(params)
     t = 0.0
     vals, tans = [], []
     for h in steps:
@@ -108,7 +119,7 @@ def test_tangents_lag_like_values():
     p = {**BASE, "cam1_sigma": 0.0, "cam1_p_drop": 0.0, "cam1_p_outlier": 0.0,
          "cam1_latency": 0.05}
     steps = (0.01,) * 60
-    tr = StereoTracker.from_parameters(p)
+    tr = tracker(p)
     t, lam, checked, fed = 0.0, 0.3, 0, []
     for h in steps:
         pos, ang = pose(t, lam)
@@ -197,16 +208,10 @@ def test_quantised_fov_tangent_is_the_moving_pixel_centre():
     assert rel < 1e-4  # differences of values ~1e-2 m over 2e-12: rounding ~1e-18/1e-12
 
 
-@pytest.mark.parametrize("name,must", [
-    ("seed", "tan1_param = 'seed' names Integer parameter"),
-    ("cam3_sigma", "tan1_param = 'cam3_sigma' is not a parameter of the Tracker"),
-    ("sigma", "tan1_param = 'sigma' is not a parameter of the Tracker"),
-])
-def test_bad_tangent_parameter_is_refused(name, must):
-    problems = camtracker.check_parameters({**BASE, "tan1_param": name})
-    assert len(problems) == 1 and must in problems[0], problems
-    with pytest.raises(ValueError, match="tan1_param"):
-        StereoTracker.from_parameters({**BASE, "tan1_param": name})
+@pytest.mark.parametrize("name", ["seed", "cam3_sigma", "sigma"])
+def test_bad_tangent_parameter_is_refused(name):
+    with pytest.raises(ValueError, match=f"tangent direction 1: '{name}' is not one of the Tracker's seeds"):
+        tracker({**BASE, "tan1_param": name})
 
 
 # ----------------------------------------------------------------------------- through the FMU
@@ -255,10 +260,15 @@ def test_fmu_tangents_equal_the_pure_model(unzip):
     r.fmu.freeInstance()
 
 
-def test_fmu_refuses_a_bad_tangent_parameter(unzip):
-    r = _Run(unzip, {"tan3_param": "cam1_colour"})
-    assert any("tan3_param = 'cam1_colour' is not a parameter of the Tracker" in m
-               for m in r.texts), r.texts
+@pytest.mark.parametrize("name,must", [
+    ("cam1_colour", "tan3_param = 'cam1_colour' is not a Real parameter of the Tracker: expected"),
+    ("seed", "tan3_param = 'seed' is not a Real parameter of the Tracker (it is an Integer parameter)"),
+    ("sigma", "tan3_param = 'sigma' is not a Real parameter of the Tracker: expected empty or one of "
+              "cam1_fps, cam1_latency, cam1_sigma"),
+])
+def test_fmu_refuses_a_bad_tangent_parameter(unzip, name, must):
+    r = _Run(unzip, {"tan3_param": name})
+    assert any(must in m for m in r.texts), r.texts
     r.fmu.freeInstance()
 
 
@@ -267,7 +277,7 @@ def test_inactive_tangents_are_skipped_exactly():
     (then latched): values and tangents equal, bit for bit, those of a tracker that carried
     them from the start, and before the first non-zero input every tangent output is 0."""
     vals = {**default_parameters(), "cam1_p_drop": 0.1, "cam2_latency": 0.03}
-    lazy, eager = StereoTracker.from_parameters(vals), StereoTracker.from_parameters(vals)
+    lazy, eager = tracker(vals), tracker(vals)
     eager.tangents_active = True
     assert not lazy.tangents_active
     h = 1 / 120
@@ -282,9 +292,9 @@ def test_inactive_tangents_are_skipped_exactly():
             m.advance(t, h, pos, ang, dpos, dang)
         assert lazy.tangents_active == (k >= 50)
         assert lazy.outputs() == eager.outputs()
-        te = eager.tangent_outputs()
+        te = named_tangents(eager)
         if k < 50:
             assert not any(te.values())
         else:
-            assert lazy.tangent_outputs() == te
+            assert named_tangents(lazy) == te
     assert any(te.values())

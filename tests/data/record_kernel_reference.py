@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from helixcosim.helixplant import (SENS_PARAMS, HelixGeometry, PlantIntegrator, PlantModel,
-                                   PlantParams, axial_magnet, radial_magnet)
+from helixcosim.units.plant.helixplant import (PLANT_PARAMS, SENS_PARAMS, HelixGeometry, PlantIntegrator,
+                                               PlantModel, PlantParams, axial_magnet, radial_magnet,
+                                               seeded_magnet)
 
 OUT = Path(__file__).with_name("kernel_reference.npz")
 H, STEPS = 0.01, 60  # communication step [s] and steps recorded (0.6 s)
@@ -69,8 +70,11 @@ def record(name: str) -> dict[str, np.ndarray]:
     model = PlantModel(params)
     mag = magnet(mspec)
     x0 = np.array([0.0, 0.0, 0.0, 0.05, 0.02, -0.03])
-    integ = PlantIntegrator(model, x0, SENS_PARAMS)
-    xs, Ss = [integ.x.copy()], [integ.S.copy()]
+    # the eight recorded columns S, one tangent direction each (SENS_PARAMS order): f, p and
+    # moment through the magnet's own tangent columns, the plant parameters as seeds
+    integ = PlantIntegrator(model, x0, [q if q in PLANT_PARAMS else "" for q in SENS_PARAMS])
+    mag = seeded_magnet(mag, SENS_PARAMS)
+    xs, Ss = [integ.x.copy()], [integ.T.copy()]
     gs, Js, auxs = [], [], []
     for k in range(STEPS):
         m = mag.advanced(k * H)
@@ -80,7 +84,7 @@ def record(name: str) -> dict[str, np.ndarray]:
         auxs.append(np.concatenate([np.ravel(info[key]) for key in AUX_KEYS]))
         integ.advance(H, m)
         xs.append(integ.x.copy())
-        Ss.append(integ.S.copy())
+        Ss.append(integ.T.copy())
     R_body = model.resistance_matrix(xs[STEPS // 2], frame="body")
     return {f"{name}/x": np.array(xs), f"{name}/S": np.array(Ss), f"{name}/g": np.array(gs),
             f"{name}/J": np.array(Js), f"{name}/aux": np.array(auxs), f"{name}/R_body": R_body}

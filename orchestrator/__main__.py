@@ -1,5 +1,0 @@
-"""``python -m helixcosim``: the ``helixcosim`` command line."""
-from .cli import console_main
-
-if __name__ == "__main__":
-    console_main()

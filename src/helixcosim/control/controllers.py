@@ -1,0 +1,881 @@
+"""Controller units: a python-control system run as a co-simulation unit, and the built-in ones.
+
+:class:`ControllerUnit` and the built-in :class:`PidUnit`, :class:`LqrUnit`, :class:`UserUnit`
+and :class:`OpenLoopUnit`.  The rest of closed-loop control lives beside it and is re-exported
+here, so ``helixcosim.control.controllers`` stays the one import for all of it: the designs
+(:mod:`helixcosim.control.design`), the linearisation (:mod:`helixcosim.control.linearise`), the
+reference path and :class:`ControllerError` (:mod:`helixcosim.control.refpath`) and the path metrics
+(:mod:`helixcosim.control.pathmetrics`).
+
+The loop (actuator mode 0, ``axis_from_field = true``, ``cmd_kind = 0``)::
+
+    tracker (est_x/y/z, axis_*) --> controller --> actuator (vel_cmd_*, field_axis_*)
+    actuator (magnet_x/y/z)     --> controller
+
+* **Steering** is done with the *field rotation axis* at the robot: the controller's core system
+  (any python-control system) outputs two angles, yaw ψ (about +z) and elevation θ (positive
+  up) [rad], sent as ``field_axis = (cos θ cos ψ, cos θ sin ψ, sin θ)``; the actuator turns
+  the magnet's spin axis to the Eq. 3 axis for it (first-order lag ``axis_tau``).  The robot
+  swims along the field rotation axis, so the angles steer its heading (Fig.: cross-track error
+  y and depth error z → yaw and elevation).  Moving the magnet sideways was checked and pulls
+  the robot by less than 0.02 mm/s per cm of offset at p = 82 mm: too weak to steer with.
+* **The path** (:mod:`helixcosim.control.refpath`: a line, a sine, an arc or a waypoint polyline): the
+  errors are taken in the path frame at the point of the path nearest to the tracked position
+  (searched near the previous one: progress is monotone), the cross-track error e_y along the
+  horizontal normal (positive to the left of the tangent), the depth error e_z and the heading
+  error against the path's tangent there.  The linear model about swimming along +x holds in
+  this frame by symmetry about z, so the designs are those of the straight line.
+* **Carrying the magnet**: outside the core system the unit keeps the magnet a distance ``p``
+  above the tracked robot, ``vel_cmd = k_follow (est + p e_z - magnet) + v_ff t``, t the path's
+  unit tangent at the nearest point: the arm-dynamics version of the paper's ideal radial control.
+* **Open loop** (``closed_loop = false``): every output is held at its feed-forward value (the
+  plan): the field axis along the path's tangent at the point nearest to the tracked position and
+  the magnet travelling along that tangent at ``v_ff`` (the paper's open-loop radial travel,
+  Fig. 7, steered along the path): the plan follows the path, it just does not correct.
+* **Gain scheduling** (the built-in units, ``schedule = true``): once the tracked x passes the
+  oil/gel interface ``interface_x`` [m] the unit steps the design made on the gel's linear model
+  (:func:`linearise` with ``eta_gel``, ``E_gel``), keeping the core state (same size and
+  meaning: integrators and the actuator replica).
+* Every command is clipped (angles to ``max_angle``, velocities to ``arm_v_max``) and the
+  clips are counted in the outputs ``sat_angle`` and ``sat_vel``.
+* The unit steps at the camera rate (``every * h = 1 / fps``, checked against ``dt``) and
+  holds its outputs between steps (zero-order hold).  Before the tracker's first valid frame
+  it outputs the feed-forward (angles of the reference path, no magnet motion).
+
+Controllers in a scenario (parameters must be numbers, booleans or strings, so a controller is
+chosen by the unit class; the waypoints are a string ``"x0 y0, x1 y1, ..."`` [m]): ``python:helixcosim.control.controllers:PidUnit``, ``...:LqrUnit``, or
+``...:UserUnit``, which imports the system named by the environment variable
+``HELIXCOSIM_CONTROLLER = "module:attr"`` (an ``InputOutputSystem`` or a callable
+``attr(dt) -> system``).  ``helixcosim closed-loop --controller module:attr`` sets it.
+
+Issue 18: every unit's Boolean ``kalman`` puts the steady-state Kalman filter of
+:mod:`helixcosim.control.estimator` between the tracker's signals and the core system (hooked in
+:meth:`ControllerUnit._estimate`, one place); ``...:MpcUnit`` (``--controller mpc``) is the
+model-predictive controller of :mod:`helixcosim.control.mpc`.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import os
+from functools import lru_cache
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+# the other control modules: used here, and re-exported (the old import paths keep working)
+from helixcosim.control.design import heading_decoupler, lqr_controller, pid_controller
+from helixcosim.control.linearise import _field_axis, _plant_model, _spin_axis  # noqa: F401 (re-exported)
+from helixcosim.control.linearise import ActuatorSettings, linearise, steady_state
+from helixcosim.control.pathmetrics import path_metrics
+from helixcosim.control.refpath import ControllerError, make_path, project, reference, wrap_angle
+from helixcosim.cosim.units import VarInfo
+from helixcosim.control import tangents as _tan
+from helixcosim.control import estimator as _est
+from helixcosim.units.glue import tangents
+
+__all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
+           "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
+           "reference", "path_metrics", "SIGNALS", "COMMANDS", "ENV_CONTROLLER"]
+
+ENV_CONTROLLER = "HELIXCOSIM_CONTROLLER"
+#: signals a core system may take as inputs (computed by the unit at every step)
+SIGNALS = {
+    "e_y": "cross-track error along the path's horizontal normal at the nearest point (positive to "
+           "the left of the tangent; y - y_ref on a line along +x) [m]",
+    "e_z": "depth error z - z_ref [m]",
+    "beta": "measured pitch of the helix axis (read as a line, as for gamma_err), -asin(axis_z) [rad]",
+    "gamma_err": "measured yaw of the helix axis (read as a line: the direction nearer the plan's "
+                 "heading) minus the plan's heading, wrapped into [-pi, pi) [rad]",
+    "est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
+}
+#: commands a core system may output (added to the feed-forward, then clipped)
+COMMANDS = {
+    "yaw": "field-axis yaw psi about +z [rad] (feed-forward: the plan's heading, the path's tangent "
+           "at the nearest point turned to at most max_turn_rate)",
+    "pitch": "field-axis elevation theta, positive up [rad]",
+    "vel_y": "extra magnet velocity y [m/s]", "vel_z": "extra magnet velocity z [m/s]",
+}
+
+
+# ------------------------------------------------------------------ the unit
+def _wrap_system(sys, dt: float, name: str):
+    """Return (step, reset, nstates) for a python-control system at sample time ``dt`` [s]."""
+    import control as ct
+    label = getattr(sys, "name", None) or type(sys).__name__
+    if isinstance(sys, ct.TransferFunction):
+        sys = ct.ss(sys)
+    if isinstance(sys, ct.StateSpace):
+        if sys.dt is None and sys.nstates:  # an unspecified timebase: taken as continuous
+            sys = ct.ss(sys.A, sys.B, sys.C, sys.D, 0)
+        if sys.dt is None:  # a static gain (python-control leaves its timebase unspecified)
+            pass
+        elif sys.isctime(strict=True):
+            sys = ct.sample_system(sys, dt, method="zoh")
+        elif sys.dt is not True and not math.isclose(float(sys.dt), dt, rel_tol=1e-9, abs_tol=1e-12):
+            raise ControllerError(f"controller {name!r}: system {label!r} is discrete with dt = {sys.dt!r} s, "
+                                  f"but the unit steps every {dt!r} s (set the component's every so that "
+                                  "every * h = dt, or give a continuous system)")
+        A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
+        state = {"x": np.zeros(A.shape[0]), "matrices": (A, B, C, D)}
+
+        def step(u: np.ndarray) -> np.ndarray:
+            x = state["x"]
+            A, B, C, D = state["matrices"]  # (gain scheduling swaps them)
+            state["x_before"], state["u"] = x, u
+            y = C @ x + D @ u
+            state["x"] = A @ x + B @ u
+            return y
+
+        step.state = state
+        return step, lambda: state.update(x=np.zeros(A.shape[0])), A.shape[0]
+    if isinstance(sys, ct.NonlinearIOSystem):
+        n = sys.nstates
+        x0 = np.zeros(n)
+        state = {"x": x0.copy(), "t": 0.0}
+        # an unspecified timebase (dt None): continuous when it has states, else either
+        if sys.isctime(strict=True) or (sys.dt is None and n):
+            def step(u):
+                x, t = state["x"], state["t"]
+                y = np.atleast_1d(np.asarray(sys._out(t, x, u), float))
+                f = lambda tt, xx: np.asarray(sys._rhs(tt, xx, u), float)  # noqa: E731
+                if n:
+                    k1 = f(t, x); k2 = f(t + dt / 2, x + dt / 2 * k1)  # noqa: E702
+                    k3 = f(t + dt / 2, x + dt / 2 * k2); k4 = f(t + dt, x + dt * k3)  # noqa: E702
+                    state["x"] = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                state["t"] = t + dt
+                return y
+        else:
+            if sys.dt not in (True, None) and not math.isclose(float(sys.dt), dt, rel_tol=1e-9,
+                                                               abs_tol=1e-12):
+                raise ControllerError(f"controller {name!r}: system {label!r} is discrete with dt = {sys.dt!r} s, "
+                                      f"but the unit steps every {dt!r} s")
+
+            def step(u):
+                x, t = state["x"], state["t"]
+                y = np.atleast_1d(np.asarray(sys._out(t, x, u), float))
+                if n:
+                    state["x"] = np.asarray(sys._rhs(t, x, u), float)
+                state["t"] = t + dt
+                return y
+        return step, lambda: state.update(x=x0.copy(), t=0.0), n
+    raise ControllerError(f"controller {name!r}: {label!r} of type {type(sys).__name__} is not a python-control "
+                          "StateSpace, TransferFunction or NonlinearIOSystem")
+
+
+def _check_io(sys, inputs: Sequence[str], outputs: Sequence[str], name: str) -> None:
+    label = getattr(sys, "name", None) or type(sys).__name__
+    bad = [s for s in inputs if s not in SIGNALS] + [c for c in outputs if c not in COMMANDS]
+    if bad:
+        raise ControllerError(f"controller {name!r}: unknown signal/command {bad[0]!r} (inputs from "
+                              f"{sorted(SIGNALS)}, outputs from {sorted(COMMANDS)})")
+    if sys.ninputs != len(inputs):
+        raise ControllerError(f"controller {name!r}: system {label!r} has {sys.ninputs} inputs, expected "
+                              f"{len(inputs)} ({', '.join(inputs)})")
+    if sys.noutputs != len(outputs):
+        raise ControllerError(f"controller {name!r}: system {label!r} has {sys.noutputs} outputs, expected "
+                              f"{len(outputs)} ({', '.join(outputs)})")
+
+
+_PARAMS: dict[str, tuple[float, str]] = {
+    "closed_loop": (True, "false: hold the core system's outputs at zero (feed-forward only: open loop)"),
+    "dt": (1 / 60, "controller sample time [s] (= 1/fps; must equal every * h)"),
+    "p": (0.082, "magnet height above the robot kept by the arm [m]"),
+    "k_follow": (2.0, "gain of the magnet-carrying loop [1/s]"),
+    "v_ff": (0.00145, "feed-forward magnet speed along the path's tangent at the nearest point [m/s] "
+                      "(open loop: the only motion)"),
+    "max_angle": (0.5, "limit of |yaw - plan heading| and (max_pitch = 0) of |pitch| [rad]"),
+    "max_pitch": (0.0, "limit of |pitch| [rad]; 0: max_angle"),
+    "max_turn_rate": (0.2, "largest rate at which the plan's heading (feed-forward yaw, direction of the "
+                           "magnet's feed-forward travel) turns towards the path's tangent [rad/s]; 0: "
+                           "no limit (a 90 deg step makes the robot turn the other way, tail first)"),
+    "arm_v_max": (0.25, "limit of each magnet velocity command [m/s] (the actuator's arm_v_max)"),
+    "ref_kind": (0, "reference path: 0 line, 1 sine, 2 arc (line, arc, line), 3 waypoint polyline"),
+    "y_ref": (0.0, "reference y (line), sine centre, arc's start y, or the waypoints' shift in y [m]"),
+    "z_ref": (0.0, "reference depth [m]"),
+    "amplitude": (0.0, "sine amplitude [m]"),
+    "wavelength": (0.05, "sine wavelength [m]"),
+    "x_start": (0.0, "sine phase origin, or the x where the arc starts [m]"),
+    "radius": (0.02, "arc radius, > 0 turning left (towards +y) [m] (ref_kind 2)"),
+    "sweep": (math.pi / 2, "arc angle [rad] (ref_kind 2), in (0, pi)"),
+    "waypoints": ("", "waypoint polyline 'x0 y0, x1 y1, ...' [m] (ref_kind 3)"),
+    "bias_yaw": (0.0, "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
+                      "calibration error, present in closed and open loop alike)"),
+    "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
+    "anti_windup": (False, "hold the core system's state in a step whose angle command is clipped "
+                           "(conditional integration: no integrator wind-up while saturated)"),
+    "schedule": (False, "gain scheduling: step the gel's design once the tracked x passes interface_x "
+                        "(the built-in units; a user's unit steps its one system)"),
+    "interface_x": (0.048, "x of the oil/gel interface plane the schedule switches at [m]"),
+}
+_PARAMS.update(_est.PARAMS)  # the state estimator's (helixcosim.control.estimator): kalman, kalman_*
+_INPUTS = {"est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
+           "est_valid": "tracker estimate valid", "axis_x": "tracked axis x", "axis_y": "tracked axis y",
+           "axis_z": "tracked axis z", "magnet_x": "magnet x [m]", "magnet_y": "magnet y [m]",
+           "magnet_z": "magnet z [m]"}
+_OUTPUTS = {"vel_cmd_x": "magnet velocity command x [m/s]", "vel_cmd_y": "magnet velocity command y [m/s]",
+            "vel_cmd_z": "magnet velocity command z [m/s]", "field_axis_x": "wanted field axis x",
+            "field_axis_y": "wanted field axis y", "field_axis_z": "wanted field axis z",
+            "u_yaw": "commanded field-axis yaw [rad]", "u_pitch": "commanded field-axis elevation [rad]",
+            "err_y": "measured cross-track error [m]", "err_z": "measured depth error [m]",
+            "ref_y": "y of the path's point nearest to the tracked position [m]",
+            "ref_x": "x of the path's point nearest to the tracked position [m]",
+            "ref_heading": "the path's tangent yaw at the nearest point [rad]",
+            "plan_heading": "the plan's heading: the feed-forward yaw [rad]",
+            "progress": "progress along the path (arc length; the sine's: x) of the nearest point [m]",
+            "ref_piece": "index of the path's piece the nearest point is on",
+            "gel_design": "1 while the gel's design is stepped (gain scheduling)", "active": "1 once the controller acts on a frame",
+            "sat_angle": "number of clipped angle commands so far", "sat_vel": "number of clipped velocity commands so far",
+            "n_steps": "controller steps so far"}
+_OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or raw), the raw angles
+
+
+class ControllerUnit:
+    """A python-control system as a co-simulation unit (the master's Unit interface).
+
+    Parameters
+    ----------
+    name : str
+        Instance name.
+    system : InputOutputSystem or callable(dt, values) -> InputOutputSystem, optional
+        The core system: LTI (StateSpace/TransferFunction; continuous ones are discretised with
+        ZOH at ``dt``; discrete ones must have ``dt`` equal to the unit's step) or a
+        ``NonlinearIOSystem`` (discrete: stepped with its update/output functions; continuous:
+        RK4 over the step).  A callable is called at :meth:`initialize` with ``dt`` [s] and the
+        unit's parameter values.  Default: the class attribute ``system``.
+    inputs : sequence of str
+        Names of :data:`SIGNALS` fed to the system (its input count must match).
+    outputs : sequence of str
+        Names of :data:`COMMANDS` it drives (its output count must match).
+
+    Raises
+    ------
+    ControllerError
+        Wrong number of inputs/outputs (expected vs got, naming the system), unknown signal
+        names, a discrete ``dt`` different from the step.
+    """
+
+    system: Any = None
+    inputs: tuple[str, ...] = ("e_y", "e_z")
+    outputs_: tuple[str, ...] = ("yaw", "pitch")
+    model = "ControllerUnit"
+    defaults: Mapping[str, Any] = {}
+
+    def __init__(self, name: str, system: Any = None, inputs: Sequence[str] | None = None,
+                 outputs: Sequence[str] | None = None):
+        self.name = name
+        self.messages: list[tuple[int, str]] = []
+        self._system = system if system is not None else type(self).system
+        self._in = tuple(inputs if inputs is not None else type(self).inputs)
+        self._out = tuple(outputs if outputs is not None else type(self).outputs_)
+        vr = 0
+        self.variables: dict[str, VarInfo] = {}
+        params = {**_PARAMS, **{k: (v, d) for k, (v, d) in self._extra_params().items()}}
+        for k, v in self.defaults.items():
+            params[k] = (v, params[k][1])
+        for k, (v, d) in params.items():
+            t = ("Boolean" if isinstance(v, bool) else "Integer" if isinstance(v, int) else
+                 "String" if isinstance(v, str) else "Real")
+            self.variables[k] = VarInfo(k, vr, t, "parameter", "fixed", d, v)
+            vr += 1
+        for k, d in _INPUTS.items():
+            self.variables[k] = VarInfo(k, vr, "Boolean" if k == "est_valid" else "Real", "input",
+                                        "discrete", d, False if k == "est_valid" else 0.0)
+            vr += 1
+        for k, d in _OUTPUTS.items():
+            self.variables[k] = VarInfo(k, vr, "Real", "output", "discrete", d, 0.0)
+            vr += 1
+        for var in _tan.tangent_variables(vr, _INPUTS, _OUTPUTS):
+            self.variables[var.name] = var
+        self._defaults = {k: v.start for k, v in self.variables.items()}
+        self.reset()
+
+    def _extra_params(self) -> dict[str, tuple[Any, str]]:
+        return {}
+
+    # -- Unit interface
+    def outputs(self) -> list[str]:
+        return list(_OUTPUTS) + [name for names in _tan.OUT_NAMES for name in names.values()]
+
+    def reset(self) -> None:
+        self.values: dict[str, Any] = dict(self._defaults)
+        self.values["field_axis_x"] = 1.0
+        self._step = None
+        self._h: float | None = None
+        self._started = False
+        self._seeds: list[str] = [""] * _tan.N_TAN
+        self._dM: list[tuple[np.ndarray, ...] | None] = [None] * _tan.N_TAN
+        self._tx: np.ndarray | None = None      # (N_TAN, nstates) core state tangents
+        self._clip = {"yaw": False, "pitch": False, "vel": [False] * 3}
+        self._held = False       # the core's state held this step (anti_windup)
+        self._kf: _est.SteadyKalman | None = None   # the state estimator (parameter kalman)
+        self._prev = None        # the last step's Projection (monotone progress)
+        self._hff = None         # the plan's heading [rad] (None until the first frame)
+        self._slewed = False     # it was rate-limited in this step
+        self._t_hff = np.zeros(_tan.N_TAN)
+        self._proj = None        # this step's
+        self._designs = None     # (oil, gel) matrices when scheduling
+        self._in_gel = False
+
+    def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
+        for k, v in start_values.items():
+            if k not in self.variables:
+                raise ControllerError(f"{self.name}: {self.model} has no variable {k!r}")
+            self.values[k] = v
+        v = self.values
+        if not (isinstance(v["max_pitch"], (int, float)) and math.isfinite(v["max_pitch"]) and v["max_pitch"] >= 0):
+            raise ControllerError(f"{self.name}: max_pitch = {v['max_pitch']!r} must be a finite number >= 0 [rad]")
+        for k in ("dt", "p", "max_angle", "arm_v_max", "wavelength"):
+            if not (isinstance(v[k], (int, float)) and math.isfinite(v[k]) and v[k] > 0):
+                raise ControllerError(f"{self.name}: {k} = {v[k]!r} must be a finite number > 0")
+        self.path = make_path(int(v["ref_kind"]), float(v["y_ref"]), float(v["z_ref"]), float(v["amplitude"]),
+                              float(v["wavelength"]), float(v["x_start"]), float(v["radius"]),
+                              float(v["sweep"]), v["waypoints"], name=self.name)
+        sys = self._system
+        if sys is None:
+            raise ControllerError(f"{self.name}: {self.model} has no system")
+        if callable(sys) and not hasattr(sys, "ninputs"):
+            sys = sys(float(v["dt"]), dict(v))
+        _check_io(sys, self._in, self._out, self.name)
+        self.core = sys
+        self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
+        self._init_schedule()
+        self._proj = project(self.path, float(v["est_x"]), float(v["est_y"]))  # not kept: the first
+        self._set_commands(self._proj, 0.0, 0.0, np.zeros(0), hold=True)    # frame searches anew
+        self._init_estimator()
+        self._init_tangents(nx)
+        self._init_estimator_tangents()
+        self._step_tangents(hold=True)  # the held feed-forward's (biases)
+
+    # -- gain scheduling
+    def _scheduled(self) -> bool:
+        return bool(self.values.get("schedule", False)) and getattr(type(self), "system_gel", None) is not None
+
+    def _init_schedule(self) -> None:
+        """Build the gel's design beside the oil's (same shapes: the core state is kept at the switch)."""
+        self._designs = None
+        if not self._scheduled():
+            return
+        v = self.values
+        xi = v.get("interface_x")
+        if not (isinstance(xi, (int, float)) and math.isfinite(xi)):
+            raise ControllerError(f"{self.name}: interface_x = {xi!r} must be a finite number [m]")
+        state = getattr(self._step, "state", None)
+        if state is None:
+            raise ControllerError(f"{self.name}: schedule = true needs an LTI core system, and "
+                                  f"{type(self.core).__name__} is not one")
+        gel = _wrap_system(type(self).system_gel(float(v["dt"]), dict(v)), float(v["dt"]), self.name)[0]
+        oil_m, gel_m = state["matrices"], gel.state["matrices"]
+        if any(a.shape != b.shape for a, b in zip(oil_m, gel_m)):
+            raise ControllerError(f"{self.name}: the gel's design has other shapes than the oil's "
+                                  f"{[a.shape for a in oil_m]} vs {[b.shape for b in gel_m]}")
+        self._designs = (oil_m, gel_m)
+
+    def _choose_design(self) -> None:
+        """The design of this step: the gel's once the tracked x has passed interface_x."""
+        if self._designs is None:
+            return
+        self._in_gel = float(self.values["est_x"]) >= float(self.values["interface_x"])
+        self._step.state["matrices"] = self._designs[1 if self._in_gel else 0]
+        self.values["gel_design"] = 1.0 if self._in_gel else 0.0
+
+    # -- tangents (helixcosim.control.tangents)
+    def _init_tangents(self, nx: int) -> None:
+        """Check the ``tan{k}_param`` seeds and differentiate the design for them."""
+        v = self.values
+        self._tx = np.zeros((_tan.N_TAN, nx))
+        params = {n: var.type for n, var in self.variables.items() if var.causality == "parameter"}
+        seeds = [n for n, typ in params.items() if typ == "Real" and n not in _tan.NOT_SEEDS]
+        problems = tangents.seed_problems([v[n] for n in tangents.SEED_NAMES], self.model, seeds,
+                                          params, _tan.NOT_SEEDS)
+        if problems:
+            raise ControllerError(f"{self.name}: " + "; ".join(problems))
+        for k in range(_tan.N_TAN):
+            name = v[tangents.seed_name(k)]
+            self._seeds[k], self._dM[k] = name, None
+            if not name:
+                continue
+            if getattr(self._step, "state", None) is None:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r}: tangents need an LTI core "
+                                      f"system, and {type(self.core).__name__} is not one")
+            sys = self._system
+            if callable(sys) and not hasattr(sys, "ninputs"):
+                dt = float(v["dt"])
+
+                def build(values, sys=sys, dt=dt):
+                    step = _wrap_system(sys(dt, dict(values)), dt, self.name)[0]
+                    return step.state["matrices"]
+
+                dM = [_tan.design_derivatives(build, dict(v), name, self.name)]
+                if self._designs is not None:
+                    gel = type(self).system_gel
+
+                    def build_gel(values, dt=dt):
+                        return _wrap_system(gel(dt, dict(values)), dt, self.name)[0].state["matrices"]
+
+                    dM.append(_tan.design_derivatives(build_gel, dict(v), name, self.name))
+                self._dM[k] = tuple(dM)
+
+    def _tangents_active(self) -> list[int]:
+        v = self.values
+        return [k for k in range(_tan.N_TAN)
+                if self._seeds[k] or any(v[name] != 0.0 for name in _tan.IN_NAMES[k].values())]
+
+    def _step_tangents(self, hold: bool) -> None:
+        """The output tangents of this step (after :meth:`_set_commands`; see the module
+        :mod:`helixcosim.control.tangents`)."""
+        v = self.values
+        active = self._tangents_active()
+        if not active:
+            return
+        state = getattr(self._step, "state", None)
+        if state is None:
+            raise ControllerError(f"{self.name}: tangents need an LTI core system, and "
+                                  f"{type(self.core).__name__} is not one")
+        A, B, C, D = state["matrices"]
+        pr = self._proj
+        (nx_, ny_), (hx, hy) = pr.normal, pr.dheading
+        plan = pr.heading if hold else self._hff
+        ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
+        sa = self._axis_sign(plan)
+        for k in active:
+            seed = self._seeds[k]
+            t = {n: float(v[name]) for n, name in _tan.IN_NAMES[k].items()}
+            one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
+            # the projection's derivative: de_n/dp = n, dh/dp = dheading; y_ref shifts the path in y
+            t_head = hx * t["est_x"] + hy * (t["est_y"] - one("y_ref"))
+            if not hold:  # the plan's heading: held by the rate limit, else the path's tangent
+                self._t_hff[k] = self._t_hff[k] if self._slewed else t_head
+            t_plan = t_head if hold else float(self._t_hff[k])
+            if hold:
+                ty = np.zeros(len(self._out))
+            else:
+                r2 = ax * ax + ay * ay
+                tu_all = {"e_y": nx_ * t["est_x"] + ny_ * (t["est_y"] - one("y_ref")),
+                          "e_z": t["est_z"] - one("z_ref"),
+                          "beta": (-sa * t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
+                          # atan2 of a zero vector is 0 whatever the tangent: the branch taken
+                          "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
+                          - t_plan,
+                          "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
+                if self._kf is not None:
+                    tu_all = self._estimator_update_tangent(k, tu_all)
+                tu = np.array([tu_all[n] for n in self._in])
+                tx = self._tx[k]
+                ty = C @ tx + D @ tu
+                txn = A @ tx + B @ tu
+                dM = None if self._dM[k] is None else self._dM[k][1 if self._in_gel and len(self._dM[k]) > 1 else 0]
+                if dM is not None:
+                    dA, dB, dC, dD = dM
+                    xb, ub = state["x_before"], state["u"]
+                    ty = ty + dC @ xb + dD @ ub
+                    txn = txn + dA @ xb + dB @ ub
+                self._tx[k] = tx if self._held else txn  # anti-windup: the state held
+                if not bool(v["closed_loop"]):
+                    ty = np.zeros_like(ty)
+            tcmd = dict(zip(self._out, ty))
+            t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
+            t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
+            if self._kf is not None and not hold:
+                self._estimator_predict_tangent(k, t_dyaw, t_pitch)
+            t_yaw = t_plan + t_dyaw
+            t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
+            ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
+            out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
+                   "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
+                   "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
+                   "field_axis_z": math.cos(pa) * t_pa}
+            vff, ch, sh = float(v["v_ff"]), math.cos(plan), math.sin(plan)
+            ff = [one("v_ff") * ch - vff * sh * t_plan, one("v_ff") * sh + vff * ch * t_plan]
+            if hold:
+                vel = [0.0, 0.0, 0.0]
+            elif not bool(v["closed_loop"]):
+                vel = [ff[0], ff[1], 0.0]
+            else:
+                kf = float(v["k_follow"])
+                dk = one("k_follow")
+                vel = [ff[0] + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
+                       ff[1] + dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
+                       + float(tcmd.get("vel_y", 0.0)),
+                       dk * (v["est_z"] + v["p"] - v["magnet_z"])
+                       + kf * (t["est_z"] + one("p") - t["magnet_z"])
+                       + float(tcmd.get("vel_z", 0.0))]
+            for i, c in enumerate("xyz"):
+                out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
+            names = _tan.OUT_NAMES[k]
+            v.update({names[n]: val for n, val in out.items()})
+
+    def setter(self, names: Sequence[str]) -> Callable:
+        return lambda values, time=None: self.values.update(zip(names, values))
+
+    def getter(self, names: Sequence[str]) -> Callable:
+        return lambda time=None: [float(self.values[n]) for n in names]
+
+    def set(self, names, values, time=None) -> None:
+        self.setter(names)(values)
+
+    def get(self, names, time=None):
+        return self.getter(names)()
+
+    def free(self) -> None:
+        pass
+
+    # -- stepping
+    def _projection(self):
+        """The nearest point of the path to the tracked position (searched near the last step's)."""
+        v = self.values
+        return project(self.path, float(v["est_x"]), float(v["est_y"]), self._prev)
+
+    def _advance_plan(self, pr) -> None:
+        """Turn the plan's heading towards the path's tangent at ``pr`` by at most max_turn_rate dt
+        (at the first frame: onto it)."""
+        v = self.values
+        rate = float(v["max_turn_rate"])
+        d = 0.0 if self._hff is None else wrap_angle(pr.heading - self._hff)
+        lim = rate * float(v["dt"])
+        self._slewed = self._hff is not None and rate > 0 and abs(d) > lim
+        self._hff = wrap_angle(self._hff + math.copysign(lim, d)) if self._slewed else pr.heading
+
+    def _axis_sign(self, heading: float) -> float:
+        """-1 when the tracked axis points against ``heading`` [rad] (the robot turned the other
+        way and swims tail first: the axis is read as a line), else +1."""
+        v = self.values
+        return -1.0 if float(v["axis_x"]) * math.cos(heading) + float(v["axis_y"]) * math.sin(heading) < 0 else 1.0
+
+    def _set_commands(self, pr, e_y: float, e_z: float, u: np.ndarray, hold: bool) -> None:
+        v = self.values
+        head = pr.heading if hold or self._hff is None else self._hff
+        cmd = dict(zip(self._out, u)) if not hold else {}
+        amax = float(v["max_angle"])
+        pmax = float(v["max_pitch"]) or amax
+        sat_a = 0
+        dyaw = float(cmd.get("yaw", 0.0))
+        pitch = float(cmd.get("pitch", 0.0))
+        clip = self._clip = {"yaw": abs(dyaw) > amax, "pitch": abs(pitch) > pmax, "vel": [False] * 3}
+        if clip["yaw"]:
+            dyaw, sat_a = math.copysign(amax, dyaw), sat_a + 1
+        if clip["pitch"]:
+            pitch, sat_a = math.copysign(pmax, pitch), sat_a + 1
+        yaw = head + dyaw
+        # the axis the actuator really produces carries the plan's misalignment
+        ya, pa = yaw + float(v["bias_yaw"]), pitch + float(v["bias_pitch"])
+        v.update(u_yaw=yaw, u_pitch=pitch, field_axis_x=math.cos(pa) * math.cos(ya),
+                 field_axis_y=math.cos(pa) * math.sin(ya), field_axis_z=math.sin(pa),
+                 err_y=e_y, err_z=e_z, ref_x=pr.foot[0], ref_y=pr.foot[1], ref_heading=pr.heading,
+                 plan_heading=head,
+                 progress=pr.s, ref_piece=float(pr.piece))
+        vmax = float(v["arm_v_max"])
+        sat_v = 0
+        ff = [float(v["v_ff"]) * math.cos(head), float(v["v_ff"]) * math.sin(head)]
+        if hold:
+            vel = [0.0, 0.0, 0.0]
+        elif not bool(v["closed_loop"]):
+            vel = [ff[0], ff[1], 0.0]  # open loop: travel along the path's tangent at v_ff
+        else:
+            k = float(v["k_follow"])
+            vel = [ff[0] + k * (v["est_x"] - v["magnet_x"]),
+                   ff[1] + k * (v["est_y"] - v["magnet_y"]) + float(cmd.get("vel_y", 0.0)),
+                   k * (v["est_z"] + v["p"] - v["magnet_z"]) + float(cmd.get("vel_z", 0.0))]
+        for i, c in enumerate("xyz"):
+            if abs(vel[i]) > vmax:
+                vel[i], sat_v = math.copysign(vmax, vel[i]), sat_v + 1
+                clip["vel"][i] = True
+            v[f"vel_cmd_{c}"] = vel[i]
+        v["sat_angle"] = v["sat_angle"] + sat_a
+        v["sat_vel"] = v["sat_vel"] + sat_v
+
+    def signals(self, pr=None) -> dict[str, float]:
+        """The :data:`SIGNALS` at the current inputs (``pr``: the path projection to use,
+        default the nearest point searched near the last step's)."""
+        v = self.values
+        pr = self._projection() if pr is None else pr
+        plan = pr.heading if self._hff is None else self._hff
+        sg = self._axis_sign(plan)
+        ax, ay, az = (sg * float(v[f"axis_{c}"]) for c in "xyz")
+        return {"e_y": pr.e_n, "e_z": v["est_z"] - self.path.z_ref,
+                "beta": -math.asin(max(-1.0, min(1.0, az))),
+                "gamma_err": wrap_angle(math.atan2(ay, ax) - plan),
+                "est_x": v["est_x"], "est_y": v["est_y"], "est_z": v["est_z"]}
+
+    def do_step(self, t: float, h: float) -> None:
+        dt = float(self.values["dt"])
+        if self._h is None:
+            if not math.isclose(h, dt, rel_tol=1e-6):
+                raise ControllerError(f"{self.name}: stepped every {h!r} s but dt = {dt!r} s "
+                                      "(set the component's every so that every * h = dt)")
+            self._h = h
+        v = self.values
+        if bool(v["est_valid"]):
+            self._started = True
+        v["n_steps"] = v["n_steps"] + 1
+        if not self._started:
+            return  # hold the feed-forward until the first frame
+        v["active"] = 1.0
+        pr = self._proj = self._prev = self._projection()
+        self._advance_plan(pr)
+        s = self._estimate(self.signals(pr))  # the state estimator, if on, replaces the raw signals
+        self._choose_design()
+        u = np.array([s[n] for n in self._in], float)
+        y = np.asarray(self._step(u), float).ravel()
+        if not np.all(np.isfinite(y)):
+            raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
+        self._set_commands(pr, self._raw["e_y"], self._raw["e_z"],
+                           y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
+        # anti-windup (conditional integration): a clipped angle command holds the core's state
+        core = getattr(self._step, "state", None)
+        self._held = bool(v["anti_windup"] and core is not None and bool(v["closed_loop"])
+                          and (self._clip["yaw"] or self._clip["pitch"]))
+        if self._held:
+            core["x"] = core["x_before"]
+        self._estimator_predict()
+        self._step_tangents(hold=False)
+
+    # -- the state estimator (helixcosim.control.estimator; parameter kalman)
+    def _init_estimator(self) -> None:
+        v = self.values
+        if not isinstance(v["kalman"], (bool, np.bool_)):
+            raise ControllerError(f"{self.name}: kalman = {v['kalman']!r} must be a Boolean")
+        self._kf = None
+        if bool(v["kalman"]):
+            try:
+                self._kf = _est.SteadyKalman(_est.design_from_values(v))
+            except ControllerError as exc:
+                raise ControllerError(f"{self.name}: {exc}") from None
+        self._kf_t: list = [None] * _tan.N_TAN      # per direction: tangent of the a-priori estimate
+        self._kf_txf: list = [None] * _tan.N_TAN
+        self._kf_dd: list = [None] * _tan.N_TAN     # design derivatives along a seeded parameter
+
+    def _init_estimator_tangents(self) -> None:
+        if self._kf is None:
+            return
+        for k, name in enumerate(self._seeds):
+            if name in _est.NOT_SEEDS:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r} cannot seed a tangent "
+                                      f"direction of the state estimator: {_est.NOT_SEEDS[name]}")
+            if name:
+                try:
+                    self._kf_dd[k] = _est.design_derivatives(dict(self.values), name)
+                except ControllerError as exc:
+                    raise ControllerError(f"{self.name}: tan{k}_param: {exc}") from None
+
+    def _estimate(self, s: dict[str, float]) -> dict[str, float]:
+        """The signals the core system sees: ``s`` itself, or with ``kalman`` the filtered
+        e_y, e_z, beta, gamma_err (the path-frame errors at the nearest point; est_x, est_y,
+        est_z stay the tracker's fixes)."""
+        v = self.values
+        self._raw = s
+        v["meas_beta"], v["meas_gamma_err"] = s["beta"], s["gamma_err"]
+        if self._kf is not None:
+            f = self._kf.update(np.array([s[n] for n in _est.FILTERED]))
+            s = {**s, **dict(zip(_est.FILTERED, map(float, f)))}
+        for n in _est.FILTERED:
+            v[f"sig_{n}"] = s[n]
+        return s
+
+    def _estimator_predict(self) -> None:
+        """Propagate the estimator with the angles really applied (after the clip) [rad]."""
+        if self._kf is None:
+            return
+        v = self.values  # the model's input: the yaw about the plan's heading, after the clip
+        self._kf.predict(np.array([float(v["u_yaw"]) - float(v["plan_heading"]), float(v["u_pitch"])]))
+
+    def _estimator_update_tangent(self, k: int, tu_all: dict) -> dict:
+        tx = self._kf_t[k]
+        if tx is None and not self._kf.first:  # a direction that starts after the first frame
+            tx = np.zeros(self._kf.d["A"].shape[0])
+        txf, ts = self._kf.update_tangent(tx, np.array([tu_all[n] for n in _est.FILTERED]), self._kf_dd[k])
+        self._kf_txf[k] = txf
+        return {**tu_all, **dict(zip(_est.FILTERED, map(float, ts)))}
+
+    def _estimator_predict_tangent(self, k: int, t_dyaw: float, t_pitch: float) -> None:
+        self._kf_t[k] = self._kf.predict_tangent(self._kf_txf[k], np.array([t_dyaw, t_pitch]), self._kf_dd[k])
+
+
+# ------------------------------------------------------------------ built-in units
+@lru_cache(maxsize=8)
+def _cached_decoupler(eta1: float, f: float, p: float) -> np.ndarray:
+    return heading_decoupler(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
+
+
+#: steady swimming in the gel is reached more slowly than in the oil: the time it is linearised after [s]
+GEL_SETTLE = 40.0
+
+
+@lru_cache(maxsize=8)
+def _cached_model(eta1: float, f: float, p: float, eta_gel: float | None = None, E_gel: float | None = None):
+    kw = {} if eta_gel is None else {"eta_gel": eta_gel, "E_gel": E_gel, "t_settle": GEL_SETTLE}
+    return linearise(eta1=eta1, actuator=ActuatorSettings(f=f, p=p), **kw)
+
+
+def _schedule_params() -> dict[str, tuple[Any, str]]:
+    from helixcosim.units.plant.helixplant.model import E_GEL_CALIBRATED
+    return {"design_eta_gel": (4.39, "gel viscosity the gel's design is made for [Pa s]"),
+            "design_E_gel": (float(E_GEL_CALIBRATED), "gel modulus the gel's design is made for [Pa]")}
+
+
+def speed_ratio(oil, gel) -> float:
+    """How much faster the cross-track error moves per heading angle in the oil than in the gel:
+    the ratio of the linear models' ∂ẏ/∂γ [1] (6.4 at the defaults, where the steady swimming
+    speeds differ 5.0x)."""
+    return float(np.asarray(oil.A)[0, 3] / np.asarray(gel.A)[0, 3])
+
+
+class PidUnit(ControllerUnit):
+    """Built-in PID cross-track/depth controller (:func:`pid_controller`): ``kp`` [rad/m],
+    ``ki`` [rad/(m s)], ``kd`` [rad s/m], ``tf`` [s] are parameters."""
+
+    model = "PidUnit"
+    inputs = ("e_y", "e_z", "beta", "gamma_err")
+
+    def _extra_params(self):
+        return {"kp": (150.0, "outer proportional gain [rad/m]"), "ki": (5.0, "outer integral gain [rad/(m s)]"),
+                "kd": (0.0, "outer derivative gain [rad s/m]"), "tf": (1.0, "derivative filter [s]"),
+                "kh": (2.0, "inner heading gain [1]"),
+                "decouple": (True, "map the wanted headings through the linearised model's static "
+                                   "inverse (heading_decoupler)"),
+                "design_eta1": (5.0, "viscosity the decoupler is designed for [Pa s]"),
+                "design_f": (2.0, "field frequency the decoupler is designed for [Hz]"),
+                **_schedule_params()}
+
+    @staticmethod
+    def system(dt, values):
+        D = (_cached_decoupler(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
+             if bool(values["decouple"]) else None)
+        return pid_controller(values["kp"], values["ki"], values["kd"], values["tf"], values["kh"],
+                              decoupler=D)
+
+    @staticmethod
+    def system_gel(dt, values):
+        """The PID for the gel: the decoupler of the gel's linear model, the outer gains scaled by
+        :func:`speed_ratio` (the same cross-track loop gain as in the oil)."""
+        f, p = float(values["design_f"]), float(values["p"])
+        gel = _cached_model(5.0, f, p, float(values["design_eta_gel"]), float(values["design_E_gel"]))
+        r = speed_ratio(_cached_model(float(values["design_eta1"]), f, p), gel)
+        D = heading_decoupler(gel) if bool(values["decouple"]) else None
+        return pid_controller(r * values["kp"], r * values["ki"], r * values["kd"], values["tf"], values["kh"],
+                              decoupler=D)
+
+
+class LqrUnit(ControllerUnit):
+    """Built-in LQR servo (:func:`lqr_controller`) designed on :func:`linearise` at the unit's
+    parameters ``design_eta1`` [Pa s], ``design_f`` [Hz] and ``p`` [m]."""
+
+    model = "LqrUnit"
+    inputs = ("e_y", "e_z", "beta", "gamma_err")
+
+    def _extra_params(self):
+        return {"design_eta1": (5.0, "viscosity the LQR is designed for [Pa s]"),
+                "design_f": (2.0, "field frequency the LQR is designed for [Hz]"),
+                **_schedule_params()}
+
+    @staticmethod
+    def system(dt, values):
+        return _cached_lqr(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
+
+    @staticmethod
+    def system_gel(dt, values):
+        """The LQR designed on the gel's linear model (same weights)."""
+        f, p = float(values["design_f"]), float(values["p"])
+        return _cached_lqr_gel(float(values["design_eta_gel"]), float(values["design_E_gel"]), f, p)
+
+
+@lru_cache(maxsize=8)
+def _cached_lqr(eta1: float, f: float, p: float):
+    return lqr_controller(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
+
+
+@lru_cache(maxsize=8)
+def _cached_lqr_gel(eta_gel: float, E_gel: float, f: float, p: float):
+    return lqr_controller(_cached_model(5.0, f, p, eta_gel, E_gel), actuator=ActuatorSettings(f=f, p=p))
+
+
+class MpcUnit(ControllerUnit):
+    """Built-in model-predictive controller (:class:`helixcosim.control.mpc.MpcCore`: python-control's
+    ``control.optimal`` on the linearised discrete model at ``dt``, the angle limit
+    ``max_angle`` [rad] and the rate limit ``max_rate`` [rad/s] as constraints, horizon
+    ``mpc_horizon`` [camera periods]), fed by the Kalman filter (``kalman`` defaults to true).
+    Its commands stay inside ``max_angle``: ``sat_angle`` stays 0.  Extra outputs:
+    ``mpc_solve_time`` (wall time of the last solve [s]) and ``mpc_failures`` (solves that did not
+    converge; the shifted previous plan was applied).  Tangents: refused (the core is an
+    optimiser, not an LTI system)."""
+
+    model = "MpcUnit"
+    inputs = ("e_y", "e_z", "beta", "gamma_err")
+    defaults = {"kalman": True}
+
+    def __init__(self, name: str):
+        super().__init__(name, system=self._build)
+        vr = max(v.vr for v in self.variables.values()) + 1
+        for i, (k, d) in enumerate((("mpc_solve_time", "wall time of the last MPC solve [s]"),
+                                    ("mpc_failures", "MPC solves that did not converge so far"))):
+            self.variables[k] = VarInfo(k, vr + i, "Real", "output", "discrete", d, 0.0)
+            self._defaults[k] = 0.0
+        self.values.update(mpc_solve_time=0.0, mpc_failures=0.0)
+
+    def _extra_params(self):
+        from helixcosim.control.mpc import PARAMS
+        return dict(PARAMS)
+
+    def outputs(self) -> list[str]:
+        return super().outputs() + ["mpc_solve_time", "mpc_failures"]
+
+    def _build(self, dt, values):
+        from helixcosim.control.mpc import MpcCore
+        try:
+            self.mpc = MpcCore(dt, values)
+        except ControllerError as exc:
+            raise ControllerError(f"{self.name}: {exc}") from None
+        return self.mpc.iosystem()
+
+    def do_step(self, t: float, h: float) -> None:
+        super().do_step(t, h)
+        mpc = getattr(self, "mpc", None)
+        if mpc is not None and mpc.solve_time is not None:
+            self.values["mpc_solve_time"] = mpc.solve_time
+            self.values["mpc_failures"] = float(mpc.failures)
+
+
+def _import_attr(spec: str):
+    mod, _, attr = spec.partition(":")
+    if not mod or not attr:
+        raise ControllerError(f"controller {spec!r} must be 'module:attr'")
+    try:
+        obj = importlib.import_module(mod)
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise ControllerError(f"controller {spec!r} cannot be imported: {exc}") from None
+    return obj
+
+
+class UserUnit(ControllerUnit):
+    """A user's controller named by ``HELIXCOSIM_CONTROLLER = "module:attr"`` (or the class
+    attribute ``spec``): a python-control system, or a callable ``attr(dt)`` returning one.
+    Its inputs/outputs are chosen by its signal labels when they are all names of
+    :data:`SIGNALS` / :data:`COMMANDS`, else (e_y, e_z) -> (yaw, pitch)."""
+
+    model = "UserUnit"
+    spec: str | None = None
+
+    def __init__(self, name: str):
+        spec = os.environ.get(ENV_CONTROLLER) or type(self).spec
+        if not spec:
+            raise ControllerError(f"{name}: UserUnit needs {ENV_CONTROLLER} = 'module:attr'")
+        obj = _import_attr(spec)
+        if callable(obj) and not hasattr(obj, "ninputs"):
+            obj = obj(1 / 60)
+        ins = list(getattr(obj, "input_labels", []) or [])
+        outs = list(getattr(obj, "output_labels", []) or [])
+        inputs = ins if ins and all(s in SIGNALS for s in ins) else None
+        outputs = outs if outs and all(s in COMMANDS for s in outs) else None
+        super().__init__(name, obj, inputs, outputs)
+
+
+class OpenLoopUnit(PidUnit):
+    """The open-loop twin: the PID unit with ``closed_loop = false`` (feed-forward only): its plan
+    steers the field axis along the path's tangent at the point nearest to the tracked position
+    (rate-limited by ``max_turn_rate``) and carries the magnet along it at ``v_ff``, without
+    correcting the robot's offset."""
+
+    model = "OpenLoopUnit"
+    defaults = {"closed_loop": False}

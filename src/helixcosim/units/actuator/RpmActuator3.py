@@ -1,0 +1,24 @@
+"""RpmActuator3: the FMI 3.0 co-simulation variant of the RpmActuator FMU (pythonfmu3).
+
+The FMI 2 slave :class:`RpmActuator` (the script ``RpmActuator.py``, bundled next to this one)
+driven through :class:`helixcosim.units.glue.fmi3.Fmi3TableSlave`: the same variables, value
+references, physics and results; only the FMI layer differs.  Built by
+``helixcosim build --fmi 3`` (see :mod:`helixcosim.cosim.build`).
+"""
+from __future__ import annotations
+
+from pythonfmu3 import Fmi3Slave
+
+try:  # inside the FMU: the glue it bundles
+    import rpmactuator_fmuglue as _glue
+except ModuleNotFoundError as _exc:  # in process: the installed package
+    if _exc.name != "rpmactuator_fmuglue":
+        raise  # the bundled glue failed to import: say why
+    from helixcosim.units import glue as _glue
+fmi3 = _glue.load_fmi3(__file__)
+
+
+class RpmActuator3(fmi3.Fmi3TableSlave, Fmi3Slave):  # Fmi3Slave named for pythonfmu3's class finder
+    """Rotating permanent magnet on a manipulator (FMI 3.0)."""
+
+    FMI2_CLASS = fmi3.fmi2_slave_class("RpmActuator", __file__)

@@ -1,0 +1,1 @@
+"""The RpmActuator unit: its pythonfmu slave scripts and the pure physics package :mod:`.rpmactuator`."""

@@ -1,0 +1,129 @@
+"""Tracker FMU: two orthogonal 60 fps cameras (x–y and y–z views) with fusion.
+
+Thin pythonfmu slave over :class:`camtracker.StereoTracker`; the variable table
+comes from :mod:`camtracker` (one source of truth), its tangent variables from the glue's
+tangent protocol.  See ``README.md`` for the
+models and every variable.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pythonfmu
+
+try:  # inside the FMU: the copies it bundles, under its own names
+    import camtracker_fmuglue as glue
+    import camtracker
+except ModuleNotFoundError as _exc:  # in process (helixcosim's InProcessUnit): the installed package
+    if _exc.name not in ("camtracker_fmuglue", "camtracker"):
+        raise  # a bundled module failed to import (numpy missing, the kernels' library, ...): say why
+    from helixcosim.units import glue
+    from helixcosim.units.tracker import camtracker
+
+tangents = glue.tangents
+N_TAN = tangents.N_TAN
+_INPUT_NAMES = tuple(s.name for s in camtracker.INPUTS)
+_PARAM_NAMES = tuple(s.name for s in camtracker.PARAMETERS)
+_PARAM_TYPES = {s.name: s.type for s in camtracker.PARAMETERS}
+_TANGENT_INPUT_NAMES = tangents.tangent_names(camtracker.TANGENT_INPUT_NAMES)  # k-major, as x..gamma
+_UNITS = {s.name: s.unit for s in camtracker.INPUTS + camtracker.OUTPUTS}
+_QUANT_NOTE = ("0 with quantisation on (rounding to pixels has derivative 0; set the camera "
+               "resolution to inf to turn it off) except along a fov or resolution, where the "
+               "pixel centre moves")
+#: what each tangent output is
+_OUTPUT_WHAT = {
+    "cam1_x": "camera 1 measured x, sampled and held like the value; " + _QUANT_NOTE,
+    "cam1_y": "camera 1 measured y, sampled and held like the value; " + _QUANT_NOTE,
+    "cam2_y": "camera 2 measured y, sampled and held like the value; " + _QUANT_NOTE,
+    "cam2_z": "camera 2 measured z, sampled and held like the value; " + _QUANT_NOTE,
+    "est_x": "fused x (= tan of cam1_x)",
+    "est_y": "fused y, the inverse-variance weighted mean differentiated exactly (weights too)",
+    "est_z": "fused z (= tan of cam2_z)",
+    "axis_x": "helix axis, differentiated through the fusion and the normalisation",
+    "axis_y": "helix axis, differentiated through the fusion and the normalisation",
+    "axis_z": "helix axis, differentiated through the fusion and the normalisation",
+}
+
+
+def _tangent_description(name: str, k: int, what: str) -> str:
+    return (f"d({name})/dλ_{k}, {what}, in {_UNITS[name]} per unit of the parameter named by "
+            f"{tangents.seed_name(k)}")
+
+
+def _variables() -> tuple[glue.Var, ...]:
+    table = []
+    for s in camtracker.PARAMETERS:
+        table.append(glue.Var(s.name, "parameter", s.unit, s.description, s.default, s.type))
+    # the tangent directions (units/TANGENTS.md): the seeds, then the input and output tangents
+    for k in range(N_TAN):
+        table.append(glue.Var(tangents.seed_name(k), "parameter", "", "name of the Tracker's own "
+                              f"Real parameter that the study parameter λ_{k} is (e.g. cam1_sigma), "
+                              f"or empty when λ_{k} belongs to another unit and reaches the Tracker "
+                              "only through its input tangents", "", "String"))
+    for s in camtracker.INPUTS:
+        table.append(glue.Var(s.name, "input", s.unit, s.description, s.default, s.type))
+    for k in range(N_TAN):
+        for u in camtracker.TANGENT_INPUT_NAMES:
+            table.append(glue.Var(tangents.tangent_name(k, u), "input", "",
+                                  _tangent_description(u, k, "tangent of the input"), 0.0, "Real"))
+    # sample-and-hold outputs: piecewise constant, changed only in do_step (no feedthrough);
+    # their tangents likewise (captured, held and shown with the values)
+    for s in camtracker.OUTPUTS:
+        table.append(glue.Var(s.name, "output", s.unit, s.description, s.default, s.type,
+                              variability="discrete", depends=()))
+    for k in range(N_TAN):
+        for y in camtracker.TANGENT_OUTPUT_NAMES:
+            table.append(glue.Var(tangents.tangent_name(k, y), "output", "",
+                                  _tangent_description(y, k, _OUTPUT_WHAT[y]), 0.0, "Real",
+                                  variability="discrete", depends=()))
+    for s in camtracker.LOCALS:
+        table.append(glue.Var(s.name, "local", s.unit, s.description, s.default, s.type,
+                              variability="discrete"))
+    return tuple(table)
+
+
+class Tracker(glue.TableSlave):
+    """Two-camera tracker of the helical robot's position and axis."""
+
+    description = ("Two orthogonal cameras (x-y and y-z views, 60 fps, 0.2 mm noise, pixel "
+                   "quantisation, latency, dropped frames, outliers) and their fusion into a 3D "
+                   "position and helix-axis estimate")
+    default_experiment = pythonfmu.DefaultExperiment(start_time=0.0, stop_time=10.0,
+                                                     step_size=1.0 / 60.0)
+    VARIABLES = _variables()
+    STATE_ATTRIBUTES = ("model",)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.model: camtracker.StereoTracker | None = None
+
+    def _seeds(self) -> tuple[str, ...]:
+        return tuple(self.v[n] for n in tangents.SEED_NAMES)
+
+    def check_parameters(self) -> list[str]:
+        return (camtracker.check_parameters({n: self.v[n] for n in _PARAM_NAMES})
+                + tangents.seed_problems(self._seeds(), "Tracker", camtracker.TANGENT_SEEDS,
+                                         _PARAM_TYPES))
+
+    def _tangent_outputs(self) -> dict[str, float]:
+        """The model's output tangents named as this slave's variables."""
+        d = self.model.output_tangents()
+        return {tangents.tangent_name(k, y): float(d[y][k]) for k in range(N_TAN)
+                for y in camtracker.TANGENT_OUTPUT_NAMES}
+
+    def setup(self) -> None:
+        self.model = camtracker.StereoTracker.from_parameters(
+            {n: self.v[n] for n in _PARAM_NAMES}, self._seeds())
+        self.v.update(self.model.outputs())
+        self.v.update(self._tangent_outputs())
+
+    def step(self, t: float, h: float) -> None:
+        self.check_finite(_INPUT_NAMES + _TANGENT_INPUT_NAMES)
+        x, y, z, alpha, beta, gamma = self.values(_INPUT_NAMES)
+        tan = np.array(self.values(_TANGENT_INPUT_NAMES), dtype=float).reshape(N_TAN, 6)
+        try:
+            self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), tan[:, :3], tan[:, 3:])
+        except ValueError as exc:  # a refused input or step (the message names it)
+            raise glue.FmuInputError(str(exc)) from None
+        self.v.update(self.model.outputs())
+        if self.model.tangents_active:  # else every tangent output is still the 0 of setup()
+            self.v.update(self._tangent_outputs())

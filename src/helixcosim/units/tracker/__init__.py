@@ -1,0 +1,1 @@
+"""The Tracker unit: its pythonfmu slave scripts and the pure physics package :mod:`.camtracker`."""

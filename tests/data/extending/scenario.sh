@@ -1,0 +1,1 @@
+helixcosim run thick_oil.toml --inprocess --quiet --out results/thick-oil
