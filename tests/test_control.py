@@ -148,7 +148,7 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
     field period ending at t, against the linear model's step response averaged the same way."""
     from scipy.linalg import expm
 
-    from helixcosim.control.closedloop import _raw
+    from helixcosim.cosim.scenario import raw_scenario
     from helixcosim.cosim.master import run_scenario
     from helixcosim.cosim.scenario import parse_scenario
     fmu_dir = fmu_path("HelixPlant").parent
@@ -156,7 +156,7 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
     fmu_path("Tracker")
     G = linearise()
     A, B = np.asarray(G.A), np.asarray(G.B)
-    d = _raw("curve")  # in oil only
+    d = raw_scenario("curve")  # in oil only
     d["experiment"]["stop"] = 2.0
     d["components"]["controller"]["parameters"].update(closed_loop=False, amplitude=0.0)
     d["outputs"] = {"variables": ["plant.y", "plant.z", "plant.beta", "plant.gamma"], "decimate": 1}
@@ -202,15 +202,74 @@ def user_pid(dt):
     return pid_controller(kp=150.0, ki=5.0, kh=2.0)
 
 
-def test_user_controller_by_import_path(monkeypatch):
+def test_user_controller_by_import_path():
+    """--controller module:attr reaches the UserUnit through the scenario (its parameter
+    controller), not through the environment: os.environ is the same before and after."""
+    import os
+
     from helixcosim.control.closedloop import closed_and_open
-    from helixcosim.control.controllers import ENV_CONTROLLER
-    monkeypatch.delenv(ENV_CONTROLLER, raising=False)
+    env = dict(os.environ)
+    assert "HELIXCOSIM_CONTROLLER" not in env
     _, _, m = closed_and_open("line", "test_control:user_pid", stop=20.0)
-    monkeypatch.delenv(ENV_CONTROLLER, raising=False)
+    assert dict(os.environ) == env
     assert m["closed"]["complete"], m["closed"]["error"]
     assert m["controller"] == "test_control:user_pid"
+    assert m["controller_name"] == "user_pid"
     assert m["rms_ratio"] > 2.0  # the (undecoupled) user PID steers the robot back over 20 s
+
+
+def _run_in_fresh_process(scenario):
+    """run_scenario in another process (what a Dask worker is): the scenario is all it gets."""
+    import os
+
+    from helixcosim.cosim.master import run_scenario
+    assert "HELIXCOSIM_CONTROLLER" not in os.environ
+    r = run_scenario(scenario, inprocess=True)
+    return r.complete, r.error, r.columns["controller.u_yaw"]
+
+
+def test_user_controller_reaches_a_worker_through_the_scenario(monkeypatch):
+    """A fresh process (spawned, as a worker is: no state of this one) runs the closed loop of a
+    user's controller from the pickled scenario alone, with the same commands as here."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from pathlib import Path
+
+    from helixcosim.control.closedloop import closed_and_open_scenarios
+    scenarios, _ = closed_and_open_scenarios("line", "test_control:user_pid", stop=1.0)
+    sc = scenarios["closed"]
+    assert sc.components["controller"].parameters["controller"] == "test_control:user_pid"
+    assert sc.components["controller"].fmu.endswith(":UserUnit")
+    here = run_scenario(sc, inprocess=True)
+    # the child's import path (this test module holds user_pid); nothing else is passed on
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        complete, error, yaw = pool.submit(_run_in_fresh_process, sc).result(timeout=300)
+    assert complete, error
+    np.testing.assert_array_equal(yaw, here.columns["controller.u_yaw"])
+
+
+def test_a_user_controller_that_cannot_be_imported_is_a_scenario_error():
+    """--controller module:attr is imported before any run (a usage error, exit 2), as when the
+    unit imported it at load."""
+    from helixcosim.control.closedloop import closed_and_open_scenarios
+    from helixcosim.cosim.scenario import ScenarioError
+    with pytest.raises(ScenarioError, match="--controller: controller 'no_such_module_hx:f' cannot be imported"):
+        closed_and_open_scenarios("line", "no_such_module_hx:f", stop=1.0)
+
+
+def test_user_unit_needs_its_controller_parameter():
+    """A UserUnit without its parameter controller refuses to start, naming the parameter; with
+    it, it runs the named system (no environment variable involved)."""
+    from helixcosim.control.controllers import UserUnit
+    u = UserUnit("c")
+    assert u.variables["controller"].type == "String" and u.variables["controller"].start == ""
+    with pytest.raises(ControllerError, match="parameter controller"):
+        u.initialize({}, 0.0, 1.0)
+    u.initialize({"controller": "test_control:user_pid"}, 0.0, 1.0)
+    assert list(u.core.input_labels) == list(PID_INPUTS)  # pid_controller's, as user_pid returns it
+    assert list(u.core.output_labels) == ["yaw", "pitch"]
 
 
 def test_closed_loop_help_names_the_controller_each_scenario_runs():

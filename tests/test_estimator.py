@@ -107,11 +107,10 @@ def test_a_user_controller_sees_the_filtered_signals(monkeypatch):
     mod = type(sys)("estim_user_mod")
     mod.gain = sys_
     monkeypatch.setitem(sys.modules, "estim_user_mod", mod)
-    monkeypatch.setenv("HELIXCOSIM_CONTROLLER", "estim_user_mod:gain")
     rows = {}
     for kf in (False, True):
         u = UserUnit("c")
-        u.initialize({"dt": H, "kalman": kf}, 0.0)
+        u.initialize({"controller": "estim_user_mod:gain", "dt": H, "kalman": kf}, 0.0)
         rng = np.random.default_rng(0)
         out = []
         for i in range(30):
@@ -175,7 +174,7 @@ def test_estimates_beat_the_raw_camera_in_a_closed_loop_run(fmu_dir):
     """On ``line`` (LQR, 0.2 mm tracker noise, one frame of latency, seed 7) the signals the
     filter feeds the controller are closer to the plant's true states (at the time of the
     controller's step) than the raw camera's, position and angles alike."""
-    from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
+    from helixcosim.control.closedloop import closed_and_open_scenarios, reference_of
     from helixcosim.cosim.master import run_scenario
     sc, data = closed_and_open_scenarios("line", "lqr", 14.0, {"controller.kalman": True})
     s = sc["closed"]
@@ -183,7 +182,7 @@ def test_estimates_beat_the_raw_camera_in_a_closed_loop_run(fmu_dir):
     s = dataclasses.replace(s, outputs=dataclasses.replace(s.outputs, decimate=2, variables=cols))
     r = run_scenario(s, fmu_dir=fmu_dir, inprocess=True)
     assert r.complete, r.error
-    e = est.estimate_errors(r.columns, _ref_of(data), H, t_from=5.0)
+    e = est.estimate_errors(r.columns, reference_of(data), H, t_from=5.0)
     assert e["n"] > 400
     # the raw error is the camera's: about sigma/sqrt(2) in y, sigma in z, plus a frame of motion
     assert 1.2e-4 < e["raw"]["e_y"] < 1.8e-4 and 1.7e-4 < e["raw"]["e_z"] < 2.3e-4

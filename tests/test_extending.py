@@ -66,8 +66,6 @@ def workdir(tmp_path, monkeypatch):
     shutil.copytree(EXAMPLES, work)
     monkeypatch.chdir(work)
     monkeypatch.syspath_prepend(str(work))
-    # closed-loop --controller module:attr records its choice in the environment: restore it after
-    monkeypatch.delenv("HELIXCOSIM_CONTROLLER", raising=False)
     for mod in ("spin_unit", "my_controller"):
         monkeypatch.delitem(sys.modules, mod, raising=False)
     return work

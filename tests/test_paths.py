@@ -168,12 +168,12 @@ STOP = {"curve": 30.0, "turn": 60.0, "line": 30.0}
 
 def _one(job):
     spec, controller, seed, label = job
-    from helixcosim.control.closedloop import _interface_of, _ref_of, closed_and_open_scenarios
+    from helixcosim.control.closedloop import closed_and_open_scenarios, interface_of, reference_of
     from helixcosim.cosim.master import run_scenario
     scs, data = closed_and_open_scenarios(spec, controller, STOP[spec], {"tracker.seed": seed})
     res = run_scenario(scs[label], inprocess=True)
     assert res.complete, res.error
-    m = path_metrics(res.columns, _ref_of(data), interface_x=_interface_of(data))
+    m = path_metrics(res.columns, reference_of(data), interface_x=interface_of(data))
     m["progress_steps"] = np.diff(res.columns["controller.ref_piece"]).min()
     return job, m
 

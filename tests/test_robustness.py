@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
+from helixcosim.control.closedloop import closed_and_open_scenarios, reference_of
 from helixcosim.cosim.master import run_scenario
 from helixcosim.control.pathmetrics import path_metrics
 from helixcosim.studies.robustness import max_error_tangent, rms_error_tangent, robustness, robustness_markdown
@@ -18,7 +18,7 @@ from helixcosim.studies.sensitivity import _with_param, without_pixel_rounding
 def test_rms_error_tangent_matches_differences_of_the_rms(fmu_dir, q, value, step):
     scs, data = closed_and_open_scenarios("line", None, 1.0)
     sc = without_pixel_rounding(scs["closed"])
-    ref = _ref_of(data)
+    ref = reference_of(data)
     res = run_scenario(dataclasses.replace(sc, tangents=(q,)), fmu_dir=fmu_dir)
     rms, drms = rms_error_tangent(res.columns, ref, 0, q)
     mx, dmx = max_error_tangent(res.columns, ref, 0, q)

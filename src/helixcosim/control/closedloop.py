@@ -13,48 +13,47 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from helixcosim.control.controllers import ENV_CONTROLLER, path_metrics
+from helixcosim.control.controllers import ControllerError, path_metrics, user_controller
 from helixcosim.cosim.master import RunResult, run_scenario, write_atomic
 from helixcosim.cosim.scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "closed_and_open_scenarios", "controller_name", "main_closed_loop",
-           "metrics_document", "plot_study", "summary_text", "compare_loops"]
+           "metrics_document", "plot_study", "summary_text", "compare_loops", "reference_of", "interface_of"]
 
 _BUILTIN = {"pid": "python:helixcosim.control.controllers:PidUnit", "lqr": "python:helixcosim.control.controllers:LqrUnit",
             "mpc": "python:helixcosim.control.controllers:MpcUnit"}
+#: the unit that runs a user's ``--controller module:attr`` (named by its parameter ``controller``)
+_USER_UNIT = "python:helixcosim.control.controllers:UserUnit"
 
 
 def controller_fmu(controller: str | None) -> str | None:
-    """The component ``fmu`` string for ``pid``, ``lqr`` or ``module:attr`` (None: keep the
-    scenario's).  ``module:attr`` sets :data:`~helixcosim.control.controllers.ENV_CONTROLLER`."""
+    """The component ``fmu`` string for ``pid``, ``lqr``, ``mpc`` or ``module:attr`` (None: keep
+    the scenario's).  ``module:attr`` is run by ``UserUnit``, whose parameter ``controller``
+    :func:`closed_and_open_scenarios` sets to it."""
     if controller is None:
         return None
     if controller in _BUILTIN:
         return _BUILTIN[controller]
     if ":" not in controller:
         raise ScenarioError(f"--controller: {controller!r} must be {', '.join(_BUILTIN)} or module:attr")
-    os.environ[ENV_CONTROLLER] = controller
-    return "python:helixcosim.control.controllers:UserUnit"
+    return _USER_UNIT
 
 
-def _raw(spec: str) -> dict:
-    """The scenario as written, ``extends`` merged in (a closed-loop file may extend ``line``)."""
-    return raw_scenario(spec)
-
-
-def _ref_of(data: dict) -> dict[str, Any]:
+def reference_of(data: dict) -> dict[str, Any]:
+    """The reference path of a raw scenario (``raw_scenario``): its controller's path parameters
+    (:func:`helixcosim.control.refpath.ref_from_params`), what the path metrics are taken against."""
     from helixcosim.control.refpath import ref_from_params
     return ref_from_params(data["components"]["controller"].get("parameters", {}))
 
 
-def _interface_of(data: dict) -> float | None:
-    """The plant's oil/gel interface x [m] when its medium 2 is the gel (``medium2_model = 1``)."""
+def interface_of(data: dict) -> float | None:
+    """The plant's oil/gel interface x [m] in a raw scenario when its medium 2 is the gel
+    (``medium2_model = 1``), else None."""
     pp = data["components"].get("plant", {}).get("parameters", {})
     if int(pp.get("medium2_model", 0)) != 1:
         return None
@@ -89,14 +88,14 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
     runs = {label: run_scenario(sc, inprocess=inprocess,
                                 progress=None if progress is None else progress(sc.name))
             for label, sc in scenarios.items()}
-    ref = _ref_of(data)
-    xi = _interface_of(data)
+    ref = reference_of(data)
+    xi = interface_of(data)
     metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
                                "reference": ref, "interface_x": xi}
     metrics.update(compare_loops(runs, ref, xi))
     pc = data["components"]["controller"].get("parameters", {})
     metrics["plan_bias"] = {"yaw": float(pc.get("bias_yaw", 0.0)), "pitch": float(pc.get("bias_pitch", 0.0))}
-    metrics["controller_name"] = controller_name(metrics["controller"])
+    metrics["controller_name"] = controller_name(metrics["controller"], pc.get("controller"))
     metrics["stop"] = float(data["experiment"]["stop"])
     metrics["tracker_seed"] = data["components"].get("tracker", {}).get("parameters", {}).get("seed")
     metrics["paper_open_loop_wobble_box_m"] = [0.0221, 0.0072]
@@ -161,13 +160,19 @@ def closed_and_open_scenarios(spec: str = "line", controller: str | None = None,
                               overrides: dict[str, Any] | None = None) -> tuple[dict[str, Scenario], dict]:
     """The closed-loop scenario and its open-loop twin (``controller.closed_loop = false``) of
     :func:`closed_and_open`, and the raw scenario they were parsed from."""
-    data = json.loads(json.dumps(_raw(spec)))
+    data = json.loads(json.dumps(raw_scenario(spec)))
     if "controller" not in data.get("components", {}):
         raise ScenarioError(f"components: scenario {spec!r} has no component 'controller' (a "
                             "closed-loop scenario extends line or curve, or declares one)")
     fmu = controller_fmu(controller)
     if fmu:
         data["components"]["controller"]["fmu"] = fmu
+    if fmu == _USER_UNIT:  # the user's system travels in the scenario (to every worker), checked here
+        try:
+            user_controller(controller)
+        except ControllerError as exc:
+            raise ScenarioError(f"--controller: {exc}") from None
+        data["components"]["controller"].setdefault("parameters", {})["controller"] = controller
     if stop is not None:
         data["experiment"]["stop"] = float(stop)
     for k, v in (overrides or {}).items():
@@ -182,12 +187,13 @@ def closed_and_open_scenarios(spec: str = "line", controller: str | None = None,
     return scenarios, data
 
 
-def controller_name(fmu: str) -> str:
-    """A reader's name for a controller: ``LqrUnit``, ``PidUnit`` or the user's ``module:attr``."""
+def controller_name(fmu: str, user: str | None = None) -> str:
+    """A reader's name for a controller: ``LqrUnit``, ``PidUnit``, or for the ``UserUnit`` its
+    parameter ``controller`` (``user``, the user's ``module:attr``; "UserUnit" when not given)."""
     if fmu in _BUILTIN:
         fmu = _BUILTIN[fmu]
     if fmu.endswith(":UserUnit"):
-        return os.environ.get(ENV_CONTROLLER, "UserUnit")
+        return user or "UserUnit"
     return fmu.rsplit(":", 1)[-1]
 
 

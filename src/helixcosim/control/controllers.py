@@ -44,9 +44,9 @@ The loop (actuator mode 0, ``axis_from_field = true``, ``cmd_kind = 0``)::
 
 Controllers in a scenario (parameters must be numbers, booleans or strings, so a controller is
 chosen by the unit class; the waypoints are a string ``"x0 y0, x1 y1, ..."`` [m]): ``python:helixcosim.control.controllers:PidUnit``, ``...:LqrUnit``, or
-``...:UserUnit``, which imports the system named by the environment variable
-``HELIXCOSIM_CONTROLLER = "module:attr"`` (an ``InputOutputSystem`` or a callable
-``attr(dt) -> system``).  ``helixcosim closed-loop --controller module:attr`` sets it.
+``...:UserUnit``, which imports the system named by its String parameter
+``controller = "module:attr"`` (an ``InputOutputSystem`` or a callable ``attr(dt) -> system``).
+``helixcosim closed-loop --controller module:attr`` sets that parameter in the scenario.
 
 Issue 18: every unit's Boolean ``kalman`` puts the steady-state Kalman filter of
 :mod:`helixcosim.control.estimator` between the tracker's signals and the core system (hooked in
@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import os
 from functools import lru_cache
 from typing import Any, Callable, Mapping, Sequence
 
@@ -76,9 +75,8 @@ from helixcosim.units.glue import tangents
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
-           "reference", "path_metrics", "SIGNALS", "COMMANDS", "ENV_CONTROLLER"]
+           "reference", "path_metrics", "SIGNALS", "COMMANDS", "user_controller"]
 
-ENV_CONTROLLER = "HELIXCOSIM_CONTROLLER"
 #: signals a core system may take as inputs (computed by the unit at every step)
 SIGNALS = {
     "e_y": "cross-track error along the path's horizontal normal at the nearest point (positive to "
@@ -848,27 +846,49 @@ def _import_attr(spec: str):
     return obj
 
 
+def user_controller(spec: str) -> tuple[Any, list[str] | None, list[str] | None]:
+    """The user's controller ``spec = "module:attr"`` imported: a python-control system, or a
+    callable ``attr(dt)`` called with dt = 1/60 s, and the :data:`SIGNALS` / :data:`COMMANDS` its
+    signal labels name (None where the labels are not all such names).
+
+    Raises
+    ------
+    ControllerError
+        ``spec`` is not ``module:attr`` or cannot be imported.
+    """
+    obj = _import_attr(spec)
+    if callable(obj) and not hasattr(obj, "ninputs"):
+        obj = obj(1 / 60)
+    ins = list(getattr(obj, "input_labels", []) or [])
+    outs = list(getattr(obj, "output_labels", []) or [])
+    inputs = ins if ins and all(s in SIGNALS for s in ins) else None
+    outputs = outs if outs and all(s in COMMANDS for s in outs) else None
+    return obj, inputs, outputs
+
+
 class UserUnit(ControllerUnit):
-    """A user's controller named by ``HELIXCOSIM_CONTROLLER = "module:attr"`` (or the class
-    attribute ``spec``): a python-control system, or a callable ``attr(dt)`` returning one.
+    """A user's controller named by the String parameter ``controller = "module:attr"`` (its
+    default: the class attribute ``spec``), imported at :meth:`initialize` by
+    :func:`user_controller`: a python-control system, or a callable ``attr(dt)`` returning one.
     Its inputs/outputs are chosen by its signal labels when they are all names of
     :data:`SIGNALS` / :data:`COMMANDS`, else (e_y, e_z) -> (yaw, pitch)."""
 
     model = "UserUnit"
-    spec: str | None = None
+    spec: str = ""
 
-    def __init__(self, name: str):
-        spec = os.environ.get(ENV_CONTROLLER) or type(self).spec
+    def _extra_params(self):
+        return {"controller": (type(self).spec, "the user's controller 'module:attr': a python-control "
+                                                "system or a callable attr(dt) returning one")}
+
+    def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
+        spec = start_values.get("controller", self.values["controller"])
         if not spec:
-            raise ControllerError(f"{name}: UserUnit needs {ENV_CONTROLLER} = 'module:attr'")
-        obj = _import_attr(spec)
-        if callable(obj) and not hasattr(obj, "ninputs"):
-            obj = obj(1 / 60)
-        ins = list(getattr(obj, "input_labels", []) or [])
-        outs = list(getattr(obj, "output_labels", []) or [])
-        inputs = ins if ins and all(s in SIGNALS for s in ins) else None
-        outputs = outs if outs and all(s in COMMANDS for s in outs) else None
-        super().__init__(name, obj, inputs, outputs)
+            raise ControllerError(f"{self.name}: UserUnit needs its parameter controller = 'module:attr'")
+        system, inputs, outputs = user_controller(spec)
+        self._system = system
+        self._in = tuple(inputs if inputs is not None else type(self).inputs)
+        self._out = tuple(outputs if outputs is not None else type(self).outputs_)
+        super().initialize(start_values, t0, stop)
 
 
 class OpenLoopUnit(PidUnit):

@@ -24,7 +24,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
     """Run ``spec`` closed loop and open loop with the tangents of ``params`` (at most 4) and
     return, per parameter, its value, d(RMS)/dλ in each loop, the normalised sensitivities
     (λ/RMS) d(RMS)/dλ and the ratio |open| / |closed| (how much the controller reduces it)."""
-    from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
+    from helixcosim.control.closedloop import closed_and_open_scenarios, reference_of
     from helixcosim.studies.sensitivity import _defaults, without_pixel_rounding
 
     scenarios, data = closed_and_open_scenarios(spec, controller, stop)
@@ -36,7 +36,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
         if not comp.fmu.endswith(".fmu") and var not in _defaults(comp.fmu):
             raise ScenarioError(f"tangents[{k}]: {q!r}: {comp.fmu.rsplit(':', 1)[-1]} has no Real "
                                 f"parameter {var!r}")
-    ref = _ref_of(data)
+    ref = reference_of(data)
     out: dict[str, Any] = {"scenario": str(spec), "params": list(params), "reference": ref, "loops": {}}
     for label, sc in scenarios.items():
         sc = dataclasses.replace(without_pixel_rounding(sc), tangents=tuple(params))
