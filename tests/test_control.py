@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from helixcosim.control.controllers import (ControllerError, ControllerUnit, linearise, pid_controller,
-                                  _spin_axis, steady_state)
+                                             steady_state)
+from helixcosim.control.linearise import plant_model, spin_axis
 from helixcosim.cosim.scenario import _raw_builtin, parse_scenario
 from helixcosim.cosim.master import run_scenario
 
@@ -91,15 +92,14 @@ def test_linearisation_matches_finite_differences():
     and compare the period-averaged change after 1 s with the linear model's prediction."""
     from helixcosim.units.plant.helixplant import PlantIntegrator, radial_magnet
     from helixcosim.units.plant.helixplant.simulate import rotation_matrix_axis_angle
-    from helixcosim.control.controllers import _plant_model
     G = linearise(include_actuator=False)
     x0, t0 = steady_state()
-    model = _plant_model(5.0)
+    model = plant_model(5.0)
     mag0 = radial_magnet(2.0, 0.082, 18.89, sense=-1.0, offset_mode=True)
     h, n, navg = 0.005, 200, 100  # 1 s, averaged over the last period (0.5 s)
-    a0 = _spin_axis(0, 0, 0.082)
+    a0 = spin_axis(0, 0, 0.082)
     for j, (yaw, pitch) in enumerate(((0.02, 0.0), (0.0, 0.02))):
-        e = np.cross(a0, _spin_axis(yaw, pitch, 0.082))
+        e = np.cross(a0, spin_axis(yaw, pitch, 0.082))
         e = e / np.linalg.norm(e) * np.arcsin(np.linalg.norm(e))
         Rot = rotation_matrix_axis_angle(e)
         runs = []

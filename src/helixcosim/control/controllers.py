@@ -64,7 +64,6 @@ import numpy as np
 
 # the other control modules: used here, and re-exported (the old import paths keep working)
 from helixcosim.control.design import heading_decoupler, lqr_controller, pid_controller
-from helixcosim.control.linearise import _field_axis, _plant_model, _spin_axis  # noqa: F401 (re-exported)
 from helixcosim.control.linearise import ActuatorSettings, linearise, steady_state
 from helixcosim.control.pathmetrics import path_metrics
 from helixcosim.control.refpath import ControllerError, make_path, project, reference, wrap_angle

@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ActuatorSettings", "steady_state", "linearise"]
+__all__ = ["ActuatorSettings", "steady_state", "linearise", "plant_model", "spin_axis"]
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class ActuatorSettings:
     axis_tau: float = 0.1
 
 
-def _plant_model(eta1: float, eta_gel: float | None = None, E_gel: float | None = None):
+def plant_model(eta1: float, eta_gel: float | None = None, E_gel: float | None = None):
     """The plant in oil of viscosity ``eta1`` [Pa s], or (``eta_gel`` [Pa s] given) wholly in the
     gel of modulus ``E_gel`` [Pa] (default: the plant's calibrated one): the interface 1 m behind."""
     from helixcosim.units.plant.helixplant import PlantModel, PlantParams
@@ -52,7 +52,7 @@ def steady_state(eta1: float = 5.0, f: float = 2.0, p: float = 0.082, moment: fl
     """
     from helixcosim.units.plant.helixplant import radial_magnet
     from helixcosim.units.plant.helixplant import PlantIntegrator
-    model = _plant_model(eta1, eta_gel, E_gel)
+    model = plant_model(eta1, eta_gel, E_gel)
     mag0 = radial_magnet(f, p, moment, sense=-1.0, offset_mode=True)
     integ = PlantIntegrator(model, np.zeros(6))
     n = int(round(t_settle / h))
@@ -62,11 +62,13 @@ def steady_state(eta1: float = 5.0, f: float = 2.0, p: float = 0.082, moment: fl
 
 
 def _field_axis(yaw: float, pitch: float) -> np.ndarray:
+    """The unit field axis of yaw ψ (about +z) and elevation θ [rad]: (cos θ cos ψ, cos θ sin ψ, sin θ)."""
     return np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
 
 
-def _spin_axis(yaw: float, pitch: float, p: float) -> np.ndarray:
-    """Eq. 3: the magnet's spin axis for a wanted field axis, magnet at +p z above the robot."""
+def spin_axis(yaw: float, pitch: float, p: float) -> np.ndarray:
+    """Eq. 3: the magnet's unit spin axis for the wanted field axis of ``yaw`` and ``pitch``
+    [rad] at the robot, the magnet a distance ``p`` [m] straight above it (+z)."""
     r = np.array([0.0, 0.0, -1.0])  # from the magnet to the robot
     H = 3 * np.outer(r, r) - np.eye(3)
     a = H @ _field_axis(yaw, pitch)
@@ -115,14 +117,14 @@ def linearise(eta1: float = 5.0, actuator: ActuatorSettings = ActuatorSettings()
     a0 = actuator
     x_ss, t0 = steady_state(eta1, a0.f, a0.p, a0.moment, t_settle, eta_gel=eta_gel, E_gel=E_gel)
     from helixcosim.units.plant.helixplant import radial_magnet
-    model = _plant_model(eta1, eta_gel, E_gel)
+    model = plant_model(eta1, eta_gel, E_gel)
     mag0 = radial_magnet(a0.f, a0.p, a0.moment, sense=-1.0, offset_mode=True)
     T = 1.0 / abs(a0.f)
     # d(spin axis)/d(yaw, pitch) at (0, 0) from Eq. 3 (a closed-form map: central differences)
     eps = 1e-6
-    da = np.column_stack([(_spin_axis(eps, 0, a0.p) - _spin_axis(-eps, 0, a0.p)) / (2 * eps),
-                          (_spin_axis(0, eps, a0.p) - _spin_axis(0, -eps, a0.p)) / (2 * eps)])
-    ahat = _spin_axis(0.0, 0.0, a0.p)
+    da = np.column_stack([(spin_axis(eps, 0, a0.p) - spin_axis(-eps, 0, a0.p)) / (2 * eps),
+                          (spin_axis(0, eps, a0.p) - spin_axis(0, -eps, a0.p)) / (2 * eps)])
+    ahat = spin_axis(0.0, 0.0, a0.p)
     de = np.cross(ahat[:, None].T, da.T).T  # rotation vector per unit input, shape (3, 2)
     idx = [1, 2, 4, 5]
     A = np.zeros((4, 4))
