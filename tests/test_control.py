@@ -291,17 +291,17 @@ def test_systems_without_a_timebase_are_accepted():
     is taken as continuous (sampled with ZOH), a nonlinear one is integrated like a continuous one."""
     import control as ct
 
-    from helixcosim.control.controllers import _wrap_system
+    from helixcosim.control.coresystem import wrap_system
     dt = 1 / 60
     gain = ct.ss([], [], [], [[2.0, 0.0], [0.0, -3.0]])
     assert gain.dt is None
-    step, _, n = _wrap_system(gain, dt, "c")
+    step, _, n = wrap_system(gain, dt, "c")
     assert n == 0 and np.allclose(step(np.array([1.0, 1.0])), [2.0, -3.0])
     lag = ct.ss([[-1.0]], [[1.0, 0.0]], [[1.0], [0.0]], np.zeros((2, 2)), None)
-    step, _, n = _wrap_system(lag, dt, "c")
+    step, _, n = wrap_system(lag, dt, "c")
     step(np.array([1.0, 0.0]))
     y = step(np.array([1.0, 0.0]))  # x after one ZOH step of the continuous lag
     assert n == 1 and y[0] == pytest.approx(1.0 - np.exp(-dt), rel=1e-12)
     stat = ct.nlsys(None, lambda t, x, u, params=None: 2.0 * u, inputs=2, outputs=2, dt=None)
-    step, _, n = _wrap_system(stat, dt, "c")
+    step, _, n = wrap_system(stat, dt, "c")
     assert n == 0 and np.allclose(step(np.array([0.5, -1.0])), [1.0, -2.0])

@@ -253,10 +253,10 @@ def test_linearisation_in_the_gel():
     """linearise() in the gel (the robot wholly in it): the heading dynamics and the cross-track
     rate per heading angle are several times slower than in the oil, as the steady speeds are
     (5.0x slower in the gel at 2 Hz, helixplant.gel)."""
-    from helixcosim.control.controllers import _cached_model, speed_ratio
+    from helixcosim.control.factories import cached_model, speed_ratio
     from helixcosim.units.plant.helixplant import PlantParams
     from helixcosim.units.plant.helixplant.gel import gel_speed_ratio
-    oil, gel = _cached_model(5.0, 2.0, 0.082), _cached_model(5.0, 2.0, 0.082, 4.39, 950.0)
+    oil, gel = cached_model(5.0, 2.0, 0.082), cached_model(5.0, 2.0, 0.082, 4.39, 950.0)
     slow = [np.abs(np.linalg.eigvals(np.asarray(G.A)[2:4, 2:4])).max() for G in (oil, gel)]
     assert 3.0 < slow[0] / slow[1] < 12.0, slow
     r = speed_ratio(oil, gel)

@@ -303,9 +303,8 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     field axis the plan produces, bias included, against the path's tangent at the robot's
     nearest point, in both loops; the magnet velocity commands)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from helixcosim.control.pathmetrics import path_errors
-    from helixcosim.control.refpath import path_from_ref, path_points, wrap_angle
+    from helixcosim.control.refpath import path_from_ref
     metrics = metrics or {}
     out = Path(out)
     paths = []
@@ -313,20 +312,35 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     path = path_from_ref(ref)  # built once for every figure
     err = {name: path_errors(r.columns["plant.x"], r.columns["plant.y"], r.columns["plant.z"], path)
            for r, name, _ in runs}
-    xi = metrics.get("interface_x")
+    title = _plot_title(metrics)
+    for fname, draw in (("path.png", lambda: _path_figure(runs, path, err, metrics, title)),
+                        ("error.png", lambda: _error_figure(runs, err, metrics, title)),
+                        ("commands.png", lambda: _commands_figure(runs, err, metrics))):
+        fig = draw()
+        FigureCanvasAgg(fig)
+        paths.append(write_atomic(out / fname, lambda p, fig=fig: fig.savefig(p, format="png", dpi=120)))
+    return paths
+
+
+def _plot_title(metrics: dict[str, Any]) -> str:
+    """The figures' title: the scenario, the controller, both loops' RMS distance [mm] and their ratio."""
     name = metrics.get("controller_name", "controller")
     ratio = metrics.get("rms_ratio")
-    title = (f"{metrics.get('scenario', '')}: {name}, RMS distance to the path "
-             f"{(metrics.get('closed') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm closed, "
-             f"{(metrics.get('open') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm open"
-             + (f" ({ratio:.1f}x" + (f" up to t = {metrics['rms_ratio_until']:.4g} s" if metrics.get("rms_ratio_until")
-                                     else "") + ")" if ratio else "")
-             + (" [not comparable]" if metrics.get("ratio_note", "") and not ratio else ""))
+    return (f"{metrics.get('scenario', '')}: {name}, RMS distance to the path "
+            f"{(metrics.get('closed') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm closed, "
+            f"{(metrics.get('open') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm open"
+            + (f" ({ratio:.1f}x" + (f" up to t = {metrics['rms_ratio_until']:.4g} s" if metrics.get("rms_ratio_until")
+                                    else "") + ")" if ratio else "")
+            + (" [not comparable]" if metrics.get("ratio_note", "") and not ratio else ""))
 
-    def save(fig, fname):
-        FigureCanvasAgg(fig)
-        paths.append(write_atomic(out / fname, lambda p: fig.savefig(p, format="png", dpi=120)))
 
+def _path_figure(runs, path, err, metrics: dict[str, Any], title: str):
+    """``path.png``: the robot's path from above over the reference, and its depth over progress."""
+    from matplotlib.figure import Figure
+    from helixcosim.control.refpath import path_points
+    (closed, _, _), (open_, _, _) = runs
+    xi = metrics.get("interface_x")
+    name = metrics.get("controller_name", "controller")
     fig = Figure(figsize=(8, 8))
     fig.suptitle(title, fontsize=10)
     ax = fig.add_subplot(2, 1, 1)
@@ -358,8 +372,13 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.set_xlabel("progress along the path [mm]")
     ax.set_ylabel("z [mm]")
     ax.legend(fontsize=8)
-    save(fig, "path.png")
+    return fig
 
+
+def _error_figure(runs, err, metrics: dict[str, Any], title: str):
+    """``error.png``: both loops' distance to the path over time, and when each enters the gel."""
+    from matplotlib.figure import Figure
+    xi = metrics.get("interface_x")
     fig = Figure(figsize=(8, 4))
     ax = fig.add_subplot(1, 1, 1)
     for r, lab, col in runs:
@@ -375,8 +394,15 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.set_ylabel("distance to the path [mm]")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    save(fig, "error.png")
+    return fig
 
+
+def _commands_figure(runs, err, metrics: dict[str, Any]):
+    """``commands.png``: the field axis produced against the path's tangent, the magnet's velocity commands."""
+    from matplotlib.figure import Figure
+    from helixcosim.control.refpath import wrap_angle
+    (closed, _, _), (open_, _, _) = runs
+    name = metrics.get("controller_name", "controller")
     bias = metrics.get("plan_bias") or {"yaw": 0.0, "pitch": 0.0}
     fig = Figure(figsize=(8, 7))
     fig.suptitle(f"{metrics.get('scenario', '')}: commands ({name} closed loop; open loop = the plan)", fontsize=10)
@@ -401,8 +427,7 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.set_xlabel("t [s]")
     ax.set_ylabel("magnet velocity command [mm/s]")
     ax.legend(fontsize=7)
-    save(fig, "commands.png")
-    return paths
+    return fig
 
 
 def main_closed_loop(args: argparse.Namespace) -> int:

@@ -1,11 +1,18 @@
-"""Controller units: a python-control system run as a co-simulation unit, and the built-in ones.
+"""Long file: one class (the unit's steps share its state) and the built-in units named in scenarios.
 
-:class:`ControllerUnit` and the built-in :class:`PidUnit`, :class:`LqrUnit`, :class:`UserUnit`
-and :class:`OpenLoopUnit`.  The rest of closed-loop control lives beside it and is re-exported
-here, so ``helixcosim.control.controllers`` stays the one import for all of it: the designs
-(:mod:`helixcosim.control.design`), the linearisation (:mod:`helixcosim.control.linearise`), the
-reference path and :class:`ControllerError` (:mod:`helixcosim.control.refpath`) and the path metrics
-(:mod:`helixcosim.control.pathmetrics`).
+Controller units: a python-control system run as a co-simulation unit, and the built-in ones.  The
+:class:`ControllerUnit` runtime is one class whose steps share their state (variables, signals, plan,
+commands, schedule, estimator hooks); the built-in units beside it keep their scenario names
+``python:helixcosim.control.controllers:*``.
+
+:class:`ControllerUnit` and the built-in :class:`PidUnit`, :class:`LqrUnit`, :class:`MpcUnit`,
+:class:`UserUnit` and :class:`OpenLoopUnit`.  Beside it: the core system's stepping
+(:mod:`helixcosim.control.coresystem`), the unit's tangents (:mod:`helixcosim.control.tangents`,
+its base class) and the built-in units' designs (:mod:`helixcosim.control.factories`).  The rest of
+closed-loop control is re-exported here, so ``helixcosim.control.controllers`` stays the one import
+for it: the designs (:mod:`helixcosim.control.design`), the linearisation
+(:mod:`helixcosim.control.linearise`), the reference path and :class:`ControllerError`
+(:mod:`helixcosim.control.refpath`) and the path metrics (:mod:`helixcosim.control.pathmetrics`).
 
 The loop (actuator mode 0, ``axis_from_field = true``, ``cmd_kind = 0``)::
 
@@ -57,20 +64,20 @@ from __future__ import annotations
 
 import importlib
 import math
-from functools import lru_cache
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-# the other control modules: used here, and re-exported (the old import paths keep working)
-from helixcosim.control.design import heading_decoupler, lqr_controller, pid_controller
+# the other control modules: used here, and re-exported (the one import for closed-loop control)
+from helixcosim.control.coresystem import wrap_system
+from helixcosim.control.design import lqr_controller, pid_controller
+from helixcosim.control.factories import lqr_system, lqr_system_gel, pid_system, pid_system_gel
 from helixcosim.control.linearise import ActuatorSettings, linearise, steady_state
 from helixcosim.control.pathmetrics import path_metrics
 from helixcosim.control.refpath import ControllerError, make_path, project, reference, wrap_angle
 from helixcosim.cosim.units import VarInfo
 from helixcosim.control import tangents as _tan
 from helixcosim.control import estimator as _est
-from helixcosim.units.glue import tangents
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
@@ -96,70 +103,6 @@ COMMANDS = {
 
 
 # ------------------------------------------------------------------ the unit
-def _wrap_system(sys, dt: float, name: str):
-    """Return (step, reset, nstates) for a python-control system at sample time ``dt`` [s]."""
-    import control as ct
-    label = getattr(sys, "name", None) or type(sys).__name__
-    if isinstance(sys, ct.TransferFunction):
-        sys = ct.ss(sys)
-    if isinstance(sys, ct.StateSpace):
-        if sys.dt is None and sys.nstates:  # an unspecified timebase: taken as continuous
-            sys = ct.ss(sys.A, sys.B, sys.C, sys.D, 0)
-        if sys.dt is None:  # a static gain (python-control leaves its timebase unspecified)
-            pass
-        elif sys.isctime(strict=True):
-            sys = ct.sample_system(sys, dt, method="zoh")
-        elif sys.dt is not True and not math.isclose(float(sys.dt), dt, rel_tol=1e-9, abs_tol=1e-12):
-            raise ControllerError(f"controller {name!r}: system {label!r} is discrete with dt = {sys.dt!r} s, "
-                                  f"but the unit steps every {dt!r} s (set the component's every so that "
-                                  "every * h = dt, or give a continuous system)")
-        A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
-        state = {"x": np.zeros(A.shape[0]), "matrices": (A, B, C, D)}
-
-        def step(u: np.ndarray) -> np.ndarray:
-            x = state["x"]
-            A, B, C, D = state["matrices"]  # (gain scheduling swaps them)
-            state["x_before"], state["u"] = x, u
-            y = C @ x + D @ u
-            state["x"] = A @ x + B @ u
-            return y
-
-        step.state = state
-        return step, lambda: state.update(x=np.zeros(A.shape[0])), A.shape[0]
-    if isinstance(sys, ct.NonlinearIOSystem):
-        n = sys.nstates
-        x0 = np.zeros(n)
-        state = {"x": x0.copy(), "t": 0.0}
-        # an unspecified timebase (dt None): continuous when it has states, else either
-        if sys.isctime(strict=True) or (sys.dt is None and n):
-            def step(u):
-                x, t = state["x"], state["t"]
-                y = np.atleast_1d(np.asarray(sys._out(t, x, u), float))
-                f = lambda tt, xx: np.asarray(sys._rhs(tt, xx, u), float)  # noqa: E731
-                if n:
-                    k1 = f(t, x); k2 = f(t + dt / 2, x + dt / 2 * k1)  # noqa: E702
-                    k3 = f(t + dt / 2, x + dt / 2 * k2); k4 = f(t + dt, x + dt * k3)  # noqa: E702
-                    state["x"] = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                state["t"] = t + dt
-                return y
-        else:
-            if sys.dt not in (True, None) and not math.isclose(float(sys.dt), dt, rel_tol=1e-9,
-                                                               abs_tol=1e-12):
-                raise ControllerError(f"controller {name!r}: system {label!r} is discrete with dt = {sys.dt!r} s, "
-                                      f"but the unit steps every {dt!r} s")
-
-            def step(u):
-                x, t = state["x"], state["t"]
-                y = np.atleast_1d(np.asarray(sys._out(t, x, u), float))
-                if n:
-                    state["x"] = np.asarray(sys._rhs(t, x, u), float)
-                state["t"] = t + dt
-                return y
-        return step, lambda: state.update(x=x0.copy(), t=0.0), n
-    raise ControllerError(f"controller {name!r}: {label!r} of type {type(sys).__name__} is not a python-control "
-                          "StateSpace, TransferFunction or NonlinearIOSystem")
-
-
 def _check_io(sys, inputs: Sequence[str], outputs: Sequence[str], name: str) -> None:
     label = getattr(sys, "name", None) or type(sys).__name__
     bad = [s for s in inputs if s not in SIGNALS] + [c for c in outputs if c not in COMMANDS]
@@ -227,7 +170,7 @@ _OUTPUTS = {"vel_cmd_x": "magnet velocity command x [m/s]", "vel_cmd_y": "magnet
 _OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or raw), the raw angles
 
 
-class ControllerUnit:
+class ControllerUnit(_tan.UnitTangents):
     """A python-control system as a co-simulation unit (the master's Unit interface).
 
     Parameters
@@ -335,7 +278,7 @@ class ControllerUnit:
             sys = sys(float(v["dt"]), dict(v))
         _check_io(sys, self._in, self._out, self.name)
         self.core = sys
-        self._step, self._reset_core, nx = _wrap_system(sys, float(v["dt"]), self.name)
+        self._step, self._reset_core, nx = wrap_system(sys, float(v["dt"]), self.name)
         self._init_schedule()
         self._proj = project(self.path, float(v["est_x"]), float(v["est_y"]))  # not kept: the first
         self._set_commands(self._proj, 0.0, 0.0, np.zeros(0), hold=True)    # frame searches anew
@@ -361,7 +304,7 @@ class ControllerUnit:
         if state is None:
             raise ControllerError(f"{self.name}: schedule = true needs an LTI core system, and "
                                   f"{type(self.core).__name__} is not one")
-        gel = _wrap_system(type(self).system_gel(float(v["dt"]), dict(v)), float(v["dt"]), self.name)[0]
+        gel = wrap_system(type(self).system_gel(float(v["dt"]), dict(v)), float(v["dt"]), self.name)[0]
         oil_m, gel_m = state["matrices"], gel.state["matrices"]
         if any(a.shape != b.shape for a, b in zip(oil_m, gel_m)):
             raise ControllerError(f"{self.name}: the gel's design has other shapes than the oil's "
@@ -375,132 +318,6 @@ class ControllerUnit:
         self._in_gel = float(self.values["est_x"]) >= float(self.values["interface_x"])
         self._step.state["matrices"] = self._designs[1 if self._in_gel else 0]
         self.values["gel_design"] = 1.0 if self._in_gel else 0.0
-
-    # -- tangents (helixcosim.control.tangents)
-    def _init_tangents(self, nx: int) -> None:
-        """Check the ``tan{k}_param`` seeds and differentiate the design for them."""
-        v = self.values
-        self._tx = np.zeros((_tan.N_TAN, nx))
-        params = {n: var.type for n, var in self.variables.items() if var.causality == "parameter"}
-        seeds = [n for n, typ in params.items() if typ == "Real" and n not in _tan.NOT_SEEDS]
-        problems = tangents.seed_problems([v[n] for n in tangents.SEED_NAMES], self.model, seeds,
-                                          params, _tan.NOT_SEEDS)
-        if problems:
-            raise ControllerError(f"{self.name}: " + "; ".join(problems))
-        for k in range(_tan.N_TAN):
-            name = v[tangents.seed_name(k)]
-            self._seeds[k], self._dM[k] = name, None
-            if not name:
-                continue
-            if getattr(self._step, "state", None) is None:
-                raise ControllerError(f"{self.name}: tan{k}_param = {name!r}: tangents need an LTI core "
-                                      f"system, and {type(self.core).__name__} is not one")
-            sys = self._system
-            if callable(sys) and not hasattr(sys, "ninputs"):
-                dt = float(v["dt"])
-
-                def build(values, sys=sys, dt=dt):
-                    step = _wrap_system(sys(dt, dict(values)), dt, self.name)[0]
-                    return step.state["matrices"]
-
-                dM = [_tan.design_derivatives(build, dict(v), name, self.name)]
-                if self._designs is not None:
-                    gel = type(self).system_gel
-
-                    def build_gel(values, dt=dt):
-                        return _wrap_system(gel(dt, dict(values)), dt, self.name)[0].state["matrices"]
-
-                    dM.append(_tan.design_derivatives(build_gel, dict(v), name, self.name))
-                self._dM[k] = tuple(dM)
-
-    def _tangents_active(self) -> list[int]:
-        v = self.values
-        return [k for k in range(_tan.N_TAN)
-                if self._seeds[k] or any(v[name] != 0.0 for name in _tan.IN_NAMES[k].values())]
-
-    def _step_tangents(self, hold: bool) -> None:
-        """The output tangents of this step (after :meth:`_set_commands`; see the module
-        :mod:`helixcosim.control.tangents`)."""
-        v = self.values
-        active = self._tangents_active()
-        if not active:
-            return
-        state = getattr(self._step, "state", None)
-        if state is None:
-            raise ControllerError(f"{self.name}: tangents need an LTI core system, and "
-                                  f"{type(self.core).__name__} is not one")
-        A, B, C, D = state["matrices"]
-        pr = self._proj
-        (nx_, ny_), (hx, hy) = pr.normal, pr.dheading
-        plan = pr.heading if hold else self._hff
-        ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
-        sa = self._axis_sign(plan)
-        for k in active:
-            seed = self._seeds[k]
-            t = {n: float(v[name]) for n, name in _tan.IN_NAMES[k].items()}
-            one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
-            # the projection's derivative: de_n/dp = n, dh/dp = dheading; y_ref shifts the path in y
-            t_head = hx * t["est_x"] + hy * (t["est_y"] - one("y_ref"))
-            if not hold:  # the plan's heading: held by the rate limit, else the path's tangent
-                self._t_hff[k] = self._t_hff[k] if self._slewed else t_head
-            t_plan = t_head if hold else float(self._t_hff[k])
-            if hold:
-                ty = np.zeros(len(self._out))
-            else:
-                r2 = ax * ax + ay * ay
-                tu_all = {"e_y": nx_ * t["est_x"] + ny_ * (t["est_y"] - one("y_ref")),
-                          "e_z": t["est_z"] - one("z_ref"),
-                          "beta": (-sa * t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
-                          # atan2 of a zero vector is 0 whatever the tangent: the branch taken
-                          "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
-                          - t_plan,
-                          "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
-                if self._kf is not None:
-                    tu_all = self._estimator_update_tangent(k, tu_all)
-                tu = np.array([tu_all[n] for n in self._in])
-                tx = self._tx[k]
-                ty = C @ tx + D @ tu
-                txn = A @ tx + B @ tu
-                dM = None if self._dM[k] is None else self._dM[k][1 if self._in_gel and len(self._dM[k]) > 1 else 0]
-                if dM is not None:
-                    dA, dB, dC, dD = dM
-                    xb, ub = state["x_before"], state["u"]
-                    ty = ty + dC @ xb + dD @ ub
-                    txn = txn + dA @ xb + dB @ ub
-                self._tx[k] = tx if self._held else txn  # anti-windup: the state held
-                if not bool(v["closed_loop"]):
-                    ty = np.zeros_like(ty)
-            tcmd = dict(zip(self._out, ty))
-            t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
-            t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
-            if self._kf is not None and not hold:
-                self._estimator_predict_tangent(k, t_dyaw, t_pitch)
-            t_yaw = t_plan + t_dyaw
-            t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
-            ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
-            out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
-                   "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
-                   "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
-                   "field_axis_z": math.cos(pa) * t_pa}
-            vff, ch, sh = float(v["v_ff"]), math.cos(plan), math.sin(plan)
-            ff = [one("v_ff") * ch - vff * sh * t_plan, one("v_ff") * sh + vff * ch * t_plan]
-            if hold:
-                vel = [0.0, 0.0, 0.0]
-            elif not bool(v["closed_loop"]):
-                vel = [ff[0], ff[1], 0.0]
-            else:
-                kf = float(v["k_follow"])
-                dk = one("k_follow")
-                vel = [ff[0] + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
-                       ff[1] + dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
-                       + float(tcmd.get("vel_y", 0.0)),
-                       dk * (v["est_z"] + v["p"] - v["magnet_z"])
-                       + kf * (t["est_z"] + one("p") - t["magnet_z"])
-                       + float(tcmd.get("vel_z", 0.0))]
-            for i, c in enumerate("xyz"):
-                out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
-            names = _tan.OUT_NAMES[k]
-            v.update({names[n]: val for n, val in out.items()})
 
     def setter(self, names: Sequence[str]) -> Callable:
         return lambda values, time=None: self.values.update(zip(names, values))
@@ -689,32 +506,10 @@ class ControllerUnit:
 
 
 # ------------------------------------------------------------------ built-in units
-@lru_cache(maxsize=8)
-def _cached_decoupler(eta1: float, f: float, p: float) -> np.ndarray:
-    return heading_decoupler(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
-
-
-#: steady swimming in the gel is reached more slowly than in the oil: the time it is linearised after [s]
-GEL_SETTLE = 40.0
-
-
-@lru_cache(maxsize=8)
-def _cached_model(eta1: float, f: float, p: float, eta_gel: float | None = None, E_gel: float | None = None):
-    kw = {} if eta_gel is None else {"eta_gel": eta_gel, "E_gel": E_gel, "t_settle": GEL_SETTLE}
-    return linearise(eta1=eta1, actuator=ActuatorSettings(f=f, p=p), **kw)
-
-
 def _schedule_params() -> dict[str, tuple[Any, str]]:
     from helixcosim.units.plant.helixplant.model import E_GEL_CALIBRATED
     return {"design_eta_gel": (4.39, "gel viscosity the gel's design is made for [Pa s]"),
             "design_E_gel": (float(E_GEL_CALIBRATED), "gel modulus the gel's design is made for [Pa]")}
-
-
-def speed_ratio(oil, gel) -> float:
-    """How much faster the cross-track error moves per heading angle in the oil than in the gel:
-    the ratio of the linear models' ∂ẏ/∂γ [1] (6.4 at the defaults, where the steady swimming
-    speeds differ 5.0x)."""
-    return float(np.asarray(oil.A)[0, 3] / np.asarray(gel.A)[0, 3])
 
 
 class PidUnit(ControllerUnit):
@@ -734,23 +529,8 @@ class PidUnit(ControllerUnit):
                 "design_f": (2.0, "field frequency the decoupler is designed for [Hz]"),
                 **_schedule_params()}
 
-    @staticmethod
-    def system(dt, values):
-        D = (_cached_decoupler(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
-             if bool(values["decouple"]) else None)
-        return pid_controller(values["kp"], values["ki"], values["kd"], values["tf"], values["kh"],
-                              decoupler=D)
-
-    @staticmethod
-    def system_gel(dt, values):
-        """The PID for the gel: the decoupler of the gel's linear model, the outer gains scaled by
-        :func:`speed_ratio` (the same cross-track loop gain as in the oil)."""
-        f, p = float(values["design_f"]), float(values["p"])
-        gel = _cached_model(5.0, f, p, float(values["design_eta_gel"]), float(values["design_E_gel"]))
-        r = speed_ratio(_cached_model(float(values["design_eta1"]), f, p), gel)
-        D = heading_decoupler(gel) if bool(values["decouple"]) else None
-        return pid_controller(r * values["kp"], r * values["ki"], r * values["kd"], values["tf"], values["kh"],
-                              decoupler=D)
+    system = staticmethod(pid_system)
+    system_gel = staticmethod(pid_system_gel)
 
 
 class LqrUnit(ControllerUnit):
@@ -765,25 +545,8 @@ class LqrUnit(ControllerUnit):
                 "design_f": (2.0, "field frequency the LQR is designed for [Hz]"),
                 **_schedule_params()}
 
-    @staticmethod
-    def system(dt, values):
-        return _cached_lqr(float(values["design_eta1"]), float(values["design_f"]), float(values["p"]))
-
-    @staticmethod
-    def system_gel(dt, values):
-        """The LQR designed on the gel's linear model (same weights)."""
-        f, p = float(values["design_f"]), float(values["p"])
-        return _cached_lqr_gel(float(values["design_eta_gel"]), float(values["design_E_gel"]), f, p)
-
-
-@lru_cache(maxsize=8)
-def _cached_lqr(eta1: float, f: float, p: float):
-    return lqr_controller(eta1=eta1, actuator=ActuatorSettings(f=f, p=p))
-
-
-@lru_cache(maxsize=8)
-def _cached_lqr_gel(eta_gel: float, E_gel: float, f: float, p: float):
-    return lqr_controller(_cached_model(5.0, f, p, eta_gel, E_gel), actuator=ActuatorSettings(f=f, p=p))
+    system = staticmethod(lqr_system)
+    system_gel = staticmethod(lqr_system_gel)
 
 
 class MpcUnit(ControllerUnit):

@@ -29,15 +29,18 @@ What is differentiated, step by step, exactly as :meth:`ControllerUnit.do_step` 
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from helixcosim.control.coresystem import wrap_system
 from helixcosim.control.refpath import ControllerError
 from helixcosim.cosim.units import VarInfo
+from helixcosim.units.glue import tangents as glue_tangents
 from helixcosim.units.glue.tangents import N_TAN, seed_name, tangent_name
 
-__all__ = ["TAN_INPUTS", "TAN_OUTPUTS", "tangent_variables", "design_derivatives"]
+__all__ = ["TAN_INPUTS", "TAN_OUTPUTS", "tangent_variables", "design_derivatives", "UnitTangents"]
 
 #: the controller's Real inputs that carry tangents
 TAN_INPUTS = ("est_x", "est_y", "est_z", "axis_x", "axis_y", "axis_z", "magnet_x", "magnet_y", "magnet_z")
@@ -100,3 +103,135 @@ def design_derivatives(build: Callable[[dict], tuple[np.ndarray, ...]], values: 
     if all(not np.any(m) for m in out):
         return None
     return out
+
+
+class UnitTangents:
+    """The tangent steps of :class:`helixcosim.control.controllers.ControllerUnit` (its base
+    class): the seeds checked and the design differentiated at ``initialize``, then per step the
+    output tangents, as this module's docstring describes.  They read the unit's step state
+    (projection, plan, clips, core system, estimator), so they run only as its methods."""
+
+    def _init_tangents(self, nx: int) -> None:
+        """Check the ``tan{k}_param`` seeds and differentiate the design for them."""
+        v = self.values
+        self._tx = np.zeros((N_TAN, nx))
+        params = {n: var.type for n, var in self.variables.items() if var.causality == "parameter"}
+        seeds = [n for n, typ in params.items() if typ == "Real" and n not in NOT_SEEDS]
+        problems = glue_tangents.seed_problems([v[n] for n in glue_tangents.SEED_NAMES], self.model, seeds,
+                                               params, NOT_SEEDS)
+        if problems:
+            raise ControllerError(f"{self.name}: " + "; ".join(problems))
+        for k in range(N_TAN):
+            name = v[seed_name(k)]
+            self._seeds[k], self._dM[k] = name, None
+            if not name:
+                continue
+            if getattr(self._step, "state", None) is None:
+                raise ControllerError(f"{self.name}: tan{k}_param = {name!r}: tangents need an LTI core "
+                                      f"system, and {type(self.core).__name__} is not one")
+            sys = self._system
+            if callable(sys) and not hasattr(sys, "ninputs"):
+                dt = float(v["dt"])
+
+                def build(values, sys=sys, dt=dt):
+                    step = wrap_system(sys(dt, dict(values)), dt, self.name)[0]
+                    return step.state["matrices"]
+
+                dM = [design_derivatives(build, dict(v), name, self.name)]
+                if self._designs is not None:
+                    gel = type(self).system_gel
+
+                    def build_gel(values, dt=dt):
+                        return wrap_system(gel(dt, dict(values)), dt, self.name)[0].state["matrices"]
+
+                    dM.append(design_derivatives(build_gel, dict(v), name, self.name))
+                self._dM[k] = tuple(dM)
+
+    def _tangents_active(self) -> list[int]:
+        v = self.values
+        return [k for k in range(N_TAN)
+                if self._seeds[k] or any(v[name] != 0.0 for name in IN_NAMES[k].values())]
+
+    def _step_tangents(self, hold: bool) -> None:
+        """The output tangents of this step (after :meth:`_set_commands`; see the module
+        :mod:`helixcosim.control.tangents`)."""
+        v = self.values
+        active = self._tangents_active()
+        if not active:
+            return
+        state = getattr(self._step, "state", None)
+        if state is None:
+            raise ControllerError(f"{self.name}: tangents need an LTI core system, and "
+                                  f"{type(self.core).__name__} is not one")
+        A, B, C, D = state["matrices"]
+        pr = self._proj
+        (nx_, ny_), (hx, hy) = pr.normal, pr.dheading
+        plan = pr.heading if hold else self._hff
+        ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
+        sa = self._axis_sign(plan)
+        for k in active:
+            seed = self._seeds[k]
+            t = {n: float(v[name]) for n, name in IN_NAMES[k].items()}
+            one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
+            # the projection's derivative: de_n/dp = n, dh/dp = dheading; y_ref shifts the path in y
+            t_head = hx * t["est_x"] + hy * (t["est_y"] - one("y_ref"))
+            if not hold:  # the plan's heading: held by the rate limit, else the path's tangent
+                self._t_hff[k] = self._t_hff[k] if self._slewed else t_head
+            t_plan = t_head if hold else float(self._t_hff[k])
+            if hold:
+                ty = np.zeros(len(self._out))
+            else:
+                r2 = ax * ax + ay * ay
+                tu_all = {"e_y": nx_ * t["est_x"] + ny_ * (t["est_y"] - one("y_ref")),
+                          "e_z": t["est_z"] - one("z_ref"),
+                          "beta": (-sa * t["axis_z"] / math.sqrt(1.0 - az * az)) if abs(az) < 1.0 else 0.0,
+                          # atan2 of a zero vector is 0 whatever the tangent: the branch taken
+                          "gamma_err": ((ax * t["axis_y"] - ay * t["axis_x"]) / r2 if r2 > 0 else 0.0)
+                          - t_plan,
+                          "est_x": t["est_x"], "est_y": t["est_y"], "est_z": t["est_z"]}
+                if self._kf is not None:
+                    tu_all = self._estimator_update_tangent(k, tu_all)
+                tu = np.array([tu_all[n] for n in self._in])
+                tx = self._tx[k]
+                ty = C @ tx + D @ tu
+                txn = A @ tx + B @ tu
+                dM = None if self._dM[k] is None else self._dM[k][1 if self._in_gel and len(self._dM[k]) > 1 else 0]
+                if dM is not None:
+                    dA, dB, dC, dD = dM
+                    xb, ub = state["x_before"], state["u"]
+                    ty = ty + dC @ xb + dD @ ub
+                    txn = txn + dA @ xb + dB @ ub
+                self._tx[k] = tx if self._held else txn  # anti-windup: the state held
+                if not bool(v["closed_loop"]):
+                    ty = np.zeros_like(ty)
+            tcmd = dict(zip(self._out, ty))
+            t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
+            t_pitch = 0.0 if self._clip["pitch"] else float(tcmd.get("pitch", 0.0))
+            if self._kf is not None and not hold:
+                self._estimator_predict_tangent(k, t_dyaw, t_pitch)
+            t_yaw = t_plan + t_dyaw
+            t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
+            ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
+            out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
+                   "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
+                   "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
+                   "field_axis_z": math.cos(pa) * t_pa}
+            vff, ch, sh = float(v["v_ff"]), math.cos(plan), math.sin(plan)
+            ff = [one("v_ff") * ch - vff * sh * t_plan, one("v_ff") * sh + vff * ch * t_plan]
+            if hold:
+                vel = [0.0, 0.0, 0.0]
+            elif not bool(v["closed_loop"]):
+                vel = [ff[0], ff[1], 0.0]
+            else:
+                kf = float(v["k_follow"])
+                dk = one("k_follow")
+                vel = [ff[0] + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
+                       ff[1] + dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
+                       + float(tcmd.get("vel_y", 0.0)),
+                       dk * (v["est_z"] + v["p"] - v["magnet_z"])
+                       + kf * (t["est_z"] + one("p") - t["magnet_z"])
+                       + float(tcmd.get("vel_z", 0.0))]
+            for i, c in enumerate("xyz"):
+                out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
+            names = OUT_NAMES[k]
+            v.update({names[n]: val for n, val in out.items()})
