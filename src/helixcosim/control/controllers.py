@@ -644,8 +644,9 @@ class UserUnit(ControllerUnit):
 
     def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
         spec = start_values.get("controller", self.values["controller"])
-        if not spec:
-            raise ControllerError(f"{self.name}: UserUnit needs its parameter controller = 'module:attr'")
+        if not isinstance(spec, str) or not spec:
+            raise ControllerError(f"{self.name}: UserUnit needs its parameter controller = 'module:attr', "
+                                  f"got {spec!r}")
         system, inputs, outputs = user_controller(spec)
         self._system = system
         self._in = tuple(inputs if inputs is not None else type(self).inputs)
