@@ -535,7 +535,7 @@ def test_closed_loop_file_extends_line_and_a_failing_controller_says_why(tmp_pat
                              capture_output=True, text=True, timeout=300,
                              env={**__import__("os").environ, "PYTHONPATH": str(tmp_path)})
     assert env_cli.returncode == 1
-    assert "the closed-loop run failed: controller: load failed at t = 0 s: RuntimeError: controller " \
+    assert "the closed-loop run failed: controller: initialize failed at t = 0 s: RuntimeError: controller " \
            "exploded" in env_cli.stderr
     assert "RMS 0.00" not in env_cli.stdout and "failed, no metrics" in env_cli.stdout
 

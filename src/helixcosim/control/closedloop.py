@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.control.controllers import ControllerError, path_metrics, user_controller
+from helixcosim.control.controllers import ControllerError, import_controller, path_metrics
 from helixcosim.cosim.master import RunResult, run_scenario, write_atomic
 from helixcosim.cosim.scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
@@ -167,9 +167,9 @@ def closed_and_open_scenarios(spec: str = "line", controller: str | None = None,
     fmu = controller_fmu(controller)
     if fmu:
         data["components"]["controller"]["fmu"] = fmu
-    if fmu == _USER_UNIT:  # the user's system travels in the scenario (to every worker), checked here
-        try:
-            user_controller(controller)
+    if fmu == _USER_UNIT:  # the user's system travels in the scenario (to every worker), imported here
+        try:                # (a usage error); the unit calls a factory at initialize (a failed run)
+            import_controller(controller)
         except ControllerError as exc:
             raise ScenarioError(f"--controller: {exc}") from None
         data["components"]["controller"].setdefault("parameters", {})["controller"] = controller

@@ -81,7 +81,7 @@ from helixcosim.control import estimator as _est
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
-           "reference", "path_metrics", "SIGNALS", "COMMANDS", "user_controller"]
+           "reference", "path_metrics", "SIGNALS", "COMMANDS", "import_controller", "user_controller"]
 
 #: signals a core system may take as inputs (computed by the unit at every step)
 SIGNALS = {
@@ -595,7 +595,14 @@ class MpcUnit(ControllerUnit):
             self.values["mpc_failures"] = float(mpc.failures)
 
 
-def _import_attr(spec: str):
+def import_controller(spec: str):
+    """The object ``spec = "module:attr"`` names (``attr`` may be dotted), imported, not called.
+
+    Raises
+    ------
+    ControllerError
+        ``spec`` is not ``module:attr`` or cannot be imported.
+    """
     mod, _, attr = spec.partition(":")
     if not mod or not attr:
         raise ControllerError(f"controller {spec!r} must be 'module:attr'")
@@ -616,9 +623,9 @@ def user_controller(spec: str) -> tuple[Any, list[str] | None, list[str] | None]
     Raises
     ------
     ControllerError
-        ``spec`` is not ``module:attr`` or cannot be imported.
+        ``spec`` is not ``module:attr`` or cannot be imported (what a factory raises passes through).
     """
-    obj = _import_attr(spec)
+    obj = import_controller(spec)
     if callable(obj) and not hasattr(obj, "ninputs"):
         obj = obj(1 / 60)
     ins = list(getattr(obj, "input_labels", []) or [])
