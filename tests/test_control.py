@@ -271,6 +271,13 @@ def test_user_unit_needs_its_controller_parameter():
     assert list(u.core.input_labels) == list(PID_INPUTS)  # pid_controller's, as user_pid returns it
     assert list(u.core.output_labels) == ["yaw", "pitch"]
 
+    class Mine(UserUnit):
+        spec = "test_control:user_pid"  # a subclass names its controller as the parameter's default
+    m = Mine("c")
+    assert m.variables["controller"].start == "test_control:user_pid"
+    m.initialize({}, 0.0, 1.0)
+    assert list(m.core.input_labels) == list(PID_INPUTS)
+
 
 def test_closed_loop_help_names_the_controller_each_scenario_runs():
     """Issue 18: --help named PidUnit as line's default while line ran the LqrUnit."""
