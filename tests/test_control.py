@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from helixcosim.control.controllers import (ControllerError, ControllerUnit, linearise, pid_controller,
-                                  _spin_axis, steady_state)
+                                             steady_state)
+from helixcosim.control.linearise import plant_model, spin_axis
 from helixcosim.cosim.scenario import _raw_builtin, parse_scenario
 from helixcosim.cosim.master import run_scenario
 
@@ -91,15 +92,14 @@ def test_linearisation_matches_finite_differences():
     and compare the period-averaged change after 1 s with the linear model's prediction."""
     from helixcosim.units.plant.helixplant import PlantIntegrator, radial_magnet
     from helixcosim.units.plant.helixplant.simulate import rotation_matrix_axis_angle
-    from helixcosim.control.controllers import _plant_model
     G = linearise(include_actuator=False)
     x0, t0 = steady_state()
-    model = _plant_model(5.0)
+    model = plant_model(5.0)
     mag0 = radial_magnet(2.0, 0.082, 18.89, sense=-1.0, offset_mode=True)
     h, n, navg = 0.005, 200, 100  # 1 s, averaged over the last period (0.5 s)
-    a0 = _spin_axis(0, 0, 0.082)
+    a0 = spin_axis(0, 0, 0.082)
     for j, (yaw, pitch) in enumerate(((0.02, 0.0), (0.0, 0.02))):
-        e = np.cross(a0, _spin_axis(yaw, pitch, 0.082))
+        e = np.cross(a0, spin_axis(yaw, pitch, 0.082))
         e = e / np.linalg.norm(e) * np.arcsin(np.linalg.norm(e))
         Rot = rotation_matrix_axis_angle(e)
         runs = []
@@ -148,7 +148,7 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
     field period ending at t, against the linear model's step response averaged the same way."""
     from scipy.linalg import expm
 
-    from helixcosim.control.closedloop import _raw
+    from helixcosim.cosim.scenario import raw_scenario
     from helixcosim.cosim.master import run_scenario
     from helixcosim.cosim.scenario import parse_scenario
     fmu_dir = fmu_path("HelixPlant").parent
@@ -156,7 +156,7 @@ def test_linearisation_matches_cosimulation_differences(fmu_path):
     fmu_path("Tracker")
     G = linearise()
     A, B = np.asarray(G.A), np.asarray(G.B)
-    d = _raw("curve")  # in oil only
+    d = raw_scenario("curve")  # in oil only
     d["experiment"]["stop"] = 2.0
     d["components"]["controller"]["parameters"].update(closed_loop=False, amplitude=0.0)
     d["outputs"] = {"variables": ["plant.y", "plant.z", "plant.beta", "plant.gamma"], "decimate": 1}
@@ -202,15 +202,81 @@ def user_pid(dt):
     return pid_controller(kp=150.0, ki=5.0, kh=2.0)
 
 
-def test_user_controller_by_import_path(monkeypatch):
+def test_user_controller_by_import_path():
+    """--controller module:attr reaches the UserUnit through the scenario (its parameter
+    controller), not through the environment: os.environ is the same before and after."""
+    import os
+
     from helixcosim.control.closedloop import closed_and_open
-    from helixcosim.control.controllers import ENV_CONTROLLER
-    monkeypatch.delenv(ENV_CONTROLLER, raising=False)
+    env = dict(os.environ)
+    assert "HELIXCOSIM_CONTROLLER" not in env
     _, _, m = closed_and_open("line", "test_control:user_pid", stop=20.0)
-    monkeypatch.delenv(ENV_CONTROLLER, raising=False)
+    assert dict(os.environ) == env
     assert m["closed"]["complete"], m["closed"]["error"]
     assert m["controller"] == "test_control:user_pid"
+    assert m["controller_name"] == "user_pid"
     assert m["rms_ratio"] > 2.0  # the (undecoupled) user PID steers the robot back over 20 s
+
+
+def _run_in_fresh_process(scenario):
+    """run_scenario in another process (what a Dask worker is): the scenario is all it gets."""
+    import os
+
+    from helixcosim.cosim.master import run_scenario
+    assert "HELIXCOSIM_CONTROLLER" not in os.environ
+    r = run_scenario(scenario, inprocess=True)
+    return r.complete, r.error, r.columns["controller.u_yaw"]
+
+
+def test_user_controller_reaches_a_worker_through_the_scenario(monkeypatch):
+    """A fresh process (spawned, as a worker is: no state of this one) runs the closed loop of a
+    user's controller from the pickled scenario alone, with the same commands as here."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from pathlib import Path
+
+    from helixcosim.control.closedloop import closed_and_open_scenarios
+    scenarios, _ = closed_and_open_scenarios("line", "test_control:user_pid", stop=1.0)
+    sc = scenarios["closed"]
+    assert sc.components["controller"].parameters["controller"] == "test_control:user_pid"
+    assert sc.components["controller"].fmu.endswith(":UserUnit")
+    here = run_scenario(sc, inprocess=True)
+    # the child's import path (this test module holds user_pid); nothing else is passed on
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        complete, error, yaw = pool.submit(_run_in_fresh_process, sc).result(timeout=300)
+    assert complete, error
+    np.testing.assert_array_equal(yaw, here.columns["controller.u_yaw"])
+
+
+def test_a_user_controller_that_cannot_be_imported_is_a_scenario_error():
+    """--controller module:attr is imported before any run (a usage error, exit 2), as when the
+    unit imported it at load."""
+    from helixcosim.control.closedloop import closed_and_open_scenarios
+    from helixcosim.cosim.scenario import ScenarioError
+    with pytest.raises(ScenarioError, match="--controller: controller 'no_such_module_hx:f' cannot be imported"):
+        closed_and_open_scenarios("line", "no_such_module_hx:f", stop=1.0)
+
+
+def test_user_unit_needs_its_controller_parameter():
+    """A UserUnit without its parameter controller refuses to start, naming the parameter; with
+    it, it runs the named system (no environment variable involved)."""
+    from helixcosim.control.controllers import UserUnit
+    u = UserUnit("c")
+    assert u.variables["controller"].type == "String" and u.variables["controller"].start == ""
+    with pytest.raises(ControllerError, match="parameter controller"):
+        u.initialize({}, 0.0, 1.0)
+    u.initialize({"controller": "test_control:user_pid"}, 0.0, 1.0)
+    assert list(u.core.input_labels) == list(PID_INPUTS)  # pid_controller's, as user_pid returns it
+    assert list(u.core.output_labels) == ["yaw", "pitch"]
+
+    class Mine(UserUnit):
+        spec = "test_control:user_pid"  # a subclass names its controller as the parameter's default
+    m = Mine("c")
+    assert m.variables["controller"].start == "test_control:user_pid"
+    m.initialize({}, 0.0, 1.0)
+    assert list(m.core.input_labels) == list(PID_INPUTS)
 
 
 def test_closed_loop_help_names_the_controller_each_scenario_runs():
@@ -232,17 +298,17 @@ def test_systems_without_a_timebase_are_accepted():
     is taken as continuous (sampled with ZOH), a nonlinear one is integrated like a continuous one."""
     import control as ct
 
-    from helixcosim.control.controllers import _wrap_system
+    from helixcosim.control.coresystem import wrap_system
     dt = 1 / 60
     gain = ct.ss([], [], [], [[2.0, 0.0], [0.0, -3.0]])
     assert gain.dt is None
-    step, _, n = _wrap_system(gain, dt, "c")
+    step, _, n = wrap_system(gain, dt, "c")
     assert n == 0 and np.allclose(step(np.array([1.0, 1.0])), [2.0, -3.0])
     lag = ct.ss([[-1.0]], [[1.0, 0.0]], [[1.0], [0.0]], np.zeros((2, 2)), None)
-    step, _, n = _wrap_system(lag, dt, "c")
+    step, _, n = wrap_system(lag, dt, "c")
     step(np.array([1.0, 0.0]))
     y = step(np.array([1.0, 0.0]))  # x after one ZOH step of the continuous lag
     assert n == 1 and y[0] == pytest.approx(1.0 - np.exp(-dt), rel=1e-12)
     stat = ct.nlsys(None, lambda t, x, u, params=None: 2.0 * u, inputs=2, outputs=2, dt=None)
-    step, _, n = _wrap_system(stat, dt, "c")
+    step, _, n = wrap_system(stat, dt, "c")
     assert n == 0 and np.allclose(step(np.array([0.5, -1.0])), [1.0, -2.0])

@@ -168,12 +168,12 @@ STOP = {"curve": 30.0, "turn": 60.0, "line": 30.0}
 
 def _one(job):
     spec, controller, seed, label = job
-    from helixcosim.control.closedloop import _interface_of, _ref_of, closed_and_open_scenarios
+    from helixcosim.control.closedloop import closed_and_open_scenarios, interface_of, reference_of
     from helixcosim.cosim.master import run_scenario
     scs, data = closed_and_open_scenarios(spec, controller, STOP[spec], {"tracker.seed": seed})
     res = run_scenario(scs[label], inprocess=True)
     assert res.complete, res.error
-    m = path_metrics(res.columns, _ref_of(data), interface_x=_interface_of(data))
+    m = path_metrics(res.columns, reference_of(data), interface_x=interface_of(data))
     m["progress_steps"] = np.diff(res.columns["controller.ref_piece"]).min()
     return job, m
 
@@ -253,10 +253,10 @@ def test_linearisation_in_the_gel():
     """linearise() in the gel (the robot wholly in it): the heading dynamics and the cross-track
     rate per heading angle are several times slower than in the oil, as the steady speeds are
     (5.0x slower in the gel at 2 Hz, helixplant.gel)."""
-    from helixcosim.control.controllers import _cached_model, speed_ratio
+    from helixcosim.control.factories import cached_model, speed_ratio
     from helixcosim.units.plant.helixplant import PlantParams
     from helixcosim.units.plant.helixplant.gel import gel_speed_ratio
-    oil, gel = _cached_model(5.0, 2.0, 0.082), _cached_model(5.0, 2.0, 0.082, 4.39, 950.0)
+    oil, gel = cached_model(5.0, 2.0, 0.082), cached_model(5.0, 2.0, 0.082, 4.39, 950.0)
     slow = [np.abs(np.linalg.eigvals(np.asarray(G.A)[2:4, 2:4])).max() for G in (oil, gel)]
     assert 3.0 < slow[0] / slow[1] < 12.0, slow
     r = speed_ratio(oil, gel)

@@ -13,48 +13,47 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from helixcosim.control.controllers import ENV_CONTROLLER, path_metrics
+from helixcosim.control.controllers import ControllerError, import_controller, path_metrics
 from helixcosim.cosim.master import RunResult, run_scenario, write_atomic
 from helixcosim.cosim.scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "closed_and_open_scenarios", "controller_name", "main_closed_loop",
-           "metrics_document", "plot_study", "summary_text", "compare_loops"]
+           "metrics_document", "plot_study", "summary_text", "compare_loops", "reference_of", "interface_of"]
 
 _BUILTIN = {"pid": "python:helixcosim.control.controllers:PidUnit", "lqr": "python:helixcosim.control.controllers:LqrUnit",
             "mpc": "python:helixcosim.control.controllers:MpcUnit"}
+#: the unit that runs a user's ``--controller module:attr`` (named by its parameter ``controller``)
+_USER_UNIT = "python:helixcosim.control.controllers:UserUnit"
 
 
 def controller_fmu(controller: str | None) -> str | None:
-    """The component ``fmu`` string for ``pid``, ``lqr`` or ``module:attr`` (None: keep the
-    scenario's).  ``module:attr`` sets :data:`~helixcosim.control.controllers.ENV_CONTROLLER`."""
+    """The component ``fmu`` string for ``pid``, ``lqr``, ``mpc`` or ``module:attr`` (None: keep
+    the scenario's).  ``module:attr`` is run by ``UserUnit``, whose parameter ``controller``
+    :func:`closed_and_open_scenarios` sets to it."""
     if controller is None:
         return None
     if controller in _BUILTIN:
         return _BUILTIN[controller]
     if ":" not in controller:
         raise ScenarioError(f"--controller: {controller!r} must be {', '.join(_BUILTIN)} or module:attr")
-    os.environ[ENV_CONTROLLER] = controller
-    return "python:helixcosim.control.controllers:UserUnit"
+    return _USER_UNIT
 
 
-def _raw(spec: str) -> dict:
-    """The scenario as written, ``extends`` merged in (a closed-loop file may extend ``line``)."""
-    return raw_scenario(spec)
-
-
-def _ref_of(data: dict) -> dict[str, Any]:
+def reference_of(data: dict) -> dict[str, Any]:
+    """The reference path of a raw scenario (``raw_scenario``): its controller's path parameters
+    (:func:`helixcosim.control.refpath.ref_from_params`), what the path metrics are taken against."""
     from helixcosim.control.refpath import ref_from_params
     return ref_from_params(data["components"]["controller"].get("parameters", {}))
 
 
-def _interface_of(data: dict) -> float | None:
-    """The plant's oil/gel interface x [m] when its medium 2 is the gel (``medium2_model = 1``)."""
+def interface_of(data: dict) -> float | None:
+    """The plant's oil/gel interface x [m] in a raw scenario when its medium 2 is the gel
+    (``medium2_model = 1``), else None."""
     pp = data["components"].get("plant", {}).get("parameters", {})
     if int(pp.get("medium2_model", 0)) != 1:
         return None
@@ -89,14 +88,14 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
     runs = {label: run_scenario(sc, inprocess=inprocess,
                                 progress=None if progress is None else progress(sc.name))
             for label, sc in scenarios.items()}
-    ref = _ref_of(data)
-    xi = _interface_of(data)
+    ref = reference_of(data)
+    xi = interface_of(data)
     metrics: dict[str, Any] = {"scenario": str(spec), "controller": controller or data["components"]["controller"]["fmu"],
                                "reference": ref, "interface_x": xi}
     metrics.update(compare_loops(runs, ref, xi))
     pc = data["components"]["controller"].get("parameters", {})
     metrics["plan_bias"] = {"yaw": float(pc.get("bias_yaw", 0.0)), "pitch": float(pc.get("bias_pitch", 0.0))}
-    metrics["controller_name"] = controller_name(metrics["controller"])
+    metrics["controller_name"] = controller_name(metrics["controller"], pc.get("controller"))
     metrics["stop"] = float(data["experiment"]["stop"])
     metrics["tracker_seed"] = data["components"].get("tracker", {}).get("parameters", {}).get("seed")
     metrics["paper_open_loop_wobble_box_m"] = [0.0221, 0.0072]
@@ -161,13 +160,19 @@ def closed_and_open_scenarios(spec: str = "line", controller: str | None = None,
                               overrides: dict[str, Any] | None = None) -> tuple[dict[str, Scenario], dict]:
     """The closed-loop scenario and its open-loop twin (``controller.closed_loop = false``) of
     :func:`closed_and_open`, and the raw scenario they were parsed from."""
-    data = json.loads(json.dumps(_raw(spec)))
+    data = json.loads(json.dumps(raw_scenario(spec)))
     if "controller" not in data.get("components", {}):
         raise ScenarioError(f"components: scenario {spec!r} has no component 'controller' (a "
                             "closed-loop scenario extends line or curve, or declares one)")
     fmu = controller_fmu(controller)
     if fmu:
         data["components"]["controller"]["fmu"] = fmu
+    if fmu == _USER_UNIT:  # the user's system travels in the scenario (to every worker), imported here
+        try:                # (a usage error); the unit calls a factory at initialize (a failed run)
+            import_controller(controller)
+        except ControllerError as exc:
+            raise ScenarioError(f"--controller: {exc}") from None
+        data["components"]["controller"].setdefault("parameters", {})["controller"] = controller
     if stop is not None:
         data["experiment"]["stop"] = float(stop)
     for k, v in (overrides or {}).items():
@@ -182,12 +187,13 @@ def closed_and_open_scenarios(spec: str = "line", controller: str | None = None,
     return scenarios, data
 
 
-def controller_name(fmu: str) -> str:
-    """A reader's name for a controller: ``LqrUnit``, ``PidUnit`` or the user's ``module:attr``."""
+def controller_name(fmu: str, user: str | None = None) -> str:
+    """A reader's name for a controller: ``LqrUnit``, ``PidUnit``, or for the ``UserUnit`` its
+    parameter ``controller`` (``user``, the user's ``module:attr``; "UserUnit" when not given)."""
     if fmu in _BUILTIN:
         fmu = _BUILTIN[fmu]
     if fmu.endswith(":UserUnit"):
-        return os.environ.get(ENV_CONTROLLER, "UserUnit")
+        return user or "UserUnit"
     return fmu.rsplit(":", 1)[-1]
 
 
@@ -297,9 +303,8 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     field axis the plan produces, bias included, against the path's tangent at the robot's
     nearest point, in both loops; the magnet velocity commands)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from helixcosim.control.pathmetrics import path_errors
-    from helixcosim.control.refpath import path_from_ref, path_points, wrap_angle
+    from helixcosim.control.refpath import path_from_ref
     metrics = metrics or {}
     out = Path(out)
     paths = []
@@ -307,20 +312,35 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     path = path_from_ref(ref)  # built once for every figure
     err = {name: path_errors(r.columns["plant.x"], r.columns["plant.y"], r.columns["plant.z"], path)
            for r, name, _ in runs}
-    xi = metrics.get("interface_x")
+    title = _plot_title(metrics)
+    for fname, draw in (("path.png", lambda: _path_figure(runs, path, err, metrics, title)),
+                        ("error.png", lambda: _error_figure(runs, err, metrics, title)),
+                        ("commands.png", lambda: _commands_figure(runs, err, metrics))):
+        fig = draw()
+        FigureCanvasAgg(fig)
+        paths.append(write_atomic(out / fname, lambda p, fig=fig: fig.savefig(p, format="png", dpi=120)))
+    return paths
+
+
+def _plot_title(metrics: dict[str, Any]) -> str:
+    """The figures' title: the scenario, the controller, both loops' RMS distance [mm] and their ratio."""
     name = metrics.get("controller_name", "controller")
     ratio = metrics.get("rms_ratio")
-    title = (f"{metrics.get('scenario', '')}: {name}, RMS distance to the path "
-             f"{(metrics.get('closed') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm closed, "
-             f"{(metrics.get('open') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm open"
-             + (f" ({ratio:.1f}x" + (f" up to t = {metrics['rms_ratio_until']:.4g} s" if metrics.get("rms_ratio_until")
-                                     else "") + ")" if ratio else "")
-             + (" [not comparable]" if metrics.get("ratio_note", "") and not ratio else ""))
+    return (f"{metrics.get('scenario', '')}: {name}, RMS distance to the path "
+            f"{(metrics.get('closed') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm closed, "
+            f"{(metrics.get('open') or {}).get('rms_error', float('nan')) * 1e3:.2f} mm open"
+            + (f" ({ratio:.1f}x" + (f" up to t = {metrics['rms_ratio_until']:.4g} s" if metrics.get("rms_ratio_until")
+                                    else "") + ")" if ratio else "")
+            + (" [not comparable]" if metrics.get("ratio_note", "") and not ratio else ""))
 
-    def save(fig, fname):
-        FigureCanvasAgg(fig)
-        paths.append(write_atomic(out / fname, lambda p: fig.savefig(p, format="png", dpi=120)))
 
+def _path_figure(runs, path, err, metrics: dict[str, Any], title: str):
+    """``path.png``: the robot's path from above over the reference, and its depth over progress."""
+    from matplotlib.figure import Figure
+    from helixcosim.control.refpath import path_points
+    (closed, _, _), (open_, _, _) = runs
+    xi = metrics.get("interface_x")
+    name = metrics.get("controller_name", "controller")
     fig = Figure(figsize=(8, 8))
     fig.suptitle(title, fontsize=10)
     ax = fig.add_subplot(2, 1, 1)
@@ -352,8 +372,13 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.set_xlabel("progress along the path [mm]")
     ax.set_ylabel("z [mm]")
     ax.legend(fontsize=8)
-    save(fig, "path.png")
+    return fig
 
+
+def _error_figure(runs, err, metrics: dict[str, Any], title: str):
+    """``error.png``: both loops' distance to the path over time, and when each enters the gel."""
+    from matplotlib.figure import Figure
+    xi = metrics.get("interface_x")
     fig = Figure(figsize=(8, 4))
     ax = fig.add_subplot(1, 1, 1)
     for r, lab, col in runs:
@@ -369,8 +394,15 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.set_ylabel("distance to the path [mm]")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    save(fig, "error.png")
+    return fig
 
+
+def _commands_figure(runs, err, metrics: dict[str, Any]):
+    """``commands.png``: the field axis produced against the path's tangent, the magnet's velocity commands."""
+    from matplotlib.figure import Figure
+    from helixcosim.control.refpath import wrap_angle
+    (closed, _, _), (open_, _, _) = runs
+    name = metrics.get("controller_name", "controller")
     bias = metrics.get("plan_bias") or {"yaw": 0.0, "pitch": 0.0}
     fig = Figure(figsize=(8, 7))
     fig.suptitle(f"{metrics.get('scenario', '')}: commands ({name} closed loop; open loop = the plan)", fontsize=10)
@@ -395,8 +427,7 @@ def plot_study(closed: RunResult, open_: RunResult, ref: dict[str, Any], out: Pa
     ax.set_xlabel("t [s]")
     ax.set_ylabel("magnet velocity command [mm/s]")
     ax.legend(fontsize=7)
-    save(fig, "commands.png")
-    return paths
+    return fig
 
 
 def main_closed_loop(args: argparse.Namespace) -> int:
