@@ -328,7 +328,8 @@ def test_summary_lists_unavailable_sections(run):
 
 def test_jsonable_converts_numpy_types():
     obj = {"a": np.float64(1.5), "b": np.int64(2), "c": np.array([1.0, np.inf]), "d": (np.bool_(True),)}
-    assert an.jsonable(obj) == {"a": 1.5, "b": 2, "c": [1.0, None], "d": [True]}
+    from helixcosim.cosim.fileio import jsonable
+    assert jsonable(obj) == {"a": 1.5, "b": 2, "c": [1.0, None], "d": [True]}
 
 
 # ---------------------------------------------------------------------------

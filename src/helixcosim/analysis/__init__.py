@@ -28,11 +28,12 @@ figure goes beside its kind):
   :func:`step_out_frequency` — the step-out frequency measured by bisection
   (:mod:`helixcosim.analysis.rotation`);
 - :func:`normalised_sensitivity` — Eq. 19 (Fig. 5) (here);
-- :func:`summary` — all of the above as a JSON-serialisable dict (``summary.json``), with
-  :func:`jsonable` (here).
+- :func:`summary` — all of the above as a JSON-serialisable dict (``summary.json``, made plain by
+  :func:`helixcosim.cosim.fileio.jsonable`) (here).
 
-The column access, the defaults (:data:`T_SKIP`, :data:`FRAC_TOL`, :data:`SMOOTH`) and the media
-are in :mod:`helixcosim.analysis.columns`.  The media are told apart by the plant's
+The column access (:func:`column`, :func:`time_column`, :func:`window_mask`, :func:`position_columns`,
+:func:`axis_index`), the defaults (:data:`T_SKIP`, :data:`FRAC_TOL`, :data:`SMOOTH`) and the media
+(:func:`medium_masks`, :func:`longest_phase`) are in :mod:`helixcosim.analysis.columns`.  The media are told apart by the plant's
 ``tail_fraction`` (fraction of the tail in medium 2) and, when recorded, ``head_medium`` (1 or 2):
 a sample is in medium 1 when ``tail_fraction <= frac_tol`` and the head is in medium 1, in
 medium 2 when ``tail_fraction >= 1 - frac_tol`` and the head is in medium 2, and in transition
@@ -44,21 +45,26 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.cosim.fileio import jsonable  # noqa: F401 - re-exported: an.jsonable
+from helixcosim.cosim.fileio import jsonable
 
-# the topic modules' names, public and private, all reachable as helixcosim.analysis.<name>
-from helixcosim.analysis.columns import (_AXES, FRAC_TOL, SMOOTH, T_SKIP, Cols, _axis_index, _f,  # noqa: F401
-                               _phase, _positions, _runs, _time, _window_mask, column, medium_masks)
-from helixcosim.analysis.rotation import (STEP_OUT_RATIO, _rates, rotation_rmse,  # noqa: F401
-                                rotation_rmse_per_medium, step_out, step_out_frequency,
-                                whole_slip_cycle_ratio)
-from helixcosim.analysis.spectra import _uniform_fs, find_spectral_peaks, spectral_peaks  # noqa: F401
+# the topic modules' public names, all reachable as helixcosim.analysis.<name>
+from helixcosim.analysis.columns import (FRAC_TOL, SMOOTH, T_SKIP, Cols, axis_index, column,  # noqa: F401
+                                         longest_phase, medium_masks, position_columns, time_column,
+                                         window_mask)
+from helixcosim.analysis.rotation import (STEP_OUT_RATIO, rotation_rmse, rotation_rmse_per_medium,  # noqa: F401
+                                          step_out, step_out_frequency, whole_slip_cycle_ratio)
+from helixcosim.analysis.spectra import find_spectral_peaks, spectral_peaks  # noqa: F401
 from helixcosim.analysis.speed import mean_speed_per_medium, smoothed_velocity  # noqa: F401
-from helixcosim.analysis.wobble import _wobble_stats, wobble_amplitude  # noqa: F401
+from helixcosim.analysis.wobble import wobble_amplitude  # noqa: F401
 
 __all__ = [
     "column",
+    "time_column",
+    "window_mask",
+    "position_columns",
+    "axis_index",
     "medium_masks",
+    "longest_phase",
     "smoothed_velocity",
     "mean_speed_per_medium",
     "rotation_rmse",
@@ -71,7 +77,6 @@ __all__ = [
     "step_out_frequency",
     "STEP_OUT_RATIO",
     "normalised_sensitivity",
-    "jsonable",
     "summary",
 ]
 
@@ -150,7 +155,7 @@ def summary(cols: Cols, prefix: str = "plant", *, t_skip: float = T_SKIP,
         ``"step_out"``: :func:`step_out`;
         ``"unavailable"``: {section: reason} for the sections that are None.
     """
-    t = _time(cols)
+    t = time_column(cols)
     out: dict[str, Any] = {"prefix": prefix, "t_start": float(t[0]), "t_end": float(t[-1]),
                            "n_samples": int(t.size), "t_skip": float(t_skip)}
     sections = {

@@ -8,17 +8,16 @@ This module holds what they all share: :func:`column` (a column, checked; an abs
 (:data:`T_SKIP`, :data:`FRAC_TOL`, :data:`SMOOTH`) and the media (:func:`medium_masks`): a sample
 is in medium 1 when ``tail_fraction <= frac_tol`` and the head (``head_medium``, when recorded) is
 in medium 1, in medium 2 when ``tail_fraction >= 1 - frac_tol`` and the head is in medium 2, and in
-transition otherwise.  Import it through :mod:`helixcosim.analysis`, which re-exports every name.
+transition otherwise.  Import it through :mod:`helixcosim.analysis`, which re-exports its public names.
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
-
 import numpy as np
 
-__all__ = ["Cols", "T_SKIP", "FRAC_TOL", "SMOOTH", "column", "medium_masks"]
+__all__ = ["Cols", "T_SKIP", "FRAC_TOL", "SMOOTH", "column", "time_column", "axis_index", "window_mask",
+           "medium_masks", "longest_phase", "position_columns"]
 
 Cols = Mapping[str, np.ndarray]
 
@@ -66,7 +65,9 @@ def column(cols: Cols, name: str) -> np.ndarray:
     return a
 
 
-def _time(cols: Cols, min_samples: int = 2) -> np.ndarray:
+def time_column(cols: Cols, min_samples: int = 2) -> np.ndarray:
+    """The time axis ``cols["time"]`` [s], checked: at least ``min_samples`` samples, finite and
+    strictly increasing (a :class:`ValueError` says which it is not)."""
     t = column(cols, "time")
     if t.shape[0] < min_samples:
         raise ValueError(f"column 'time' has {t.shape[0]} samples; at least {min_samples} are needed")
@@ -75,7 +76,8 @@ def _time(cols: Cols, min_samples: int = 2) -> np.ndarray:
     return t
 
 
-def _axis_index(axis: int | str) -> int:
+def axis_index(axis: int | str) -> int:
+    """A lab axis given as 0, 1, 2 or ``"x"``, ``"y"``, ``"z"`` (any case) as its index 0, 1, 2."""
     if isinstance(axis, str):
         if axis.lower() not in _AXES:
             raise ValueError(f"axis = {axis!r} must be 0, 1, 2 or 'x', 'y', 'z'")
@@ -85,8 +87,9 @@ def _axis_index(axis: int | str) -> int:
     return int(axis)
 
 
-def _window_mask(t: np.ndarray, window: tuple[float, float] | None, t_skip: float) -> np.ndarray:
-    """Samples with t0 <= t <= t1 (``window``), or t >= t[0] + t_skip when no window is given."""
+def window_mask(t: np.ndarray, window: tuple[float, float] | None, t_skip: float) -> np.ndarray:
+    """The samples with t0 <= t <= t1 (``window`` [s]), or t >= t[0] + ``t_skip`` [s] when no
+    window is given, as a boolean mask; fewer than 2 such samples raise a :class:`ValueError`."""
     if window is None:
         if not (t_skip >= 0.0 and math.isfinite(t_skip)):
             raise ValueError(f"t_skip = {t_skip!r} must be a finite number >= 0")
@@ -109,14 +112,6 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     m = np.concatenate([[False], np.asarray(mask, bool), [False]])
     d = np.diff(m.astype(np.int8))
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
-
-
-def _f(x: Any) -> float | None:
-    """A finite float or None."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 # ---------------------------------------------------------------------------
@@ -156,7 +151,7 @@ def medium_masks(cols: Cols, prefix: str = "plant", frac_tol: float = FRAC_TOL,
     return {"medium1": m1, "medium2": m2, "transition": ~(m1 | m2)}
 
 
-def _phase(t: np.ndarray, mask: np.ndarray, start: float) -> tuple[int, int] | None:
+def longest_phase(t: np.ndarray, mask: np.ndarray, start: float) -> tuple[int, int] | None:
     """The longest contiguous run of ``mask`` at t >= start (the first of equals), as [i, j),
     or None when it has fewer than 2 samples.
 
@@ -171,7 +166,8 @@ def _phase(t: np.ndarray, mask: np.ndarray, start: float) -> tuple[int, int] | N
     return best
 
 
-def _positions(cols: Cols, prefix: str, pos_names: Sequence[str]) -> np.ndarray:
+def position_columns(cols: Cols, prefix: str, pos_names: Sequence[str]) -> np.ndarray:
+    """The three position columns ``<prefix>.<pos_names[i]>`` [m] side by side, shape (n, 3)."""
     if len(pos_names) != 3:
         raise ValueError(f"pos_names = {pos_names!r} must name 3 columns (x, y, z)")
     return np.column_stack([column(cols, f"{prefix}.{v}") for v in pos_names])

@@ -6,7 +6,7 @@
 - :func:`whole_slip_cycle_ratio` and :func:`step_out_frequency`: the step-out frequency measured by
   bisection on the field frequency, each trial a whole run (criterion :data:`STEP_OUT_RATIO`).
 
-Import it through :mod:`helixcosim.analysis`, which re-exports every name.
+Import it through :mod:`helixcosim.analysis`, which re-exports its public names.
 """
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.analysis.columns import (FRAC_TOL, T_SKIP, Cols, _axis_index, _time, _window_mask, column,
-                               medium_masks)
+from helixcosim.analysis.columns import (FRAC_TOL, T_SKIP, Cols, axis_index, column, medium_masks,
+                                         time_column, window_mask)
 
 __all__ = ["rotation_rmse", "rotation_rmse_per_medium", "step_out", "whole_slip_cycle_ratio",
            "step_out_frequency", "STEP_OUT_RATIO"]
@@ -27,7 +27,7 @@ __all__ = ["rotation_rmse", "rotation_rmse_per_medium", "step_out", "whole_slip_
 # Eq. 12: RMSE between the field's and the robot's angular velocity
 # ---------------------------------------------------------------------------
 def _rates(cols: Cols, prefix: str, axis: int | str) -> tuple[np.ndarray, np.ndarray]:
-    k = "xyz"[_axis_index(axis)]
+    k = "xyz"[axis_index(axis)]
     return column(cols, f"{prefix}.w{k}"), column(cols, f"{prefix}.field_rate_{k}")
 
 
@@ -62,9 +62,9 @@ def rotation_rmse(cols: Cols, prefix: str = "plant", axis: int | str = 0,
     float
         RMSE [rad/s].
     """
-    t = _time(cols)
+    t = time_column(cols)
     wr, wh = _rates(cols, prefix, axis)
-    m = _window_mask(t, window, t_skip)
+    m = window_mask(t, window, t_skip)
     return float(np.sqrt(np.mean((wh[m] - wr[m]) ** 2)))
 
 
@@ -86,9 +86,9 @@ def rotation_rmse_per_medium(cols: Cols, prefix: str = "plant", axis: int | str 
         ``"all"``, ``"medium1"``, ``"medium2"``, ``"transition"``: RMSE [rad/s]
         over the samples after ``t_skip`` in that set, or None when it has none.
     """
-    t = _time(cols)
+    t = time_column(cols)
     wr, wh = _rates(cols, prefix, axis)
-    after = _window_mask(t, None, t_skip)
+    after = window_mask(t, None, t_skip)
     masks = medium_masks(cols, prefix, frac_tol)
     out: dict[str, float | None] = {}
     for key, m in (("all", np.ones_like(after)), *masks.items()):
@@ -149,10 +149,10 @@ def step_out(cols: Cols, prefix: str = "plant", threshold: float = 0.95, *,
     """
     if not 0 < threshold <= 1:
         raise ValueError(f"threshold = {threshold!r} must lie in (0, 1]")
-    t = _time(cols)
+    t = time_column(cols)
     wr = column(cols, f"{prefix}.{robot_rate}")
     wh = np.linalg.norm(np.column_stack([column(cols, f"{prefix}.{v}") for v in field_rate]), axis=1)
-    after = _window_mask(t, None, t_skip)
+    after = window_mask(t, None, t_skip)
     sets: dict[str, np.ndarray | None] = {"all": after}
     if f"{prefix}.tail_fraction" in cols:
         masks = medium_masks(cols, prefix, frac_tol)
@@ -204,7 +204,7 @@ def whole_slip_cycle_ratio(cols: Cols, prefix: str = "plant", *, t_skip: float =
         ``ratio`` [1] (None if the field does not turn), ``slip_cycles`` (whole cycles
         used), ``window`` [s], ``robot_rate``, ``field_rate`` [rad/s].
     """
-    t = _time(cols)
+    t = time_column(cols)
     wr = np.abs(column(cols, f"{prefix}.{robot_rate}"))
     wh = np.linalg.norm(np.column_stack([column(cols, f"{prefix}.{v}") for v in field_rate]), axis=1)
     sel = t >= t[0] + t_skip - 1e-12

@@ -2,8 +2,8 @@
 
 :func:`spectral_peaks` compares the two spectra as Venezian & Khalil's Fig. 3 does ("S_r is less
 than S_h by x %", quantified two ways) and finds their peaks (e.g. the 2.7 Hz slip peak) with
-:func:`find_spectral_peaks`.  Import it through :mod:`helixcosim.analysis`, which re-exports every
-name.
+:func:`find_spectral_peaks`.  Import it through :mod:`helixcosim.analysis`, which re-exports its
+public names.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.analysis.columns import T_SKIP, Cols, _time, _window_mask, column
+from helixcosim.analysis.columns import T_SKIP, Cols, column, time_column, window_mask
 
 __all__ = ["find_spectral_peaks", "spectral_peaks"]
 
@@ -88,6 +88,24 @@ def _uniform_fs(t: np.ndarray) -> float:
     return 1.0 / dt
 
 
+def _two_spectra(xr: np.ndarray, xh: np.ndarray, fs: float, method: str, nperseg: int | None,
+                 detrend: str | bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The robot's and the field's power spectral densities on one frequency grid: (freqs [Hz],
+    psd_robot, psd_field), by a Hann-windowed periodogram or Welch's method (``nperseg``
+    default: a quarter of the samples, at least 16)."""
+    from scipy import signal as sps
+
+    if method == "periodogram":
+        fr, pr = sps.periodogram(xr, fs=fs, window="hann", detrend=detrend, scaling="density")
+        _, ph = sps.periodogram(xh, fs=fs, window="hann", detrend=detrend, scaling="density")
+        return fr, pr, ph
+    seg = nperseg if nperseg is not None else max(16, xr.size // 4)
+    seg = min(int(seg), xr.size)
+    fr, pr = sps.welch(xr, fs=fs, window="hann", nperseg=seg, detrend=detrend, scaling="density")
+    _, ph = sps.welch(xh, fs=fs, window="hann", nperseg=seg, detrend=detrend, scaling="density")
+    return fr, pr, ph
+
+
 def spectral_peaks(cols: Cols, prefix: str = "plant",
                    signal: tuple[str, str] = ("wx", "field_rate_x"),
                    window: tuple[float, float] | None = None, *, t_skip: float = T_SKIP,
@@ -148,28 +166,19 @@ def spectral_peaks(cols: Cols, prefix: str = "plant",
         ``df`` frequency resolution [Hz]; ``fs`` sampling rate [Hz];
         ``t0``, ``t1`` [s] and ``n`` (samples) of the window; ``method``.
     """
-    from scipy import signal as sps
-
     if method not in ("periodogram", "welch"):
         raise ValueError(f"method = {method!r} must be 'periodogram' or 'welch'")
     if len(signal) != 2:
         raise ValueError(f"signal = {signal!r} must be (robot variable, field variable)")
-    t = _time(cols, min_samples=4)
+    t = time_column(cols, min_samples=4)
     wr = column(cols, f"{prefix}.{signal[0]}")
     wh = column(cols, f"{prefix}.{signal[1]}")
-    m = _window_mask(t, window, t_skip)
+    m = window_mask(t, window, t_skip)
     tt, xr, xh = t[m], wr[m], wh[m]
     if tt.size < 4:
         raise ValueError(f"at least 4 samples are needed in the spectral window, got {tt.size}")
     fs = _uniform_fs(tt)
-    if method == "periodogram":
-        fr, pr = sps.periodogram(xr, fs=fs, window="hann", detrend=detrend, scaling="density")
-        _, ph = sps.periodogram(xh, fs=fs, window="hann", detrend=detrend, scaling="density")
-    else:
-        seg = nperseg if nperseg is not None else max(16, tt.size // 4)
-        seg = min(int(seg), tt.size)
-        fr, pr = sps.welch(xr, fs=fs, window="hann", nperseg=seg, detrend=detrend, scaling="density")
-        _, ph = sps.welch(xh, fs=fs, window="hann", nperseg=seg, detrend=detrend, scaling="density")
+    fr, pr, ph = _two_spectra(xr, xh, fs, method, nperseg, detrend)
     df = float(fr[1] - fr[0])
     if fmin is None:
         fmin = 2.0 * df if detrend else -1.0

@@ -3,7 +3,7 @@
 :func:`mean_speed_per_medium` gives the mean swimming speed in each medium (Venezian & Khalil,
 Fig. 2: 5.02 -> 3.16 mm/s; Figs. 7, 8: oil -> gel) and when the robot meets and crosses the
 interface; :func:`smoothed_velocity` is the tracking-style central difference its extreme speeds
-use.  Import it through :mod:`helixcosim.analysis`, which re-exports every name.
+use.  Import it through :mod:`helixcosim.analysis`, which re-exports its public names.
 """
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.analysis.columns import FRAC_TOL, SMOOTH, T_SKIP, Cols, _phase, _positions, _time, medium_masks
+from helixcosim.analysis.columns import (FRAC_TOL, SMOOTH, T_SKIP, Cols, longest_phase, medium_masks,
+                                         position_columns, time_column)
 
 __all__ = ["smoothed_velocity", "mean_speed_per_medium"]
 
@@ -107,8 +108,8 @@ def mean_speed_per_medium(cols: Cols, prefix: str = "plant", t_skip: float = T_S
         ``"speed_ratio"``: medium2 ``speed_x`` / medium1 ``speed_x`` or None;
         ``"t_skip"``, ``"t_settle"``, ``"smooth"`` [s]: the settings used.
     """
-    t = _time(cols)
-    r = _positions(cols, prefix, pos_names)
+    t = time_column(cols)
+    r = position_columns(cols, prefix, pos_names)
     masks = medium_masks(cols, prefix if medium_prefix is None else medium_prefix, frac_tol)
     if not (t_skip >= 0 and t_settle >= 0):
         raise ValueError(f"t_skip = {t_skip!r} and t_settle = {t_settle!r} must be >= 0 [s]")
@@ -130,9 +131,9 @@ def mean_speed_per_medium(cols: Cols, prefix: str = "plant", t_skip: float = T_S
                 "path_speed": path / dt, "speed_max": float(vs[i:j].max()),
                 "speed_min": float(vs[i:j].min())}
 
-    s1 = stats(_phase(t, masks["medium1"], t[0] + t_skip))
+    s1 = stats(longest_phase(t, masks["medium1"], t[0] + t_skip))
     start2 = t[0] + t_skip if t_crossed is None else max(t[0] + t_skip, t_crossed + t_settle)
-    s2 = stats(_phase(t, masks["medium2"], start2))
+    s2 = stats(longest_phase(t, masks["medium2"], start2))
     ratio = None
     if s1 is not None and s2 is not None and s1["speed_x"] != 0.0:
         ratio = s2["speed_x"] / s1["speed_x"]

@@ -3,7 +3,7 @@
 :func:`wobble_amplitude` gives the box delta y x delta z (drift included, as the paper's
 "rectangular region" of Figs. 7b, 8b) and the amplitude of the wobble about a fitted linear drift
 (Fig. 2b), over a window and optionally per medium.  Import it through
-:mod:`helixcosim.analysis`, which re-exports every name.
+:mod:`helixcosim.analysis`, which re-exports its public names.
 """
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.analysis.columns import (FRAC_TOL, T_SKIP, Cols, _phase, _positions, _time, _window_mask,
-                               medium_masks)
+from helixcosim.analysis.columns import (FRAC_TOL, T_SKIP, Cols, longest_phase, medium_masks,
+                                         position_columns, time_column, window_mask)
 
 __all__ = ["wobble_amplitude"]
 
@@ -77,14 +77,14 @@ def wobble_amplitude(cols: Cols, prefix: str = "plant", window: tuple[float, flo
         ``n``; with ``per_medium`` also ``"medium1"``, ``"medium2"``: the same keys
         for that phase, or None when it has fewer than 3 samples.
     """
-    t = _time(cols, min_samples=3)
-    r = _positions(cols, prefix, pos_names)
-    m = _window_mask(t, window, t_skip)
+    t = time_column(cols, min_samples=3)
+    r = position_columns(cols, prefix, pos_names)
+    m = window_mask(t, window, t_skip)
     out = _wobble_stats(t[m], r[m, 1], r[m, 2])
     if per_medium:
         masks = medium_masks(cols, prefix if medium_prefix is None else medium_prefix, frac_tol)
         for key in ("medium1", "medium2"):
-            ph = _phase(t, masks[key] & m, t[0])
+            ph = longest_phase(t, masks[key] & m, t[0])
             out[key] = None
             if ph is not None and ph[1] - ph[0] >= 3:
                 i, j = ph

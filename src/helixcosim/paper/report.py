@@ -559,7 +559,7 @@ def _markdown(doc: dict[str, Any]) -> str:
 def write_report(out: Path, doc: dict[str, Any], t_wall: float) -> dict[str, Any]:
     """Write ``report.json`` and ``report.md`` of ``doc`` into ``out``, atomically.
 
-    ``doc`` is made JSON-safe (:func:`helixcosim.analysis.jsonable`, large arrays dropped) and its
+    ``doc`` is made JSON-safe (:func:`helixcosim.cosim.fileio.jsonable`, large arrays dropped) and its
     ``wall_time_s`` set to the time since ``t_wall`` (:func:`time.perf_counter`); returns that
     document (the content of ``report.json``)."""
     doc = jsonable(doc, max_array=16)
