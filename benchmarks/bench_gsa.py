@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from helixcosim.studies import gsa
+from helixcosim.studies import checkpoint, designs, evaluators, gsa
 from helixcosim.cosim.fileio import write_json
 from helixcosim.cosim.scenario import load_scenario
 
@@ -42,9 +42,9 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     from distributed import Client, LocalCluster
 
-    sc = gsa.with_stop(load_scenario(args.scenario), args.stop)
-    study = gsa.Study("sobol", gsa.parse_params(args.params), args.n, args.output, seed=0)
-    ev = gsa.ScenarioEvaluator(sc, tuple(study.names), args.output).resolved()  # builds outside the timing
+    sc = evaluators.with_stop(load_scenario(args.scenario), args.stop)
+    study = designs.Study("sobol", designs.parse_params(args.params), args.n, args.output, seed=0)
+    ev = evaluators.ScenarioEvaluator(sc, tuple(study.names), args.output).resolved()  # builds outside the timing
     mid = [0.5 * (p.low + p.high) for p in study.params]
     sizes = [int(k) for k in args.workers.split(",")]
     out: dict = {"scenario": sc.name, "simulated_s_per_run": args.stop, "n_runs": study.n_runs,
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> dict:
             client = Client(cluster)
             try:
                 t1 = time.perf_counter()
-                gsa.warm_up(client, ev, mid)
+                evaluators.warm_up(client, ev, mid)
                 t2, cpu2 = time.perf_counter(), time.process_time()
                 res = gsa.run_study(study, ev, Path(tmp) / f"w{k}", client=client, write=False)
                 t3, cpu3 = time.perf_counter(), time.process_time()
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
                 raise SystemExit(f"{k} worker(s): {int(res.failed.sum())} runs failed, e.g. "
                                  f"{next(iter(res.reasons.values()), '')}")
             results[k] = res
-            lines = (Path(tmp) / f"w{k}" / gsa.CHECKPOINT).read_text().splitlines()[1:]
+            lines = (Path(tmp) / f"w{k}" / checkpoint.CHECKPOINT).read_text().splitlines()[1:]
             run_s = float(np.mean([json.loads(line)["wall_s"] for line in lines]))
             out["clusters"][k] = {"startup_s": t1 - t0, "warm_up_s": t2 - t1, "study_s": t3 - t2,
                                   "runs_per_s": study.n_runs / (t3 - t2), "mean_run_s": run_s,

@@ -17,7 +17,7 @@ from dataclasses import replace
 from helixcosim.cosim.fileio import write_json
 from helixcosim.cosim.master import fmu_file, run_scenario
 from helixcosim.cosim.scenario import load_scenario
-from helixcosim.studies.sensitivity import _defaults, _difference_step, _param_info, _with_param
+from helixcosim.studies.sensitivity import difference_step, parameter_info, start_values, with_parameter
 
 PARAMS = ("f", "p", "eta1", "eta2")
 CLOSED = ("plant.eta_gel", "plant.E_gel", "actuator.moment", "controller.design_eta1")
@@ -38,13 +38,13 @@ def main(argv: list[str] | None = None) -> dict:
             fmu_file(c.fmu)
     params = CLOSED if args.closed_loop else PARAMS
     # one mechanism for both: each parameter a tangent direction along every connection
-    analytic = replace(sc, tangents=tuple("{}.{}".format(*_param_info(q)[:2]) for q in params))
+    analytic = replace(sc, tangents=tuple("{}.{}".format(*parameter_info(q)[:2]) for q in params))
     fd_runs = [sc]
     for q in params:
-        unit, var, floor = _param_info(q)
-        v = float(sc.components[unit].parameters.get(var, _defaults(sc.components[unit].fmu)[var]))
-        d = _difference_step(v, 1e-5, floor)
-        fd_runs += [_with_param(sc, unit, var, v + d), _with_param(sc, unit, var, v - d)]
+        unit, var, floor = parameter_info(q)
+        v = float(sc.components[unit].parameters.get(var, start_values(sc.components[unit].fmu)[var]))
+        d = difference_step(v, 1e-5, floor)
+        fd_runs += [with_parameter(sc, unit, var, v + d), with_parameter(sc, unit, var, v - d)]
     run_scenario(sc)  # warm-up
     best = {"nominal": float("inf"), "analytic (4 params)": float("inf"),
             "central differences (9 runs)": float("inf")}

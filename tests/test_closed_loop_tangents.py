@@ -9,7 +9,8 @@ import dataclasses
 import pytest
 
 from helixcosim.cosim.scenario import load_scenario
-from helixcosim.studies.sensitivity import local_sensitivity, write_study
+from helixcosim.studies.sensitivity import local_sensitivity
+from helixcosim.studies.sensitivity_report import write_study
 
 
 def short_line(controller: str, stop: float = 1.0):

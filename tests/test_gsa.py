@@ -21,7 +21,7 @@ import SALib  # noqa: F401,E402 - declared dependencies: missing, the tests fail
 import distributed  # noqa: E402
 import cloudpickle  # noqa: E402 - installed with distributed
 
-from helixcosim.studies import gsa  # noqa: E402
+from helixcosim.studies import checkpoint, designs, evaluators, gsa, pools  # noqa: E402
 from helixcosim.cosim.scenario import load_scenario  # noqa: E402
 
 # The evaluators defined here travel to the workers by value (the workers cannot import
@@ -36,10 +36,10 @@ SCENARIO_PARAMS = "actuator.f=3:7,plant.eta1=3:8"
 # evaluators for the tests
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True)
-class Counting(gsa.Evaluator):
+class Counting(evaluators.Evaluator):
     """Wraps an evaluator; appends each evaluated row to ``log`` (one JSON line)."""
 
-    inner: gsa.Evaluator
+    inner: evaluators.Evaluator
     log: str
     chunk: int = 1
 
@@ -56,7 +56,7 @@ class Counting(gsa.Evaluator):
 
 
 @dataclass(frozen=True)
-class Linear(gsa.Evaluator):
+class Linear(evaluators.Evaluator):
     """y = sum(c_i x_i); Morris elementary effects on the unit cube are c_i (high - low)."""
 
     coef: tuple[float, ...]
@@ -70,7 +70,7 @@ class Linear(gsa.Evaluator):
 
 
 @dataclass(frozen=True)
-class FailsAbove(gsa.Evaluator):
+class FailsAbove(evaluators.Evaluator):
     """Ishigami, but raises for x1 > ``limit``."""
 
     limit: float
@@ -78,8 +78,8 @@ class FailsAbove(gsa.Evaluator):
 
     def __call__(self, x: np.ndarray) -> float:
         if x[0] > self.limit:
-            raise gsa.RunFailure(f"x1 = {x[0]!r} is above {self.limit!r}")
-        return gsa.IshigamiEvaluator()(x)
+            raise designs.RunFailure(f"x1 = {x[0]!r} is above {self.limit!r}")
+        return evaluators.IshigamiEvaluator()(x)
 
     def describe(self) -> dict:
         return {"kind": "fails-above", "limit": self.limit}
@@ -106,18 +106,18 @@ def client():
 @pytest.fixture(scope="module")
 def short_scenario():
     """fig2 cut to 1 s (0.5 s transient + 0.5 s of medium 1)."""
-    return gsa.with_stop(load_scenario("fig2"), 1.0)
+    return evaluators.with_stop(load_scenario("fig2"), 1.0)
 
 
 @pytest.fixture(scope="module")
 def scenario_evaluator(short_scenario, fmu_dir):
-    names = tuple(p.name for p in gsa.parse_params(SCENARIO_PARAMS))
-    return gsa.ScenarioEvaluator(short_scenario, names, "mean_speed", fmu_dir=str(fmu_dir)).resolved()
+    names = tuple(p.name for p in designs.parse_params(SCENARIO_PARAMS))
+    return evaluators.ScenarioEvaluator(short_scenario, names, "mean_speed", fmu_dir=str(fmu_dir)).resolved()
 
 
 @pytest.fixture(scope="module")
 def scenario_study():
-    return gsa.Study("sobol", gsa.parse_params(SCENARIO_PARAMS), 4, "mean_speed", seed=0)
+    return designs.Study("sobol", designs.parse_params(SCENARIO_PARAMS), 4, "mean_speed", seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def scenario_run(client, scenario_study, scenario_evaluator, tmp_path_factory):
     """The uninterrupted scenario study (16 runs) and the workers' pool statistics after it."""
     out = tmp_path_factory.mktemp("gsa_scenario")
     res = gsa.run_study(scenario_study, scenario_evaluator, out, client=client)
-    return res, client.run(gsa.pool_stats), out
+    return res, client.run(pools.pool_stats), out
 
 
 # ---------------------------------------------------------------------------
@@ -133,12 +133,12 @@ def scenario_run(client, scenario_study, scenario_evaluator, tmp_path_factory):
 # ---------------------------------------------------------------------------
 def test_ishigami_indices_through_the_study_machinery(client, tmp_path):
     """Sampling, Dask evaluation, checkpoint and analysis recover the analytic indices."""
-    study = gsa.Study("sobol", gsa.ishigami_params(), 4096, "ishigami", seed=0)
-    res = gsa.run_study(study, gsa.IshigamiEvaluator(), tmp_path, client=client)
+    study = designs.Study("sobol", evaluators.ishigami_params(), 4096, "ishigami", seed=0)
+    res = gsa.run_study(study, evaluators.IshigamiEvaluator(), tmp_path, client=client)
     assert res.complete and not res.failed.any() and res.n_evaluated == study.n_runs == 20480
     ind = res.indices
-    np.testing.assert_allclose(ind["S1"], gsa.ISHIGAMI_S1, atol=ISHIGAMI_TOL)
-    np.testing.assert_allclose(ind["ST"], gsa.ISHIGAMI_ST, atol=ISHIGAMI_TOL)
+    np.testing.assert_allclose(ind["S1"], designs.ISHIGAMI_S1, atol=ISHIGAMI_TOL)
+    np.testing.assert_allclose(ind["ST"], designs.ISHIGAMI_ST, atol=ISHIGAMI_TOL)
     assert all(0 < c < 0.1 for c in ind["S1_conf"] + ind["ST_conf"])
     doc = json.loads((tmp_path / "indices.json").read_text())
     assert doc["indices"]["S1"] == ind["S1"] and doc["N"] == 4096 and doc["failures"]["count"] == 0
@@ -149,8 +149,8 @@ def test_ishigami_indices_through_the_study_machinery(client, tmp_path):
 
 def test_morris_linear_function_elementary_effects(client, tmp_path):
     """y = 3 x1 - 2 x2 + 0 x3 on [0, 2]^3: mu = (6, -4, 0), mu* = |mu|, sigma = 0."""
-    params = tuple(gsa.ParamRange(f"x{i}", 0.0, 2.0) for i in (1, 2, 3))
-    study = gsa.Study("morris", params, 10, "linear", seed=0)
+    params = tuple(designs.ParamRange(f"x{i}", 0.0, 2.0) for i in (1, 2, 3))
+    study = designs.Study("morris", params, 10, "linear", seed=0)
     res = gsa.run_study(study, Linear((3.0, -2.0, 0.0)), tmp_path, client=client)
     ind = res.indices
     np.testing.assert_allclose(ind["mu"], [6.0, -4.0, 0.0], atol=1e-9)
@@ -163,15 +163,15 @@ def test_morris_linear_function_elementary_effects(client, tmp_path):
 def test_seed_zero_is_honoured():
     """Sampling and the bootstrap intervals are reproducible with seed 0, and differ for seed 1
     (SALib's sobol.analyze alone would ignore a 0 seed)."""
-    study0 = gsa.Study("sobol", gsa.ishigami_params(), 64, "ishigami", seed=0)
-    study1 = gsa.Study("sobol", gsa.ishigami_params(), 64, "ishigami", seed=1)
-    X0 = gsa.sample(study0)
-    assert np.array_equal(X0, gsa.sample(study0)) and not np.array_equal(X0, gsa.sample(study1))
-    f = gsa.IshigamiEvaluator()
+    study0 = designs.Study("sobol", evaluators.ishigami_params(), 64, "ishigami", seed=0)
+    study1 = designs.Study("sobol", evaluators.ishigami_params(), 64, "ishigami", seed=1)
+    X0 = designs.sample(study0)
+    assert np.array_equal(X0, designs.sample(study0)) and not np.array_equal(X0, designs.sample(study1))
+    f = evaluators.IshigamiEvaluator()
     y = np.array([f(x) for x in X0])
     ok = np.zeros(len(y), bool)
-    a, b = gsa.analyse(study0, X0, y, ok), gsa.analyse(study0, X0, y, ok)
-    c = gsa.analyse(study1, X0, y, ok)
+    a, b = designs.analyse(study0, X0, y, ok), designs.analyse(study0, X0, y, ok)
+    c = designs.analyse(study1, X0, y, ok)
     assert a == b
     assert a["indices"]["S1"] == c["indices"]["S1"] and a["indices"]["S1_conf"] != c["indices"]["S1_conf"]
 
@@ -184,7 +184,7 @@ def test_scenario_study_on_two_worker_processes(scenario_run, scenario_study):
     assert res.complete and not res.failed.any() and res.n_evaluated == scenario_study.n_runs == 16
     assert np.all(np.isfinite(res.y)) and np.all(res.y > 0)  # it swims forward [m/s]
     assert all(math.isfinite(v) for k in ("S1", "S1_conf", "ST", "ST_conf") for v in res.indices[k])
-    recs = [json.loads(line) for line in (out / gsa.CHECKPOINT).read_text().splitlines()[1:]]
+    recs = [json.loads(line) for line in (out / checkpoint.CHECKPOINT).read_text().splitlines()[1:]]
     assert sorted(r["i"] for r in recs) == list(range(16))
     assert len({r["worker"] for r in recs}) == 2  # both worker processes ran scenarios
     # each worker extracted the three FMUs once and reused the instances for all its runs
@@ -201,7 +201,7 @@ def test_pooled_runs_equal_a_fresh_run(scenario_run, scenario_evaluator):
     i = 11
     fresh = run_scenario(scenario_evaluator.scenario_at(res.X[i]), fmu_dir=Path(scenario_evaluator.fmu_dir))
     assert fresh.complete
-    assert gsa.quantity(fresh.columns, "mean_speed") == res.y[i]
+    assert evaluators.quantity(fresh.columns, "mean_speed") == res.y[i]
 
 
 class _Interrupt:
@@ -219,8 +219,8 @@ class _Interrupt:
 def test_resume_after_interruption(kind, client, tmp_path, scenario_run, scenario_study,
                                    scenario_evaluator):
     if kind == "ishigami":
-        study = gsa.Study("sobol", gsa.ishigami_params(), 256, "ishigami", seed=0)
-        inner: gsa.Evaluator = gsa.IshigamiEvaluator(chunk=64)
+        study = designs.Study("sobol", evaluators.ishigami_params(), 256, "ishigami", seed=0)
+        inner: evaluators.Evaluator = evaluators.IshigamiEvaluator(chunk=64)
         reference = gsa.run_study(study, inner, tmp_path / "ref", client=client)
         chunk = 64
     else:
@@ -230,15 +230,15 @@ def test_resume_after_interruption(kind, client, tmp_path, scenario_run, scenari
     out = tmp_path / "study"
     with pytest.raises(KeyboardInterrupt):
         gsa.run_study(study, ev, out, client=client, batch=2, progress=_Interrupt(study.n_runs // 2))
-    recorded = [json.loads(line) for line in (out / gsa.CHECKPOINT).read_text().splitlines()[1:]]
+    recorded = [json.loads(line) for line in (out / checkpoint.CHECKPOINT).read_text().splitlines()[1:]]
     done = {r["i"] for r in recorded}
     assert study.n_runs // 2 <= len(done) < study.n_runs
     n_before = len(_log_rows(log))
-    with pytest.raises(gsa.GsaError, match="already exists"):  # not without --resume
+    with pytest.raises(designs.GsaError, match="already exists"):  # not without --resume
         gsa.run_study(study, ev, out, client=client)
     res = gsa.run_study(study, ev, out, client=client, resume=True)
     resumed = _log_rows(log)[n_before:]
-    X = gsa.sample(study)
+    X = designs.sample(study)
     # no completed (recorded) run was evaluated again, and every other run was evaluated; a
     # chunk that was still running on a worker when the client was interrupted may finish
     # after the interruption (it was not recorded, so the resume evaluates it too)
@@ -263,9 +263,9 @@ def test_failing_scenario_runs_are_recorded(client, tmp_path, short_scenario, fm
     parameters and reason, and the Sobol' analysis is refused naming them.  A viscosity so low
     that the robot's Reynolds number passes 0.1 (0.37 Pa s: 15 mm/s in the release transient) is
     no failure of the plant but a run outside its model: not scored either, with that reason."""
-    params = gsa.parse_params("actuator.f=3:7,plant.eta1=-4:8")
-    study = gsa.Study("sobol", params, 4, "mean_speed", seed=0)
-    ev = gsa.ScenarioEvaluator(short_scenario, tuple(study.names), "mean_speed", fmu_dir=str(fmu_dir))
+    params = designs.parse_params("actuator.f=3:7,plant.eta1=-4:8")
+    study = designs.Study("sobol", params, 4, "mean_speed", seed=0)
+    ev = evaluators.ScenarioEvaluator(short_scenario, tuple(study.names), "mean_speed", fmu_dir=str(fmu_dir))
     res = gsa.run_study(study, ev, tmp_path, client=client)
     bad = np.flatnonzero(res.X[:, 1] <= 0)
     failed = np.flatnonzero(res.failed)
@@ -275,7 +275,7 @@ def test_failing_scenario_runs_are_recorded(client, tmp_path, short_scenario, fm
     assert all("eta1" in res.reasons[i] and "plant" in res.reasons[i] for i in bad)
     bad = failed
     assert res.complete and res.indices is None and np.all(np.isnan(res.y[bad]))
-    recs = [json.loads(line) for line in (tmp_path / gsa.CHECKPOINT).read_text().splitlines()[1:]]
+    recs = [json.loads(line) for line in (tmp_path / checkpoint.CHECKPOINT).read_text().splitlines()[1:]]
     failed = {r["i"]: r for r in recs if "error" in r}
     assert sorted(failed) == bad.tolist()
     assert all(failed[i]["x"] == res.X[i].tolist() for i in bad)
@@ -290,8 +290,8 @@ def test_failing_scenario_runs_are_recorded(client, tmp_path, short_scenario, fm
 
 
 def test_morris_analyses_the_trajectories_without_failures(client, tmp_path):
-    params = gsa.ishigami_params()
-    study = gsa.Study("morris", params, 12, "ishigami", seed=3)
+    params = evaluators.ishigami_params()
+    study = designs.Study("morris", params, 12, "ishigami", seed=3)
     res = gsa.run_study(study, FailsAbove(2.5), tmp_path, client=client)
     traj_failed = res.failed.reshape(12, 4).any(axis=1)
     assert 0 < traj_failed.sum() < 11
@@ -304,36 +304,36 @@ def test_morris_analyses_the_trajectories_without_failures(client, tmp_path):
 # ---------------------------------------------------------------------------
 # checkpoint integrity
 # ---------------------------------------------------------------------------
-def _ishigami_small(seed: int = 0, n: int = 8) -> gsa.Study:
-    return gsa.Study("sobol", gsa.ishigami_params(), n, "ishigami", seed=seed)
+def _ishigami_small(seed: int = 0, n: int = 8) -> designs.Study:
+    return designs.Study("sobol", evaluators.ishigami_params(), n, "ishigami", seed=seed)
 
 
 @pytest.mark.parametrize("change, key", [({"seed": 1}, "seed"), ({"n": 16}, "n")])
 def test_mismatched_checkpoint_is_refused(change, key, client, tmp_path):
-    gsa.run_study(_ishigami_small(), gsa.IshigamiEvaluator(), tmp_path, client=client, max_runs=8)
-    other = gsa.Study(**{**_ishigami_small().__dict__, **change})
-    with pytest.raises(gsa.GsaError, match=rf"belongs to a different study \({key}: checkpoint"):
-        gsa.run_study(other, gsa.IshigamiEvaluator(), tmp_path, client=client, resume=True)
-    with pytest.raises(gsa.GsaError, match="different study"):  # another evaluator, too
-        gsa.run_study(_ishigami_small(), gsa.IshigamiEvaluator(a=6.0), tmp_path, client=client,
+    gsa.run_study(_ishigami_small(), evaluators.IshigamiEvaluator(), tmp_path, client=client, max_runs=8)
+    other = designs.Study(**{**_ishigami_small().__dict__, **change})
+    with pytest.raises(designs.GsaError, match=rf"belongs to a different study \({key}: checkpoint"):
+        gsa.run_study(other, evaluators.IshigamiEvaluator(), tmp_path, client=client, resume=True)
+    with pytest.raises(designs.GsaError, match="different study"):  # another evaluator, too
+        gsa.run_study(_ishigami_small(), evaluators.IshigamiEvaluator(a=6.0), tmp_path, client=client,
                       resume=True)
 
 
 def test_torn_last_line_is_redone_and_corrupt_line_refused(client, tmp_path):
     study = _ishigami_small()
-    full = gsa.run_study(study, gsa.IshigamiEvaluator(), tmp_path / "full", client=client)
-    path = tmp_path / "full" / gsa.CHECKPOINT
+    full = gsa.run_study(study, evaluators.IshigamiEvaluator(), tmp_path / "full", client=client)
+    path = tmp_path / "full" / checkpoint.CHECKPOINT
     lines = path.read_bytes().split(b"\n")
     torn = tmp_path / "torn"
     torn.mkdir()
-    (torn / gsa.CHECKPOINT).write_bytes(b"\n".join(lines[:-2]) + b"\n" + lines[-2][:25])
-    res = gsa.run_study(study, gsa.IshigamiEvaluator(), torn, client=client, resume=True)
+    (torn / checkpoint.CHECKPOINT).write_bytes(b"\n".join(lines[:-2]) + b"\n" + lines[-2][:25])
+    res = gsa.run_study(study, evaluators.IshigamiEvaluator(), torn, client=client, resume=True)
     assert res.n_evaluated == 1 and res.indices == full.indices
     bad = tmp_path / "bad"
     bad.mkdir()
-    (bad / gsa.CHECKPOINT).write_bytes(b"\n".join(lines[:3] + [b"{not json"] + lines[4:]))
-    with pytest.raises(gsa.GsaError, match="line 4 is not valid JSON"):
-        gsa.run_study(study, gsa.IshigamiEvaluator(), bad, client=client, resume=True)
+    (bad / checkpoint.CHECKPOINT).write_bytes(b"\n".join(lines[:3] + [b"{not json"] + lines[4:]))
+    with pytest.raises(designs.GsaError, match="line 4 is not valid JSON"):
+        gsa.run_study(study, evaluators.IshigamiEvaluator(), bad, client=client, resume=True)
 
 
 # ---------------------------------------------------------------------------
@@ -352,14 +352,14 @@ def test_torn_last_line_is_redone_and_corrupt_line_refused(client, tmp_path):
     ("", "names no parameter"),
 ])
 def test_bad_params_syntax_refused(text, fragment):
-    with pytest.raises(gsa.GsaError) as info:
-        gsa.parse_params(text)
+    with pytest.raises(designs.GsaError) as info:
+        designs.parse_params(text)
     assert fragment in str(info.value)
 
 
 def test_good_params_parsed():
-    assert gsa.parse_params(["plant.x0=-1e-3:1e-3", "actuator.f=3:7"]) == (
-        gsa.ParamRange("plant.x0", -1e-3, 1e-3), gsa.ParamRange("actuator.f", 3.0, 7.0))
+    assert designs.parse_params(["plant.x0=-1e-3:1e-3", "actuator.f=3:7"]) == (
+        designs.ParamRange("plant.x0", -1e-3, 1e-3), designs.ParamRange("actuator.f", 3.0, 7.0))
 
 
 @pytest.mark.parametrize("kwargs, fragment", [
@@ -369,9 +369,9 @@ def test_good_params_parsed():
     ({"method": "morris", "num_levels": 3}, "--levels 3"),
 ])
 def test_bad_study_refused(kwargs, fragment):
-    base = {"method": "sobol", "params": gsa.ishigami_params(), "n": 64}
-    with pytest.raises(gsa.GsaError) as info:
-        gsa.Study(**{**base, **kwargs})
+    base = {"method": "sobol", "params": evaluators.ishigami_params(), "n": 64}
+    with pytest.raises(designs.GsaError) as info:
+        designs.Study(**{**base, **kwargs})
     assert fragment in str(info.value)
 
 
@@ -393,7 +393,7 @@ def test_cli_refuses_bad_input(params, output, fragment, tmp_path, fmu_dir, caps
     assert gsa.main_gsa(args) == 2
     err = capsys.readouterr().err
     assert "helixcosim gsa: error:" in err and fragment in err
-    assert not (tmp_path / gsa.CHECKPOINT).exists()
+    assert not (tmp_path / checkpoint.CHECKPOINT).exists()
 
 
 def test_cli_runs_a_study_on_an_existing_scheduler(client, tmp_path, fmu_dir, capsys):
@@ -421,15 +421,15 @@ def _synthetic(n: int = 201) -> dict[str, np.ndarray]:
 
 def test_quantities_on_a_synthetic_run():
     cols = _synthetic()
-    assert gsa.quantity(cols, "mean_speed") == pytest.approx(4e-3, rel=1e-12)  # [m/s]
-    assert gsa.quantity(cols, "lateral_drift") == pytest.approx(math.hypot(0.1, 0.05), rel=1e-12)
-    assert gsa.quantity(cols, "speed.medium1.speed_x") == pytest.approx(4e-3, rel=1e-12)
-    with pytest.raises(gsa.RunFailure, match="summary key 'speed.medium2' is None"):
-        gsa.quantity(cols, "speed.medium2.speed_x")
-    with pytest.raises(gsa.RunFailure, match="column 'plant.wx' is missing"):
-        gsa.quantity(cols, "rmse")
+    assert evaluators.quantity(cols, "mean_speed") == pytest.approx(4e-3, rel=1e-12)  # [m/s]
+    assert evaluators.quantity(cols, "lateral_drift") == pytest.approx(math.hypot(0.1, 0.05), rel=1e-12)
+    assert evaluators.quantity(cols, "speed.medium1.speed_x") == pytest.approx(4e-3, rel=1e-12)
+    with pytest.raises(designs.RunFailure, match="summary key 'speed.medium2' is None"):
+        evaluators.quantity(cols, "speed.medium2.speed_x")
+    with pytest.raises(designs.RunFailure, match="column 'plant.wx' is missing"):
+        evaluators.quantity(cols, "rmse")
     still = {**cols, "plant.x": np.zeros_like(cols["time"])}
-    with pytest.raises(gsa.RunFailure, match="did not travel along x"):
-        gsa.quantity(still, "lateral_drift")
-    with pytest.raises(gsa.GsaError, match="--output 'speeed.medium1'"):
-        gsa.check_quantity("speeed.medium1")
+    with pytest.raises(designs.RunFailure, match="did not travel along x"):
+        evaluators.quantity(still, "lateral_drift")
+    with pytest.raises(designs.GsaError, match="--output 'speeed.medium1'"):
+        evaluators.check_quantity("speeed.medium1")

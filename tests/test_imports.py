@@ -138,8 +138,8 @@ def test_the_worker_plugin_is_dask_s_and_pickles_by_reference():
         from helixcosim.studies import engine, gsa
         out["before"] = "distributed" in sys.modules
         from distributed.diagnostics.plugin import WorkerPlugin as Dask
-        from helixcosim.studies.engine import WorkerPlugin
-        out["sub"] = issubclass(WorkerPlugin, Dask) and gsa.UnitPoolPlugin is WorkerPlugin
+        from helixcosim.studies.daskplugin import WorkerPlugin
+        out["sub"] = issubclass(WorkerPlugin, Dask)
         back = pickle.loads(pickle.dumps(WorkerPlugin(engine._snapshot, engine.EVENT_TOPIC, 500)))
         out["pickle"] = back.__class__ is WorkerPlugin and back.snapshot is engine._snapshot
         out["snap"] = back.snapshot()

@@ -301,9 +301,9 @@ def test_closed_loop_ratio_with_a_failed_run_is_not_comparable():
 @pytest.mark.parametrize("mode,why", [(TERMINATE, "the run terminated at t = 0.04 s (a: the robot reached"),
                                       (INVALID, "the run is invalid from t = 0.04 s (a: the Reynolds number")])
 def test_a_gsa_point_whose_run_is_not_scorable_fails_with_the_reason(mode, why):
-    from helixcosim.studies import gsa
-    ev = gsa.ScenarioEvaluator(scenario(mode, recorded=("a.y",)), ("a.event_time",), "mean_speed")
-    with pytest.raises(gsa.RunFailure) as exc:
+    from helixcosim.studies import designs, evaluators
+    ev = evaluators.ScenarioEvaluator(scenario(mode, recorded=("a.y",)), ("a.event_time",), "mean_speed")
+    with pytest.raises(designs.RunFailure) as exc:
         ev(np.array([0.04]))
     assert str(exc.value).startswith(why)
 
@@ -444,12 +444,12 @@ def test_an_fmu_declaring_the_outcome_outputs(outcome_fmu, mode):
 
 
 def test_a_reproduce_row_resting_on_an_invalid_run_says_so(monkeypatch):
-    from helixcosim.paper import report as rr
-    key = next(pv.key for pv in rr.PAPER if pv.key.startswith("fig2.") and pv.tol is not None
+    from helixcosim.paper import paperdata, quantities as rr
+    key = next(pv.key for pv in paperdata.PAPER if pv.key.startswith("fig2.") and pv.tol is not None
                and not isinstance(pv.paper, bool))
-    other = next(pv.key for pv in rr.PAPER if pv.key.startswith("fig3.") and pv.tol is not None
+    other = next(pv.key for pv in paperdata.PAPER if pv.key.startswith("fig3.") and pv.tol is not None
                  and not isinstance(pv.paper, bool))
-    paper = {pv.key: pv.paper for pv in rr.PAPER}
+    paper = {pv.key: pv.paper for pv in paperdata.PAPER}
 
     def rows(ctx, rows_, short, bis):  # the paper's own value: it would "agree"
         rows_[key] = (paper[key], "Ours.", {})
@@ -460,7 +460,7 @@ def test_a_reproduce_row_resting_on_an_invalid_run_says_so(monkeypatch):
     monkeypatch.setattr(rr, "_fig3_rows", rows3)
     monkeypatch.setattr(rr, "_bisection", lambda ctx: None)
     why = "fig2 run: the run is invalid from t = 3 s (plant: Re = 2 > 0.1)"
-    out = {q["key"]: q for q in rr._rows({"unscorable": {"fig2": [why]}}, quick=False)}
+    out = {q["key"]: q for q in rr.quantity_rows({"unscorable": {"fig2": [why]}}, quick=False)}
     assert out[key]["verdict"] == "not comparable" and out[key]["scorable"] is False
     assert out[key]["verdict_reason"] == f"rests on 1 run(s) that are not scorable: {why}"
     assert out[key]["rests_on"] == [why] and why in out[key]["explanation"]

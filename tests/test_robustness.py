@@ -10,7 +10,7 @@ from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
 from helixcosim.cosim.master import run_scenario
 from helixcosim.control.pathmetrics import path_metrics
 from helixcosim.studies.robustness import max_error_tangent, rms_error_tangent, robustness, robustness_markdown
-from helixcosim.studies.sensitivity import _with_param, without_pixel_rounding
+from helixcosim.studies.sensitivity import with_parameter, without_pixel_rounding
 
 
 @pytest.mark.parametrize("q,value,step", [("actuator.moment", 18.89, 1e-3), ("controller.bias_yaw", 0.0523598775598, 1e-6),
@@ -27,7 +27,7 @@ def test_rms_error_tangent_matches_differences_of_the_rms(fmu_dir, q, value, ste
     unit, var = q.split(".", 1)
     r, m = [], []
     for sign in (1, -1):
-        run = run_scenario(_with_param(sc, unit, var, value + sign * step), fmu_dir=fmu_dir)
+        run = run_scenario(with_parameter(sc, unit, var, value + sign * step), fmu_dir=fmu_dir)
         ref_s = dict(ref, y0=value + sign * step) if q == "controller.y_ref" else ref
         r.append(path_metrics(run.columns, ref_s)["rms_error"])
         m.append(path_metrics(run.columns, ref_s)["max_error"])

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from helixcosim.cosim.scenario import ScenarioError, parse_scenario
-from helixcosim.studies.sensitivity import fig5_claim, local_sensitivity, write_study
+from helixcosim.studies.sensitivity import local_sensitivity
+from helixcosim.studies.sensitivity_report import fig5_claim, overall_verdict, write_study
 
 
 def short(f=2.0, eta2=10.0, stop=0.5, interface_x=0.0005):
@@ -164,4 +165,4 @@ def test_rows_resting_on_a_run_that_left_its_model_are_flagged(fmu_path, monkeyp
                for s in ("x", "y", "z"))
     assert "the run is invalid from t = 0.2 s (plant: Re = 2 > 0.1" in by[("x", "p")]["reason"]
     assert all(by[(s, "f")]["verdict"] == "pass" for s in ("x", "y", "z"))
-    assert sens._overall(st).startswith("not comparable: 6 of 12 rows")
+    assert overall_verdict(st).startswith("not comparable: 6 of 12 rows")

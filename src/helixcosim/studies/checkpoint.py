@@ -10,9 +10,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from helixcosim.studies.designs import GsaError, _is_int, digest
+from helixcosim.studies.designs import GsaError, is_int, digest
 
-__all__ = ["Checkpoint", "CHECKPOINT"]
+__all__ = ["Checkpoint", "CHECKPOINT", "dist_version"]
 
 #: Name of the checkpoint file in a study's output folder.
 CHECKPOINT = "checkpoint.jsonl"
@@ -81,7 +81,7 @@ class Checkpoint:
             Path(out).mkdir(parents=True, exist_ok=True)
             fh = open(path, "xb")
             header = {"kind": kind, "format": _FORMAT, "digest": dig,
-                      "study": definition, "salib": _version("SALib"),
+                      "study": definition, "salib": dist_version("SALib"),
                       "created": _time.strftime("%Y-%m-%dT%H:%M:%S%z")}
             cls._write(fh, [header])
         return cls(path, records, fh)
@@ -116,7 +116,7 @@ class Checkpoint:
                 raise GsaError(f"{path}: line {k} is not valid JSON ({exc}); the checkpoint is "
                                "corrupt") from None
             i = rec.get("i") if isinstance(rec, dict) else None
-            if not _is_int(i) or not 0 <= i < n:
+            if not is_int(i) or not 0 <= i < n:
                 raise GsaError(f"{path}: line {k}: {line[:120]!r} is not a run record of this study")
             if X is None:
                 why = check(rec) if check is not None else None
@@ -130,7 +130,7 @@ class Checkpoint:
             if rec.get("x") != X[i].tolist():
                 raise GsaError(f"{path}: line {k}: run {i} has parameters {rec.get('x')!r} but the "
                                f"design gives {X[i].tolist()!r} (was it sampled by another SALib "
-                               f"version than {_version('SALib')}?)")
+                               f"version than {dist_version('SALib')}?)")
             records[i] = rec
             good += len(line) + 1
         return records, good
@@ -165,7 +165,9 @@ def _short(v: Any, n: int = 60) -> str:
     return s if len(s) <= n else s[:n - 3] + "..."
 
 
-def _version(dist: str) -> str | None:
+def dist_version(dist: str) -> str | None:
+    """The installed version of the distribution ``dist`` (e.g. ``"SALib"``), or None when it
+    cannot be read (the checkpoint and the outputs record it for information only)."""
     try:
         from importlib.metadata import version
         return version(dist)

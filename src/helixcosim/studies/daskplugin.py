@@ -1,8 +1,8 @@
 """The study engine's Dask worker plugin, in a module of its own so that importing
 :mod:`helixcosim.studies.engine` (and with it the command line) does not import ``distributed``:
-only an engine on a Dask cluster loads this module (``helixcosim.studies.engine.WorkerPlugin``
-is this class, imported on first use).  It imports nothing of the project at its top: the engine
-passes what the plugin reports (its snapshot function, the event topic, the period)."""
+only an engine on a Dask cluster loads this module (when it opens its client).  It imports nothing
+of the project at its top: the engine passes what the plugin reports (its snapshot function, the
+event topic, the period)."""
 from __future__ import annotations
 
 import os

@@ -16,7 +16,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 __all__ = ["GsaError", "RunFailure", "METHODS", "ParamRange", "parse_params", "Study", "sample",
-           "digest", "analyse", "ISHIGAMI_S1", "ISHIGAMI_ST"]
+           "digest", "analyse", "failure_summary", "is_int", "ISHIGAMI_S1", "ISHIGAMI_ST"]
 
 METHODS = ("sobol", "morris")
 #: Analytic Ishigami indices for a = 7, b = 0.1 (x1, x2, x3).
@@ -110,7 +110,8 @@ def parse_params(text: str | Sequence[str]) -> tuple[ParamRange, ...]:
     return tuple(out)
 
 
-def _is_int(v: Any) -> bool:
+def is_int(v: Any) -> bool:
+    """Whether ``v`` is an integer (Python's or numpy's), and not a bool."""
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
 
@@ -158,21 +159,21 @@ class Study:
         names = [p.name for p in self.params]
         if len(set(names)) != len(names):
             raise GsaError(f"params: {names!r} names a parameter twice")
-        if not _is_int(self.n) or self.n < 2:
+        if not is_int(self.n) or self.n < 2:
             raise GsaError(f"--n {self.n!r} must be an integer >= 2")
         if self.method == "sobol" and self.n & (self.n - 1):
             raise GsaError(f"--n {self.n!r}: Sobol' sampling needs a power of two "
                            f"(e.g. {1 << (int(self.n).bit_length() - 1)} or {1 << int(self.n).bit_length()})")
-        if not _is_int(self.seed) or self.seed < 0:
+        if not is_int(self.seed) or self.seed < 0:
             raise GsaError(f"--seed {self.seed!r} must be an integer >= 0")
         if self.second_order and (self.method != "sobol" or len(self.params) < 2):
             raise GsaError(f"second_order = True needs the Sobol' method and at least 2 parameters "
                            f"(method {self.method!r}, {len(self.params)} parameter(s))")
-        if not _is_int(self.num_levels) or self.num_levels < 2 or self.num_levels % 2:
+        if not is_int(self.num_levels) or self.num_levels < 2 or self.num_levels % 2:
             raise GsaError(f"--levels {self.num_levels!r} must be an even integer >= 2")
         if not 0.0 < self.conf_level < 1.0:
             raise GsaError(f"conf_level = {self.conf_level!r} must lie in (0, 1)")
-        if not _is_int(self.num_resamples) or self.num_resamples < 2:
+        if not is_int(self.num_resamples) or self.num_resamples < 2:
             raise GsaError(f"num_resamples = {self.num_resamples!r} must be an integer >= 2")
 
     @property
@@ -240,8 +241,11 @@ def sample(study: Study) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # analysis
 # ---------------------------------------------------------------------------
-def _failures(study: Study, X: np.ndarray, reasons: Mapping[int, str], n_examples: int = 10
-              ) -> dict[str, Any]:
+def failure_summary(study: Study, X: np.ndarray, reasons: Mapping[int, str], n_examples: int = 10
+                    ) -> dict[str, Any]:
+    """The failed runs of a study, for its outputs and messages: ``count``, ``indices`` (sorted),
+    ``examples`` (up to ``n_examples``: index, parameters, reason) and ``reasons`` (the most
+    common, with their counts)."""
     idx = sorted(reasons)
     by_reason = Counter(reasons[i] for i in idx)
     return {"count": len(idx), "indices": idx,

@@ -1,4 +1,6 @@
-"""The study engine: the one place where the runs of every multi-run command are scheduled.
+"""Long file: the engine's client side and the worker side whose reports it reads belong together.
+
+The study engine: the one place where the runs of every multi-run command are scheduled.
 
 Sweeps (``run`` with a ``[sweep]``), the finite-difference runs of ``sensitivity``, the grids of
 ``reproduce`` and the Sobol'/Morris designs of ``gsa`` all hand their runs to :class:`Engine`:
@@ -10,7 +12,7 @@ Sweeps (``run`` with a ``[sweep]``), the finite-difference runs of ``sensitivity
   (no cluster to start; the run's own wall-clock alarm works there).  Every pythonfmu FMU in a
   process shares one interpreter, so a worker has one thread; each worker keeps its pool of
   FMU instances for its lifetime (:func:`helixcosim.studies.pools.worker_pool`), freed by
-  :class:`WorkerPlugin` when it closes;
+  :class:`helixcosim.studies.daskplugin.WorkerPlugin` when it closes;
 - **stalls and deaths**: a run still going ``limit`` x 1.1 + :data:`KILL_GRACE` s after its
   first step (the per-run ``timeout``; a call that never returns, e.g. in compiled code), or
   still loading and initialising its units :data:`~helixcosim.cosim.master.LOAD_TIMEOUT` x 1.1 + :data:`KILL_GRACE` s
@@ -41,8 +43,7 @@ from typing import Any
 
 from helixcosim.cosim.interrupts import check
 
-__all__ = ["Engine", "EngineError", "Progress", "usable_cpus", "KILL_GRACE", "EVENT_TOPIC",
-           "WorkerPlugin"]
+__all__ = ["Engine", "EngineError", "Progress", "usable_cpus", "KILL_GRACE", "EVENT_TOPIC"]
 
 #: seconds (plus 10 % of the limit) a run gets past its timeout before its worker is restarted:
 #: the run normally ends itself at the timeout (it is checked after every call)
@@ -222,15 +223,6 @@ def _rows_of(token: str, i: int) -> tuple[list[str], list[list[float]]] | None:
         return None if r is None or r["names"] is None else (list(r["names"]), [list(x) for x in r["rows"]])
 
 
-def __getattr__(name: str):
-    """``WorkerPlugin`` (:mod:`helixcosim.studies.daskplugin`), imported on first use: it
-    subclasses Dask's plugin, and ``distributed`` costs ~0.4 s to import."""
-    if name == "WorkerPlugin":
-        from helixcosim.studies.daskplugin import WorkerPlugin
-        return WorkerPlugin
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 # ------------------------------------------------------------------ progress
 class Progress:
     """One line on stderr: ``label [####....] done/total, rate /s, ETA`` (and failures),
@@ -375,7 +367,6 @@ class Engine:
         keep_rows : bool
             Keep each run's rows on its worker too, so a stalled run's rows can be fetched.
         """
-        from helixcosim.cosim.master import LOAD_TIMEOUT
         n = len(tasks)
         limits = list(limits) if limits is not None else [None] * n
         if self.serial:
@@ -389,91 +380,27 @@ class Engine:
         if self._scratch is None:
             import tempfile
             self._scratch = tempfile.mkdtemp(prefix="helixcosim_engine_")
-        scratch = self._scratch
-        window = window or 2 * self.n_slots()
-        queue = iter(range(n))
-        futures: dict[Any, int] = {}
-        finished: set[int] = set()
-        # i -> (start of its phase on our clock, worker, where, phase: 0 loading, 1 running)
-        seen: dict[int, tuple[float, str, list[int], int]] = {}
-
-        def submit(i: int) -> None:
-            f = cl.submit(_task, fn, self.token, i, tasks[i], bool(keep_rows and limits[i] is not None),
-                          scratch, pure=False, key=f"helixcosim-{self.token}-{i}")
-            futures[f] = i
-
-        for i in queue:
-            submit(i)
-            if len(futures) >= window:
-                break
+        batch = _ClusterRun(self, cl, fn, tasks, limits, done, lost, keep_rows)
+        batch.fill(window or 2 * self.n_slots())
         last_poll = 0.0
         any_limit = any(x is not None for x in limits)
         try:
-            while futures:
+            while batch.futures:
                 check()  # a signal: the finally below cancels what is in flight
                 try:
-                    ready = wait(list(futures), timeout=0.5, return_when=FIRST_COMPLETED).done
+                    ready = wait(list(batch.futures), timeout=0.5, return_when=FIRST_COMPLETED).done
                 except TimeoutError:
                     ready = ()
                 for f in ready:
-                    i = futures.pop(f)
-                    if i in finished:
-                        continue
-                    finished.add(i)
-                    if f.status == "finished":
-                        out = f.result()
-                    else:
-                        exc = f.exception() if f.status == "error" else None
-                        where, rows = _from_scratch(scratch, i)
-                        if where is None:
-                            where = seen.get(i, (0, "", [-1, 0, 0], 1))[2]
-                        why = (("the worker process died during this call"
-                                + ("; the rows recorded until then are kept" if rows else ""))
-                               if _killed(exc)
-                               else f"the task failed on the cluster: {type(exc).__name__}: {exc}"
-                               if exc is not None else f"the task was {f.status}")
-                        out = lost(i, where, why, rows)
-                    f.release()
-                    done(i, out)
-                    nxt = next(queue, None)
-                    if nxt is not None:
-                        submit(nxt)
+                    batch.collect(f)
                 now = _time.monotonic()
                 if now - last_poll >= 0.5:
                     last_poll = now
-                    self._track(seen, now)
+                    self._track(batch.seen, now)
                     if any_limit:
-                        for f, i in list(futures.items()):
-                            lim = limits[i]
-                            if lim is None or i not in seen or i in finished:
-                                continue
-                            start, addr, where, phase = seen[i]
-                            over = now - start
-                            budget = lim if phase else LOAD_TIMEOUT
-                            if over > budget * 1.1 + KILL_GRACE:
-                                w2, rows = _from_scratch(scratch, i)
-                                where = w2 if w2 is not None else where
-                                if rows is None:
-                                    rows = self._fetch_rows(addr, i)
-                                finished.add(i)
-                                futures.pop(f)
-                                f.cancel()
-                                what = (f"the run overstayed its wall-clock timeout of {lim} s" if phase
-                                        else f"loading the units overstayed the load budget of {budget} s")
-                                why = (f"{what} by more than {KILL_GRACE:g} s + 10 % (this call never "
-                                       "returned): its worker process was killed and restarted"
-                                       + ("; the rows recorded until then are kept" if rows else ""))
-                                done(i, lost(i, where, why, rows))
-                                self._restart(addr)
-                                nxt = next(queue, None)
-                                if nxt is not None:
-                                    submit(nxt)
+                        batch.fail_overdue(now)
         finally:
-            if futures:
-                try:
-                    cl.cancel(list(futures))
-                except Exception:  # noqa: BLE001 - cleaning up after an interruption
-                    pass
+            batch.cancel()
 
     def _track(self, seen: dict, now: float) -> None:
         """Update ``seen`` from the workers' latest reports of their runs in progress."""
@@ -516,6 +443,103 @@ class Engine:
             self.client.restart_workers([addr], timeout=60, raise_for_error=False)
         except Exception as exc:  # noqa: BLE001 - the scheduler then loses it by itself
             self.log.append(f"restart of {addr} failed: {exc}")
+
+
+class _ClusterRun:
+    """One :meth:`Engine.run` on a cluster: the tasks in flight (``futures``: future -> task
+    index), those finished, where each run is (``seen``: i -> (start of its phase on our clock,
+    worker, where, phase: 0 loading, 1 running)), and what to do as they end."""
+
+    def __init__(self, engine: Engine, client, fn: Callable, tasks: Sequence[Any],
+                 limits: list[float | None], done: Callable[[int, Any], None],
+                 lost: Callable[[int, list[int], str, Any], Any], keep_rows: bool):
+        self.engine, self.client, self.fn, self.tasks, self.limits = engine, client, fn, tasks, limits
+        self.done, self.lost, self.keep_rows = done, lost, keep_rows
+        self.scratch = engine._scratch
+        self.queue = iter(range(len(tasks)))
+        self.futures: dict[Any, int] = {}
+        self.finished: set[int] = set()
+        self.seen: dict[int, tuple[float, str, list[int], int]] = {}
+
+    def submit(self, i: int) -> None:
+        """Submit task ``i`` to the cluster."""
+        f = self.client.submit(_task, self.fn, self.engine.token, i, self.tasks[i],
+                               bool(self.keep_rows and self.limits[i] is not None), self.scratch,
+                               pure=False, key=f"helixcosim-{self.engine.token}-{i}")
+        self.futures[f] = i
+
+    def fill(self, window: int) -> None:
+        """Submit the first ``window`` tasks."""
+        for i in self.queue:
+            self.submit(i)
+            if len(self.futures) >= window:
+                break
+
+    def submit_next(self) -> None:
+        """Submit the next task in the queue, if any is left."""
+        nxt = next(self.queue, None)
+        if nxt is not None:
+            self.submit(nxt)
+
+    def collect(self, f) -> None:
+        """A task that ended: its result (or ``lost``'s, when it failed on the cluster) to
+        ``done``, and the next task in."""
+        i = self.futures.pop(f)
+        if i in self.finished:
+            return
+        self.finished.add(i)
+        if f.status == "finished":
+            out = f.result()
+        else:
+            exc = f.exception() if f.status == "error" else None
+            where, rows = _from_scratch(self.scratch, i)
+            if where is None:
+                where = self.seen.get(i, (0, "", [-1, 0, 0], 1))[2]
+            why = (("the worker process died during this call"
+                    + ("; the rows recorded until then are kept" if rows else ""))
+                   if _killed(exc)
+                   else f"the task failed on the cluster: {type(exc).__name__}: {exc}"
+                   if exc is not None else f"the task was {f.status}")
+            out = self.lost(i, where, why, rows)
+        f.release()
+        self.done(i, out)
+        self.submit_next()
+
+    def fail_overdue(self, now: float) -> None:
+        """Fail every run past its limit (or its load budget) by more than the grace, with the
+        rows it recorded, and restart its worker."""
+        from helixcosim.cosim.master import LOAD_TIMEOUT
+        for f, i in list(self.futures.items()):
+            lim = self.limits[i]
+            if lim is None or i not in self.seen or i in self.finished:
+                continue
+            start, addr, where, phase = self.seen[i]
+            over = now - start
+            budget = lim if phase else LOAD_TIMEOUT
+            if over > budget * 1.1 + KILL_GRACE:
+                w2, rows = _from_scratch(self.scratch, i)
+                where = w2 if w2 is not None else where
+                if rows is None:
+                    rows = self.engine._fetch_rows(addr, i)
+                self.finished.add(i)
+                self.futures.pop(f)
+                f.cancel()
+                what = (f"the run overstayed its wall-clock timeout of {lim} s" if phase
+                        else f"loading the units overstayed the load budget of {budget} s")
+                why = (f"{what} by more than {KILL_GRACE:g} s + 10 % (this call never "
+                       "returned): its worker process was killed and restarted"
+                       + ("; the rows recorded until then are kept" if rows else ""))
+                self.done(i, self.lost(i, where, why, rows))
+                self.engine._restart(addr)
+                self.submit_next()
+
+    def cancel(self) -> None:
+        """Cancel what is still in flight (after an interruption)."""
+        if self.futures:
+            try:
+                self.client.cancel(list(self.futures))
+            except Exception:  # noqa: BLE001 - cleaning up after an interruption
+                pass
 
 
 def _quiet_dask_logs() -> None:

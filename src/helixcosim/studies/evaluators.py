@@ -15,10 +15,10 @@ import numpy as np
 
 from helixcosim.analysis import T_SKIP
 from helixcosim.studies.designs import GsaError, ParamRange, RunFailure
-from helixcosim.studies.pools import _POOL_LOCK, _STATS, pool_stats, worker_pool
+from helixcosim.studies.pools import POOL_LOCK, count_run, pool_stats, worker_pool
 
 __all__ = ["Evaluator", "IshigamiEvaluator", "ScenarioEvaluator", "ishigami_params", "QUANTITIES",
-           "check_quantity", "quantity", "with_stop", "warm_up"]
+           "check_quantity", "quantity", "with_stop", "evaluate_chunk", "warm_up"]
 
 #: Built-in output quantities (see the module doc) and their units.
 QUANTITIES: dict[str, str] = {
@@ -312,11 +312,11 @@ class ScenarioEvaluator(Evaluator):
         if len(x) != len(self.names):
             raise GsaError(f"x has {len(x)} values for {len(self.names)} parameters")
         sc = self.scenario_at(x)
-        with _POOL_LOCK:  # a pool is not thread-safe (and FMUs in one process share one GIL)
+        with POOL_LOCK:  # a pool is not thread-safe (and FMUs in one process share one GIL)
             pool = worker_pool(self.paths, self.inprocess, self.fmu_dir)
             res = run_scenario(sc, inprocess=self.inprocess, pool=pool,
                                fmu_dir=Path(self.fmu_dir) if self.fmu_dir else None)
-            _STATS["runs"] += 1
+            count_run()
         if res.outcome == "failed":
             raise RunFailure(res.error or "run incomplete (no reason given)")
         ok, why = res.scorable()
@@ -325,8 +325,8 @@ class ScenarioEvaluator(Evaluator):
         return quantity(res.columns, self.output, self.t_skip)
 
 
-def _evaluate_chunk(evaluator: Evaluator, indices: Sequence[int],
-                    rows: np.ndarray) -> list[dict[str, Any]]:
+def evaluate_chunk(evaluator: Evaluator, indices: Sequence[int],
+                   rows: np.ndarray) -> list[dict[str, Any]]:
     """Evaluate design rows, shape (k, D), on a worker; one checkpoint record per row,
     failures included."""
     where = f"{socket.gethostname()}:{os.getpid()}"
@@ -354,7 +354,7 @@ def _evaluate_chunk(evaluator: Evaluator, indices: Sequence[int],
 
 
 def _warm(evaluator: Evaluator, x: Sequence[float]) -> dict[str, Any]:
-    _evaluate_chunk(evaluator, [-1], np.asarray([x], dtype=float))
+    evaluate_chunk(evaluator, [-1], np.asarray([x], dtype=float))
     return pool_stats()
 
 

@@ -8,16 +8,16 @@ bootstrap confidence intervals; Morris μ, μ*, σ and the confidence interval o
 
 The pieces, each usable alone:
 
-- :func:`parse_params` reads ``NAME=LOW:HIGH,...``; :class:`Study` is the study
-  definition (method, parameters, N, seed, output, ...), and :func:`sample` its design
-  matrix, shape (n_runs, D);
-- an *evaluator* (:class:`Evaluator`) maps one row of the design to one float: a
-  scenario run reduced to a quantity (:class:`ScenarioEvaluator`) or a test function
-  (:class:`IshigamiEvaluator`).  Both go through the same path (sampling, Dask
-  evaluation, checkpoint, analysis), so the Ishigami function's analytic indices check
-  the whole machinery;
+- :func:`~helixcosim.studies.designs.parse_params` reads ``NAME=LOW:HIGH,...``;
+  :class:`~helixcosim.studies.designs.Study` is the study definition (method, parameters, N, seed,
+  output, ...), and :func:`~helixcosim.studies.designs.sample` its design matrix, shape (n_runs, D);
+- an *evaluator* (:class:`~helixcosim.studies.evaluators.Evaluator`) maps one row of the design to
+  one float: a scenario run reduced to a quantity (:class:`~helixcosim.studies.evaluators.ScenarioEvaluator`)
+  or a test function (:class:`~helixcosim.studies.evaluators.IshigamiEvaluator`).  Both go through
+  the same path (sampling, Dask evaluation, checkpoint, analysis), so the Ishigami function's
+  analytic indices check the whole machinery;
 - :func:`run_study` evaluates the design on Dask, appending every completed run to the
-  checkpoint, then :func:`analyse` computes the indices and :func:`write_outputs`
+  checkpoint, then :func:`~helixcosim.studies.designs.analyse` computes the indices and :func:`write_outputs`
   writes ``indices.json``, ``indices.png`` and ``samples.npz``.
 
 Outputs (``--output``), all computed after the initial transient ``t_skip`` (default
@@ -64,8 +64,8 @@ single-thread worker processes, or an existing one (``--scheduler``), each worke
 :class:`~helixcosim.cosim.units.UnitPool` per (FMU files, mode) for its lifetime
 (:func:`helixcosim.studies.pools.worker_pool`).  The pieces live in their own modules:
 :mod:`helixcosim.studies.designs` (parameters, the study, SALib's samples and analyses),
-:mod:`helixcosim.studies.evaluators` (a design row -> a number), :mod:`helixcosim.studies.checkpoint`; this
-module runs a study and writes its outputs, and re-exports those pieces' names.
+:mod:`helixcosim.studies.evaluators` (a design row -> a number), :mod:`helixcosim.studies.checkpoint`
+(import each name from its module); this module runs a study and writes its outputs.
 """
 from __future__ import annotations
 
@@ -78,29 +78,12 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from helixcosim.studies.checkpoint import CHECKPOINT, Checkpoint, _version
-from helixcosim.studies.designs import (ISHIGAMI_S1, ISHIGAMI_ST, GsaError, ParamRange, RunFailure, Study, _failures,
-                      _is_int, analyse, digest, parse_params, sample)
-from helixcosim.studies.evaluators import (QUANTITIES, Evaluator, IshigamiEvaluator, ScenarioEvaluator, _evaluate_chunk,
-                         check_quantity, ishigami_params, quantity, warm_up, with_stop)
+from helixcosim.studies.checkpoint import CHECKPOINT, Checkpoint, dist_version
+from helixcosim.studies.designs import GsaError, Study, analyse, digest, failure_summary, is_int, parse_params, sample
 from helixcosim.studies.engine import Progress
-from helixcosim.studies.pools import close_pools, pool_stats, worker_pool
+from helixcosim.studies.evaluators import Evaluator, ScenarioEvaluator, check_quantity, evaluate_chunk, with_stop
 
-__all__ = ["GsaError", "RunFailure", "ParamRange", "parse_params", "Study", "sample",
-           "Evaluator", "ScenarioEvaluator", "IshigamiEvaluator", "ISHIGAMI_S1", "ISHIGAMI_ST",
-           "ishigami_params", "digest", "QUANTITIES", "check_quantity", "quantity", "with_stop",
-           "Checkpoint", "CHECKPOINT", "StudyResult", "run_study", "analyse", "write_outputs",
-           "worker_pool", "pool_stats", "close_pools", "UnitPoolPlugin", "warm_up", "main_gsa"]
-
-
-def __getattr__(name: str):
-    """``UnitPoolPlugin``: the old name of the engine's one worker plugin, imported on first use
-    (it subclasses Dask's plugin: importing ``distributed`` is left to the runs on a cluster)."""
-    if name == "UnitPoolPlugin":
-        from helixcosim.studies.daskplugin import WorkerPlugin
-        return WorkerPlugin
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
+__all__ = ["StudyResult", "run_study", "write_outputs", "main_gsa"]
 
 
 # ---------------------------------------------------------------------------
@@ -169,7 +152,7 @@ def _arrays(n: int, records: Mapping[int, Mapping[str, Any]]):
 def _gsa_task(payload, monitor) -> list[dict[str, Any]]:
     """One chunk of design rows on an engine worker."""
     evaluator, indices, rows = payload
-    return _evaluate_chunk(evaluator, indices, rows)
+    return evaluate_chunk(evaluator, indices, rows)
 
 
 def run_study(study: Study, evaluator: Evaluator, out: str | Path, *, client=None,
@@ -225,20 +208,7 @@ def run_study(study: Study, evaluator: Evaluator, out: str | Path, *, client=Non
     out = Path(out)
     if isinstance(evaluator, ScenarioEvaluator) and not evaluator.inprocess and not evaluator.paths:
         evaluator = evaluator.resolved()
-    ev_output = getattr(evaluator, "output", study.output)
-    if ev_output != study.output:
-        raise GsaError(f"the evaluator computes {ev_output!r} but the study's output is {study.output!r}")
-    evaluator.check(study.params)
-    evaluator.prepare()
-    if max_runs is not None and (not _is_int(max_runs) or max_runs < 0):
-        raise GsaError(f"max_runs = {max_runs!r} must be an integer >= 0")
-    if batch is not None and (not _is_int(batch) or batch < 1):
-        raise GsaError(f"--batch {batch!r} must be an integer >= 1")
-    if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
-        raise GsaError(f"--timeout {timeout!r} must be a positive number of seconds")
-    chunk = int(getattr(evaluator, "chunk", 1))
-    if chunk < 1:
-        raise GsaError(f"evaluator.chunk = {chunk!r} must be >= 1")
+    chunk = _checked_run(study, evaluator, max_runs, batch, timeout)
     try:  # the engine's options are checked before anything is written
         eng = engine if engine is not None else Engine(workers=workers, scheduler=scheduler,
                                                        client=client)
@@ -247,7 +217,6 @@ def run_study(study: Study, evaluator: Evaluator, out: str | Path, *, client=Non
     X = sample(study)
     n = X.shape[0]
     definition = study.definition(evaluator)
-    n_evaluated = 0
     try:
         if engine is None and not eng.serial:
             eng.client  # connect (or start the local cluster) before the checkpoint is created
@@ -255,34 +224,8 @@ def run_study(study: Study, evaluator: Evaluator, out: str | Path, *, client=Non
         raise GsaError(str(exc)) from None
     try:
         with Checkpoint.open(out, definition, X, resume=resume) as ck:
-            todo = [i for i in range(n) if i not in ck.records
-                    or (retry_failed and "error" in ck.records[i])]
-            if max_runs is not None:
-                todo = todo[:max_runs]
-            redo = set(todo)
-            n_done = sum(1 for i in ck.records if i not in redo)
-            n_failed = sum(1 for i, r in ck.records.items() if "error" in r and i not in redo)
-            if progress is not None:
-                progress(n_done, n, n_failed)
-            groups = [todo[k:k + chunk] for k in range(0, len(todo), chunk)]
-            # arrays, not lists: Dask would walk every element of a nested list
-            tasks = [(evaluator, np.asarray(g, dtype=np.int64), X[g]) for g in groups]
-
-            def done(j: int, recs: list[dict[str, Any]]) -> None:
-                nonlocal n_evaluated, n_done, n_failed
-                ck.append(recs)
-                n_evaluated += len(recs)
-                n_done += len(recs)
-                n_failed += sum("error" in r for r in recs)
-                if progress is not None:
-                    progress(n_done, n, n_failed)
-
-            def lost(j: int, where, why: str, rows) -> list[dict[str, Any]]:
-                return [{"i": int(i), "x": X[i].tolist(), "error": why} for i in groups[j]]
-
-            if tasks:
-                limits = None if timeout is None else [timeout * len(g) for g in groups]
-                eng.run(_gsa_task, tasks, limits=limits, done=done, lost=lost, window=batch)
+            n_evaluated = _evaluate(eng, ck, evaluator, X, chunk, retry_failed, max_runs, progress, timeout,
+                                    batch)
             y, done_mask, failed, reasons = _arrays(n, ck.records)
             paths = {"checkpoint": ck.path}
     finally:
@@ -296,6 +239,67 @@ def run_study(study: Study, evaluator: Evaluator, out: str | Path, *, client=Non
     if analysis is not None and write:
         res.paths.update(write_outputs(res, out))
     return res
+
+
+def _checked_run(study: Study, evaluator: Evaluator, max_runs: int | None, batch: int | None,
+                 timeout: float | None) -> int:
+    """Check the evaluator against the study (and prepare it) and the run options (a
+    :class:`~helixcosim.studies.designs.GsaError` names a bad one); returns the evaluator's chunk
+    (runs per task)."""
+    ev_output = getattr(evaluator, "output", study.output)
+    if ev_output != study.output:
+        raise GsaError(f"the evaluator computes {ev_output!r} but the study's output is {study.output!r}")
+    evaluator.check(study.params)
+    evaluator.prepare()
+    if max_runs is not None and (not is_int(max_runs) or max_runs < 0):
+        raise GsaError(f"max_runs = {max_runs!r} must be an integer >= 0")
+    if batch is not None and (not is_int(batch) or batch < 1):
+        raise GsaError(f"--batch {batch!r} must be an integer >= 1")
+    if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
+        raise GsaError(f"--timeout {timeout!r} must be a positive number of seconds")
+    chunk = int(getattr(evaluator, "chunk", 1))
+    if chunk < 1:
+        raise GsaError(f"evaluator.chunk = {chunk!r} must be >= 1")
+    return chunk
+
+
+def _evaluate(eng, ck: Checkpoint, evaluator: Evaluator, X: np.ndarray, chunk: int, retry_failed: bool,
+              max_runs: int | None, progress: Callable[[int, int, int], None] | None,
+              timeout: float | None, batch: int | None) -> int:
+    """Evaluate the design rows the checkpoint does not hold yet (or holds as failed, with
+    ``retry_failed``; at most ``max_runs``) on the engine, in tasks of ``chunk`` rows, appending
+    each task's records to the checkpoint as it completes; returns the number evaluated."""
+    n = X.shape[0]
+    todo = [i for i in range(n) if i not in ck.records
+            or (retry_failed and "error" in ck.records[i])]
+    if max_runs is not None:
+        todo = todo[:max_runs]
+    redo = set(todo)
+    n_evaluated = 0
+    n_done = sum(1 for i in ck.records if i not in redo)
+    n_failed = sum(1 for i, r in ck.records.items() if "error" in r and i not in redo)
+    if progress is not None:
+        progress(n_done, n, n_failed)
+    groups = [todo[k:k + chunk] for k in range(0, len(todo), chunk)]
+    # arrays, not lists: Dask would walk every element of a nested list
+    tasks = [(evaluator, np.asarray(g, dtype=np.int64), X[g]) for g in groups]
+
+    def done(j: int, recs: list[dict[str, Any]]) -> None:
+        nonlocal n_evaluated, n_done, n_failed
+        ck.append(recs)
+        n_evaluated += len(recs)
+        n_done += len(recs)
+        n_failed += sum("error" in r for r in recs)
+        if progress is not None:
+            progress(n_done, n, n_failed)
+
+    def lost(j: int, where, why: str, rows) -> list[dict[str, Any]]:
+        return [{"i": int(i), "x": X[i].tolist(), "error": why} for i in groups[j]]
+
+    if tasks:
+        limits = None if timeout is None else [timeout * len(g) for g in groups]
+        eng.run(_gsa_task, tasks, limits=limits, done=done, lost=lost, window=batch)
+    return n_evaluated
 
 
 # ---------------------------------------------------------------------------
@@ -325,8 +329,8 @@ def write_outputs(res: StudyResult, out: str | Path) -> dict[str, Path]:
            "evaluator": {k: v for k, v in res.definition.get("evaluator", {}).items() if k != "scenario"},
            "scenario": (res.definition.get("evaluator", {}).get("scenario") or {}).get("name"),
            "indices": a["indices"], "refused": a["refused"],
-           "failures": _failures(st, res.X, res.reasons),
-           "salib": _version("SALib")}
+           "failures": failure_summary(st, res.X, res.reasons),
+           "salib": dist_version("SALib")}
     paths = {"indices": write_json(out / "indices.json", doc)}
 
     def npz(p: Path) -> None:
@@ -449,7 +453,7 @@ def main_gsa(args: argparse.Namespace) -> int:
         return 1
     n_fail = int(res.failed.sum())
     if n_fail:
-        ex = _failures(study, res.X, res.reasons, 3)["examples"]
+        ex = failure_summary(study, res.X, res.reasons, 3)["examples"]
         print(f"{prog}: {n_fail} of {study.n_runs} runs failed, e.g. "
               + "; ".join(f"run {e['index']} {e['params']}: {e['reason']}" for e in ex), file=sys.stderr)
     if a["refused"]:

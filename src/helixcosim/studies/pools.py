@@ -9,13 +9,15 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["worker_pool", "pool_stats", "close_pools"]
+__all__ = ["POOL_LOCK", "worker_pool", "count_run", "pool_stats", "close_pools"]
 
-# (the engine's worker plugin, helixcosim.studies.engine.WorkerPlugin, frees them when a worker closes)
+# (the engine's worker plugin, helixcosim.studies.daskplugin.WorkerPlugin, frees them when a worker closes)
 
 # ------------------------------------------------------------- worker-side pools
 _POOLS: dict[tuple, Any] = {}
-_POOL_LOCK = threading.Lock()
+#: held while a pool's units run or close: a pool is not thread-safe (and FMUs in one process share
+#: one interpreter)
+POOL_LOCK = threading.Lock()
 _STATS: Counter = Counter()
 
 
@@ -56,6 +58,11 @@ def worker_pool(paths: Mapping[str, str], inprocess: bool = False, fmu_dir: str 
     return pool
 
 
+def count_run() -> None:
+    """Count one run on this process's pools (the ``runs`` of :func:`pool_stats`)."""
+    _STATS["runs"] += 1
+
+
 def pool_stats() -> dict[str, Any]:
     """This process's pools: ``pid``, ``pools`` created, FMU ``extractions``, ``runs``."""
     return {"pid": os.getpid(), "pools": _STATS["pools"], "extractions": _STATS["extractions"],
@@ -64,7 +71,7 @@ def pool_stats() -> dict[str, Any]:
 
 def close_pools() -> None:
     """Free every pooled unit of this process (worker teardown, interpreter exit)."""
-    with _POOL_LOCK:
+    with POOL_LOCK:
         for pool in _POOLS.values():
             pool.close()
         _POOLS.clear()

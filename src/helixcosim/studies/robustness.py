@@ -25,7 +25,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
     return, per parameter, its value, d(RMS)/dλ in each loop, the normalised sensitivities
     (λ/RMS) d(RMS)/dλ and the ratio |open| / |closed| (how much the controller reduces it)."""
     from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
-    from helixcosim.studies.sensitivity import _defaults, without_pixel_rounding
+    from helixcosim.studies.sensitivity import start_values, without_pixel_rounding
 
     scenarios, data = closed_and_open_scenarios(spec, controller, stop)
     for k, q in enumerate(params):  # named before any FMU is built or loaded
@@ -33,7 +33,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
         comp = scenarios["closed"].components.get(unit)
         if comp is None:
             raise ScenarioError(f"tangents[{k}]: {q!r}: the scenario has no unit {unit!r}")
-        if not comp.fmu.endswith(".fmu") and var not in _defaults(comp.fmu):
+        if not comp.fmu.endswith(".fmu") and var not in start_values(comp.fmu):
             raise ScenarioError(f"tangents[{k}]: {q!r}: {comp.fmu.rsplit(':', 1)[-1]} has no Real "
                                 f"parameter {var!r}")
     ref = _ref_of(data)
@@ -50,7 +50,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
         for k, q in enumerate(params):
             unit, var = q.split(".", 1)
             comp = sc.components[unit]
-            lam = float(comp.parameters.get(var, _defaults(comp.fmu)[var]))
+            lam = float(comp.parameters.get(var, start_values(comp.fmu)[var]))
             rms, drms = rms_error_tangent(res.columns, ref, k, q)
             mx, dmx = max_error_tangent(res.columns, ref, k, q)
             rows[q] = {"value": lam, "rms_error_m": rms, "d_rms_d_param": drms,

@@ -20,13 +20,17 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from helixcosim.cosim.master import RunResult, write_atomic, write_json
+from helixcosim.cosim.master import RunResult
 from helixcosim.control.pathtangents import max_error_tangent, rms_error_tangent
 from helixcosim.cosim.scenario import Component, Scenario, ScenarioError
 from helixcosim.units.glue.tangents import N_TAN
 from helixcosim.studies.study import run_many
 
-__all__ = ["PARAMETERS", "STATES", "SensitivityStudy", "local_sensitivity", "write_study"]
+__all__ = ["PARAMETERS", "STATES", "SensitivityStudy", "local_sensitivity", "start_values", "parameter_info",
+           "with_parameter", "difference_step", "without_pixel_rounding", "compare", "path_sensitivities"]
+
+# the study's outputs (sensitivity.json, sensitivities.npz, report.md, fig5.png) are written by
+# helixcosim.studies.sensitivity_report
 
 #: sensitivity parameter -> (unit owning it, its variable, floor of the difference step)
 PARAMETERS: dict[str, tuple[str, str, float]] = {
@@ -67,7 +71,7 @@ class SensitivityStudy:
         return normalised_sensitivity(self.analytic)
 
 
-def _defaults(model: str) -> dict[str, Any]:
+def start_values(model: str) -> dict[str, Any]:
     """The start values of a built-in FMU's or a Python unit's variables."""
     from helixcosim.cosim.units import PYTHON_PREFIX, load_python_unit, load_slave_class
     if model.startswith(PYTHON_PREFIX):
@@ -81,11 +85,11 @@ def without_pixel_rounding(scenario: Scenario) -> Scenario:
     for n, c in scenario.components.items():
         if c.fmu == "Tracker":
             for cam in ("cam1", "cam2"):
-                scenario = _with_param(scenario, n, f"{cam}_resolution", math.inf)
+                scenario = with_parameter(scenario, n, f"{cam}_resolution", math.inf)
     return scenario
 
 
-def _param_info(q: str) -> tuple[str, str, float]:
+def parameter_info(q: str) -> tuple[str, str, float]:
     """(unit, variable, floor of the difference step) of a study parameter: a name of
     :data:`PARAMETERS`, or 'unit.parameter' (floor 1e-3 in the parameter's unit)."""
     if q in PARAMETERS:
@@ -96,14 +100,15 @@ def _param_info(q: str) -> tuple[str, str, float]:
     raise ScenarioError(f"params: {q!r} is not one of {', '.join(PARAMETERS)} nor 'unit.parameter'")
 
 
-def _with_param(sc: Scenario, unit: str, var: str, value: float) -> Scenario:
+def with_parameter(sc: Scenario, unit: str, var: str, value: float) -> Scenario:
+    """A copy of ``sc`` with the parameter ``var`` of the component ``unit`` set to ``value``."""
     c = sc.components[unit]
     comps = dict(sc.components)
     comps[unit] = Component(c.name, c.fmu, c.every, {**c.parameters, var: value})
     return replace(sc, components=comps)
 
 
-def _difference_step(value: float, eps: float, floor: float) -> float:
+def difference_step(value: float, eps: float, floor: float) -> float:
     """δ = (v + ε max(|v|, floor)) − v: never zero, and v ± δ exactly representable."""
     return (value + eps * max(abs(value), floor)) - value
 
@@ -143,15 +148,60 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     SensitivityStudy
     """
     params = tuple(params)
+    info = _checked_params(scenario, params, tol, eps)
+    # a short name of PARAMETERS or "unit.parameter" (any Real parameter of any unit): each is
+    # one tangent direction carried along every connection (units/TANGENTS.md)
+    refs = {q: f"{info[q][0]}.{info[q][1]}" for q in params}
+    nominal = _nominal_values(scenario, params, info)
+    scenario = _recording_states(scenario)
+    groups = [params[i:i + N_TAN] for i in range(0, len(params), N_TAN)]
+    runs = _analytic_runs(scenario, groups, refs)
+    ref = _controller_reference(scenario)
+    if ref is not None:  # a closed loop: its open-loop twin too, for the robustness figure
+        twin = with_parameter(scenario, "controller", "closed_loop", False)
+        runs += [({**point, "run": "analytic-open-loop"}, sc) for point, sc in _analytic_runs(twin, groups, refs)]
+    n_analytic = len(runs)
+    steps, fd_runs = _difference_runs(scenario, params, info, nominal, eps)
+    results = run_many(runs + fd_runs, jobs=jobs, progress=progress, inprocess=inprocess, fmu_dir=fmu_dir,
+                       workers=workers, scheduler=scheduler, timeout=timeout, engine=engine,
+                       out=None if out is None else Path(out) / "runs", resume=resume)
+    failures = [f"{r.point}: {r.error}" for r in results if r.outcome == "failed"]
+    bases = results[:len(groups)]
+    for b in bases:
+        if b.outcome == "failed":
+            raise RuntimeError(f"the analytic run failed: {b.error}")
+    base = bases[0]
+    t = base.columns["time"]
+    analytic = np.stack([np.column_stack([b.columns[f"plant.tan{j}_{s}"] for s in STATES])
+                         for b, group in zip(bases, groups) for j in range(len(group))], axis=-1)
+    breaks = sorted({c for b in bases for c in b.tangent_breaks})
+    by_key = {(r.point.get("eps"), r.point.get("param"), r.point.get("sign")): r
+              for r in results[n_analytic:] if r.outcome != "failed" and len(r.columns["time"]) >= len(t)}
+    fd = _central_differences(by_key, params, steps, len(t))
+    comparison = _comparison(t, analytic, fd, params, tol, breaks, _not_scorable(results))
+    path = None
+    if ref is not None:
+        opens = results[len(groups):n_analytic]
+        _check_open_loop_twin(opens)
+        fine = min(eps)
+        path = path_sensitivities(params, groups, refs, steps[fine], ref, bases, opens,
+                                  {q: (by_key.get((fine, q, 1)), by_key.get((fine, q, -1)))
+                                   for q in params})
+    return SensitivityStudy(scenario, params, nominal, steps, t, _states(base), analytic, fd,
+                            comparison, _ranking(analytic, params, nominal), _step_out(base), tol,
+                            failures, breaks, path)
+
+
+def _checked_params(scenario: Scenario, params: tuple[str, ...], tol: float,
+                    eps: tuple[float, float]) -> dict[str, tuple[str, str, float]]:
+    """The study's parameters, tolerance and steps checked against the scenario (a
+    :class:`ScenarioError` names the bad one); returns :func:`parameter_info` of each parameter."""
     if not params:
         raise ScenarioError("params: at least one parameter is needed")
     if len(set(params)) != len(params):
         raise ScenarioError(f"params: {list(params)!r} names a parameter twice")
-    # a short name of PARAMETERS or "unit.parameter" (any Real parameter of any unit): each is
-    # one tangent direction carried along every connection (units/TANGENTS.md)
-    info = {q: _param_info(q) for q in params}
-    refs = {q: f"{info[q][0]}.{info[q][1]}" for q in params}
-    if len(set(refs.values())) != len(params):
+    info = {q: parameter_info(q) for q in params}
+    if len({f"{info[q][0]}.{info[q][1]}" for q in params}) != len(params):
         raise ScenarioError(f"params: {list(params)!r} names a parameter twice")
     for q in params:
         unit = info[q][0]
@@ -171,80 +221,100 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
     for e in eps:
         if not (0 < e < 0.1):
             raise ScenarioError(f"eps: {e!r} must be in (0, 0.1)")
+    return info
 
+
+def _nominal_values(scenario: Scenario, params: tuple[str, ...],
+                    info: dict[str, tuple[str, str, float]]) -> dict[str, float]:
+    """Each parameter's value in the scenario (its unit's start value when the scenario sets none)."""
     nominal: dict[str, float] = {}
     for q in params:
         unit, var, _ = info[q]
         comp = scenario.components[unit]
-        defaults = _defaults(comp.fmu)
+        defaults = start_values(comp.fmu)
         if var not in defaults:
             raise ScenarioError(f"params: {q!r}: {comp.fmu} has no parameter {var!r}")
         nominal[q] = float(comp.parameters.get(var, defaults[var]))
+    return nominal
+
+
+def _recording_states(scenario: Scenario) -> Scenario:
+    """The scenario as every run of the study runs it: recording the plant's states, without a
+    tracker's pixel rounding."""
     outs = scenario.outputs
     if outs.variables is not None:  # every run records the plant's states
         more = tuple(f"plant.{st}" for st in STATES if f"plant.{st}" not in outs.variables)
         scenario = replace(scenario, outputs=replace(outs, variables=tuple(outs.variables) + more))
-    scenario = without_pixel_rounding(scenario)
-    groups = [params[i:i + N_TAN] for i in range(0, len(params), N_TAN)]
-    runs: list[tuple[dict[str, Any], Scenario]] = [
-        ({"run": "analytic", **({"group": g} if len(groups) > 1 else {})},
-         replace(scenario, tangents=tuple(refs[q] for q in group)))
-        for g, group in enumerate(groups)]
-    ref = _controller_reference(scenario)
-    if ref is not None:  # a closed loop: its open-loop twin too, for the robustness figure
-        twin = _with_param(scenario, "controller", "closed_loop", False)
-        runs += [({"run": "analytic-open-loop", **({"group": g} if len(groups) > 1 else {})},
-                  replace(twin, tangents=tuple(refs[q] for q in group)))
-                 for g, group in enumerate(groups)]
-    n_analytic = len(runs)
+    return without_pixel_rounding(scenario)
+
+
+def _analytic_runs(scenario: Scenario, groups: list[tuple[str, ...]],
+                   refs: dict[str, str]) -> list[tuple[dict[str, Any], Scenario]]:
+    """One (point, scenario) per group of at most N_TAN parameters, each a tangent direction."""
+    return [({"run": "analytic", **({"group": g} if len(groups) > 1 else {})},
+             replace(scenario, tangents=tuple(refs[q] for q in group)))
+            for g, group in enumerate(groups)]
+
+
+def _difference_runs(scenario: Scenario, params: tuple[str, ...], info: dict[str, tuple[str, str, float]],
+                     nominal: dict[str, float], eps: tuple[float, float]
+                     ) -> tuple[dict[float, dict[str, float]], list[tuple[dict[str, Any], Scenario]]]:
+    """The difference steps (eps -> parameter -> δ) and the perturbed runs, λ ± δ at each eps."""
     steps: dict[float, dict[str, float]] = {}
+    runs: list[tuple[dict[str, Any], Scenario]] = []
     for e in eps:
         steps[e] = {}
         for q in params:
             unit, var, floor = info[q]
-            d = _difference_step(nominal[q], e, floor)
+            d = difference_step(nominal[q], e, floor)
             steps[e][q] = d
             for sign in (+1, -1):
                 runs.append(({"run": "fd", "eps": e, "param": q, "sign": sign},
-                             _with_param(scenario, unit, var, nominal[q] + sign * d)))
-    results = run_many(runs, jobs=jobs, progress=progress, inprocess=inprocess, fmu_dir=fmu_dir,
-                       workers=workers, scheduler=scheduler, timeout=timeout, engine=engine,
-                       out=None if out is None else Path(out) / "runs", resume=resume)
-    failures = [f"{r.point}: {r.error}" for r in results if r.outcome == "failed"]
-    bases = results[:len(groups)]
-    for b in bases:
-        if b.outcome == "failed":
-            raise RuntimeError(f"the analytic run failed: {b.error}")
-    # runs that ended early or left their model (units/OUTCOMES.md): the rows resting on them are
-    # flagged "not comparable" in the comparison table, never scored as if they were valid
+                             with_parameter(scenario, unit, var, nominal[q] + sign * d)))
+    return steps, runs
+
+
+def _not_scorable(results: Sequence[RunResult]) -> dict[str | None, list[str]]:
+    """The runs that ended early or left their model (units/OUTCOMES.md), by the parameter they
+    perturb (None: an analytic run): the rows resting on them are flagged "not comparable" in the
+    comparison table, never scored as if they were valid."""
     not_scorable: dict[str | None, list[str]] = {}
     for r in results:
         ok, why = r.scorable()
         if not ok and r.outcome != "failed":
             not_scorable.setdefault(r.point.get("param"), []).append(f"{r.point}: {why}")
-    base = bases[0]
-    t = base.columns["time"]
-    k = len(params)
-    analytic = np.stack([np.column_stack([b.columns[f"plant.tan{j}_{s}"] for s in STATES])
-                         for b, group in zip(bases, groups) for j in range(len(group))], axis=-1)
-    breaks = sorted({c for b in bases for c in b.tangent_breaks})
-    fd: dict[float, np.ndarray] = {e: np.full((len(t), 6, k), np.nan) for e in eps}
-    by_key = {(r.point.get("eps"), r.point.get("param"), r.point.get("sign")): r
-              for r in results[n_analytic:] if r.outcome != "failed" and len(r.columns["time"]) >= len(t)}
-    for e in eps:
+    return not_scorable
+
+
+def _central_differences(by_key: dict[tuple, RunResult], params: tuple[str, ...],
+                         steps: dict[float, dict[str, float]], n: int) -> dict[float, np.ndarray]:
+    """eps -> the central differences of the states, shape (n, 6, k); NaN where a perturbed run
+    is missing."""
+    fd: dict[float, np.ndarray] = {e: np.full((n, 6, len(params)), np.nan) for e in steps}
+    for e in steps:
         for j, q in enumerate(params):
             plus, minus = by_key.get((e, q, 1)), by_key.get((e, q, -1))
             if plus is None or minus is None:
                 continue
-            fd[e][:, :, j] = (_states(plus)[:len(t)] - _states(minus)[:len(t)]) / (2.0 * steps[e][q])
+            fd[e][:, :, j] = (_states(plus)[:n] - _states(minus)[:n]) / (2.0 * steps[e][q])
+    return fd
 
-    from helixcosim.analysis import step_out as _step_out
+
+def _step_out(base: RunResult) -> dict[str, Any]:
+    """:func:`helixcosim.analysis.step_out` of the analytic run, or why it cannot be computed."""
+    from helixcosim.analysis import step_out
     try:
-        so = _step_out(base.columns)
+        return step_out(base.columns)
     except ValueError as exc:
-        so = {"step_out": None, "reason": str(exc)}
+        return {"step_out": None, "reason": str(exc)}
+
+
+def _comparison(t: np.ndarray, analytic: np.ndarray, fd: dict[float, np.ndarray], params: tuple[str, ...],
+                tol: float, breaks: list[str], not_scorable: dict[str | None, list[str]]) -> list[dict[str, Any]]:
+    """One row per parameter and state: :func:`compare`'s verdict, qualified where the tangents
+    are not carried across a connection or the row rests on runs that are not scorable."""
     comparison = []
-    fine, coarse_eps = min(eps), max(eps)
+    fine, coarse_eps = min(fd), max(fd)
     for j, q in enumerate(params):
         for i, s in enumerate(STATES):
             row: dict[str, Any] = {"state": s, "param": q, "tolerance": tol}
@@ -261,27 +331,29 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
                 row.update(verdict="not comparable", not_scorable=rests_on,
                            reason=f"rests on {len(rests_on)} run(s) that are not scorable: {rests_on[0]}")
             comparison.append(row)
+    return comparison
 
-    # ranking per state: the scaled sensitivity max_t |S λ| (state change per relative change)
+
+def _ranking(analytic: np.ndarray, params: tuple[str, ...], nominal: dict[str, float]
+             ) -> dict[str, list[dict[str, Any]]]:
+    """The parameters per state, ranked by the scaled sensitivity max_t |S λ| (state change per
+    relative change of the parameter)."""
     ranking = {}
     for i, s in enumerate(STATES):
         rows = [{"param": q, "scaled": float(np.max(np.abs(analytic[:, i, j])) * abs(nominal[q]))}
                 for j, q in enumerate(params)]
         ranking[s] = sorted(rows, key=lambda r: -r["scaled"])
-    path = None
-    if ref is not None:
-        opens = results[len(groups):n_analytic]
-        for o in opens:
-            if o.outcome == "failed":
-                raise RuntimeError(f"the open-loop twin's analytic run failed: {o.error}")
-            ok, why = o.scorable()
-            if not ok:
-                raise RuntimeError(f"the open-loop twin's analytic run cannot be scored: {why}")
-        path = path_sensitivities(params, groups, refs, steps[fine], ref, bases, opens,
-                                  {q: (by_key.get((fine, q, 1)), by_key.get((fine, q, -1)))
-                                   for q in params})
-    return SensitivityStudy(scenario, params, nominal, steps, t, _states(base), analytic, fd,
-                            comparison, ranking, so, tol, failures, breaks, path)
+    return ranking
+
+
+def _check_open_loop_twin(opens: Sequence[RunResult]) -> None:
+    """The open-loop twin's analytic runs must have run and be scorable (a RuntimeError says why)."""
+    for o in opens:
+        if o.outcome == "failed":
+            raise RuntimeError(f"the open-loop twin's analytic run failed: {o.error}")
+        ok, why = o.scorable()
+        if not ok:
+            raise RuntimeError(f"the open-loop twin's analytic run cannot be scored: {why}")
 
 
 #: the controller's reference parameters -> the path keywords of helixcosim.control.refpath.path_from_ref
@@ -296,7 +368,7 @@ def _controller_reference(scenario: Scenario) -> dict[str, Any] | None:
     comp = scenario.components.get("controller")
     if comp is None or not comp.fmu.startswith("python:"):
         return None
-    values = {**_defaults(comp.fmu), **comp.parameters}
+    values = {**start_values(comp.fmu), **comp.parameters}
     if "closed_loop" not in values or "ref_kind" not in values:
         return None
     from helixcosim.control.refpath import ref_from_params
@@ -387,136 +459,3 @@ def compare(t: np.ndarray, an: np.ndarray, fine: np.ndarray, coarse: np.ndarray,
                           f"{tol:g}: this check cannot judge S here (a larger --eps lowers rounding "
                           "noise, a smaller one truncation)")
     return row
-
-
-def fig5_claim(study: SensitivityStudy) -> dict[str, Any]:
-    """The paper's claim for Fig. 5: the six states are more sensitive to f than to p, except
-    yaw (β) and pitch (γ).  Compares the scaled sensitivities max_t |S λ| of f and p per state."""
-    if not {"f", "p"} <= set(study.params):
-        return {"checked": False, "reason": "needs both f and p"}
-    per_state = {}
-    for s in STATES:
-        sc = {r["param"]: r["scaled"] for r in study.ranking[s]}
-        per_state[s] = {"f": sc["f"], "p": sc["p"], "f_dominates": sc["f"] > sc["p"]}
-    expected = {s: s not in ("beta", "gamma") for s in STATES}
-    agree = {s: per_state[s]["f_dominates"] == expected[s] for s in STATES}
-    return {"checked": True, "per_state": per_state, "paper_says_f_dominates": expected,
-            "agrees": agree, "all_agree": all(agree.values())}
-
-
-def write_study(study: SensitivityStudy, out: Path, figure: bool = True) -> dict[str, Path]:
-    """Write sensitivity.json, sensitivities.npz, report.md (and fig5.png) into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    claim = fig5_claim(study)
-    doc = {"scenario": study.scenario.name, "params": list(study.params), "nominal": study.nominal,
-           "units": {q: UNITS.get(q, "") for q in study.params}, "tangent_breaks": study.tangent_breaks,
-           "difference_steps": {str(e): v for e, v in study.steps.items()},
-           "tolerance": study.tolerance, "step_out": study.step_out,
-           "comparison": study.comparison, "ranking": study.ranking, "fig5_claim": claim,
-           "failures": study.failures,
-           "verdict": _overall(study)}
-    if study.path is not None:
-        doc["path_metrics"] = study.path
-    paths = {}
-    paths["json"] = write_json(out / "sensitivity.json", doc)
-
-    def npz(p: Path) -> None:
-        with open(p, "wb") as fh:
-            np.savez(fh, time=study.time, states=study.states, analytic=study.analytic,
-                     normalised=study.normalised, params=np.array(study.params),
-                     **{f"fd_eps{e:g}": v for e, v in study.fd.items()})
-    paths["npz"] = write_atomic(out / "sensitivities.npz", npz)
-    if figure:
-        from helixcosim.paper.figures import fig5_sensitivities
-        paths["figure"] = fig5_sensitivities(study.time, study.states, study.normalised,
-                                             list(study.params), out / "fig5.png",
-                                             title=f"{study.scenario.name}: states and normalised sensitivities")
-    paths["report"] = write_atomic(out / "report.md", lambda p: p.write_text(_report_md(study, doc)))
-    return paths
-
-
-def _path_md(rows: list[dict[str, Any]]) -> list[str]:
-    """The path metrics' sensitivities as a Markdown table (closed loop beside open loop)."""
-    def g(v):
-        return "" if v is None else f"{v:.3g}"
-    c0, o0 = rows[0]["closed"], rows[0]["open"]
-    out = ["## Path metrics", "",
-           f"RMS cross-track error: closed loop {c0['rms_error_m'] * 1e3:.3f} mm, open-loop twin "
-           f"(`controller.closed_loop = false`) {o0['rms_error_m'] * 1e3:.3f} mm; maximum "
-           f"{c0['max_error_m'] * 1e3:.3f} mm and {o0['max_error_m'] * 1e3:.3f} mm. Derivatives in m per "
-           "unit of the parameter, from the tangents; the closed loop's checked against central "
-           "differences of the metric over the perturbed whole runs. The reduction |open| / |closed| "
-           "of d(RMS)/dλ is how much the controller makes the path robust to the parameter.", "",
-           "| param | d(RMS)/dλ closed | central diff. | rel. diff. | d(max)/dλ closed | central diff. | "
-           "d(RMS)/dλ open | d(max)/dλ open | reduction |",
-           "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        c, o = r["closed"], r["open"]
-        out.append(f"| {r['param']} | {g(c['d_rms'])} | {g(c.get('d_rms_fd'))} | {g(c.get('rel_diff_rms'))} | "
-                   f"{g(c['d_max'])} | {g(c.get('d_max_fd'))} | {g(o['d_rms'])} | {g(o['d_max'])} | "
-                   f"{g(r['reduction'])} |")
-    notes = [f"- {r['param']}: {r['note']}" for r in rows if r.get("note")]
-    return out + [""] + (notes + [""] if notes else [])
-
-
-def _overall(study: SensitivityStudy) -> str:
-    verdicts = {r["verdict"] for r in study.comparison}
-    if "failed" in verdicts or "fail" in verdicts:
-        return "fail"
-    if "not comparable" in verdicts:
-        n = sum(r["verdict"] == "not comparable" for r in study.comparison)
-        return (f"not comparable: {n} of {len(study.comparison)} rows rest on runs that ended early or "
-                "left their model (see each row's reason)")
-    if "not applicable" in verdicts:
-        n = sum(r["verdict"] == "not applicable" for r in study.comparison)
-        return (f"pass where judged; {n} of {len(study.comparison)} not applicable (the central "
-                "differences do not resolve S to the tolerance)")
-    return "pass"
-
-
-def _report_md(study: SensitivityStudy, doc: dict) -> str:
-    lines = [f"# Local sensitivities: {study.scenario.name}", "",
-             "Parameters: " + ", ".join(f"{q} = {study.nominal[q]:g} {UNITS.get(q, '')}".rstrip()
-                                        for q in study.params) + ".",
-             f"Analytic S (the plant's state tangents, the sensitivity ODE) against central differences of whole "
-             f"co-simulations at relative steps {', '.join(f'{e:g}' for e in study.steps)}; "
-             f"tolerance {study.tolerance:g} on max_t |S_an − S_fd| / max_t |S_fd|.", "",
-             f"**Verdict: {doc['verdict']}**", ""]
-    lines += ["Each parameter is a tangent direction carried along every connection "
-              "(units/TANGENTS.md), in open and closed loops alike; a tracker's pixel rounding "
-              "(derivative 0) is off in every run of the check.", ""]
-    if study.tangent_breaks:
-        lines += ["The tangents are **not** carried across: " + ", ".join(study.tangent_breaks)
-                  + " (units without tangent directions); a mismatch there is reported as not "
-                    "applicable.", ""]
-    if study.path is not None:
-        lines += _path_md(study.path)
-    so = study.step_out
-    if so.get("step_out"):
-        lines += ["The robot is past step-out in this run: it slips behind the field, and its "
-                  "sensitivities grow with time. The comparison is still judged wherever the central "
-                  "differences at the two steps resolve S to the tolerance.", ""]
-    lines += ["| state | param | max rel diff | at t [s] | FD step agreement | FD error (bound) | verdict |",
-              "|---|---|---|---|---|---|---|"]
-    for r in study.comparison:
-        rel = r.get("max_rel_diff")
-        lines.append(f"| {r['state']} | {r['param']} | {'' if rel is None else f'{rel:.2e}'} | "
-                     f"{r.get('at_time', float('nan')):.3f} | {r.get('fd_step_agreement', float('nan')):.1e} | "
-                     f"{r.get('fd_error', float('nan')):.1e} | {r['verdict']} |")
-    reasons = sorted({r["reason"] for r in study.comparison if r["verdict"] in ("not applicable", "not comparable")})
-    if reasons:
-        lines += ["", "Not applicable: " + "; ".join(reasons) + "."]
-    lines += ["", "## Ranking per state (scaled sensitivity max_t |S λ|, state units)", ""]
-    for s, rows in study.ranking.items():
-        lines.append(f"- {s}: " + " > ".join(f"{r['param']} ({r['scaled']:.3g})" for r in rows))
-    claim = doc["fig5_claim"]
-    if claim.get("checked"):
-        lines += ["", "## The paper's claim (Fig. 5): more sensitive to f than to p, except yaw β and pitch γ", ""]
-        for s, v in claim["per_state"].items():
-            lines.append(f"- {s}: f {v['f']:.3g} vs p {v['p']:.3g} → f dominates: {v['f_dominates']} "
-                         f"(paper: {claim['paper_says_f_dominates'][s]}; "
-                         f"{'agrees' if claim['agrees'][s] else 'differs'})")
-    if study.failures:
-        lines += ["", "## Failed runs", ""] + [f"- {f}" for f in study.failures]
-    return "\n".join(lines) + "\n"

@@ -123,12 +123,12 @@ class _ScenarioFailure:
 def _scenario_task(payload, monitor) -> RunResult | _ScenarioFailure:
     """One run on an engine worker: its units from the worker's pool."""
     point, scenario, kwargs, paths = payload
-    from helixcosim.studies.pools import _STATS, worker_pool
+    from helixcosim.studies.pools import count_run, worker_pool
     pool = None
     if paths is not None:
         pool = worker_pool(paths, bool(kwargs.get("inprocess")),
                            str(kwargs["fmu_dir"]) if kwargs.get("fmu_dir") else None)
-        _STATS["runs"] += 1
+        count_run()
     try:
         res = run_scenario(scenario, point=point, pool=pool, monitor=monitor, **kwargs)
     except ScenarioError as exc:
@@ -198,13 +198,7 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
     todo = [i for i in range(n) if i not in have]
     limits = [timeout if timeout is not None else points[i][1].experiment.timeout for i in todo]
     paths = None if eng.serial else _resolve([points[i] for i in todo], kwargs)
-    tasks = []
-    for i, lim in zip(todo, limits):
-        point, sc = points[i]
-        kw = dict(kwargs)
-        if lim is not None:
-            kw["timeout"] = lim
-        tasks.append((point, sc, kw, paths))
+    tasks = [_task_of(points[i], kwargs, lim, paths) for i, lim in zip(todo, limits)]
     n_done = [len(have)]
     if progress:  # announced before the first run: 0/N (or what a resumed study has)
         progress(n_done[0], n)
@@ -228,24 +222,7 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
 
     def lost(j: int, where: list[int], why: str, rows) -> RunResult:
         point, sc = points[todo[j]]
-        unames = list(sc.components)
-        ui, code, k = where
-        if 0 <= ui < len(unames):
-            c = sc.components[unames[ui]]
-            fmu = not (kwargs.get("inprocess") or c.fmu.startswith(PYTHON_PREFIX))
-            unit, call = unames[ui], call_name(code, fmu)
-        else:
-            unit, call = "master", "run"
-        h = kwargs.get("step") or sc.experiment.step
-        err = CosimError(unit, call, sc.experiment.start + k * h, why)
-        cols = {}
-        if rows:
-            names, data = rows
-            arr = np.array(data, dtype=float)
-            if arr.size:
-                cols = {nm: arr[:, j] for j, nm in enumerate(names)}
-        return RunResult(sc, cols, False, str(err), 0.0,
-                         "inprocess" if kwargs.get("inprocess") else "cosim", dict(point))
+        return _lost_run(point, sc, kwargs, where, why, rows)
 
     try:
         if tasks:
@@ -256,6 +233,42 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
         if ck is not None:
             ck.close()
     return results  # type: ignore[return-value]
+
+
+def _task_of(point_scenario: tuple[dict[str, Any], Scenario], kwargs: dict[str, Any], limit: float | None,
+             paths: dict[str, str] | None) -> tuple:
+    """One engine task of :func:`_scenario_task`: (point, scenario, run_scenario's keywords with the
+    run's ``timeout``, the resolved FMU paths)."""
+    point, sc = point_scenario
+    kw = dict(kwargs)
+    if limit is not None:
+        kw["timeout"] = limit
+    return (point, sc, kw, paths)
+
+
+def _lost_run(point: dict[str, Any], sc: Scenario, kwargs: dict[str, Any], where: list[int], why: str,
+              rows) -> RunResult:
+    """The failed result of a run whose worker died or was restarted: its error names the unit,
+    the call and the simulated time ``where`` says it was in ([unit index, call code, step]), and
+    it keeps the ``rows`` ((names, rows) or None) it had recorded."""
+    unames = list(sc.components)
+    ui, code, k = where
+    if 0 <= ui < len(unames):
+        c = sc.components[unames[ui]]
+        fmu = not (kwargs.get("inprocess") or c.fmu.startswith(PYTHON_PREFIX))
+        unit, call = unames[ui], call_name(code, fmu)
+    else:
+        unit, call = "master", "run"
+    h = kwargs.get("step") or sc.experiment.step
+    err = CosimError(unit, call, sc.experiment.start + k * h, why)
+    cols = {}
+    if rows:
+        names, data = rows
+        arr = np.array(data, dtype=float)
+        if arr.size:
+            cols = {nm: arr[:, j] for j, nm in enumerate(names)}
+    return RunResult(sc, cols, False, str(err), 0.0,
+                     "inprocess" if kwargs.get("inprocess") else "cosim", dict(point))
 
 
 def _resolve(points, kwargs) -> dict[str, str]:
