@@ -14,7 +14,8 @@ import pytest
 
 from helixcosim.studies import study
 from helixcosim.cli import make_parser
-from helixcosim.paper.reproduce import PAPER, SCENARIOS, reproduce
+from helixcosim.paper.paperdata import PAPER
+from helixcosim.paper.reproduce import SCENARIOS, reproduce
 from helixcosim.cosim.scenario import load_scenario
 
 FIGURES = ("fig2", "fig3", "fig4", "fig7", "fig8")
@@ -198,7 +199,7 @@ def test_step_out_frequency_is_measured_by_bisection(quick):
 def test_every_quantity_has_a_verdict(quick):
     """agrees (within the stated tolerance), differs (with its reason) or not comparable (why), or
     not measured; the table says which."""
-    from helixcosim.paper.reproduce import VERDICTS, verdict_counts
+    from helixcosim.paper.quantities import VERDICTS, verdict_counts
     doc = json.loads((quick["out"] / "report.json").read_text())
     md = (quick["out"] / "report.md").read_text()
     assert "| verdict |" in md

@@ -1,4 +1,6 @@
-"""Figures of a run in the style of Venezian & Khalil (Figs. 2, 3, 4, 5, 7, 8).
+"""Long file: one drawing function per figure of the paper and the helpers they share.
+
+Figures of a run in the style of Venezian & Khalil (Figs. 2, 3, 4, 5, 7, 8).
 
 Each function draws one figure from recorded columns (the data contract of
 :mod:`helixcosim.analysis`: ``cols["time"]`` [s] and ``cols["<component>.<variable>"]``),

@@ -1,12 +1,13 @@
 """The reproduction's measurements: our value of every paper quantity, computed from the runs.
 
-One ``_measure_*`` function per built-in scenario (fig2, fig3, fig4, and figs. 7/8 as
-``_measure_exp``) turns a scenario's :class:`~helixcosim.cosim.master.RunResult` into a plain dict of
-numbers with :mod:`helixcosim.analysis`; :func:`_measure_step_out` runs its own co-simulations (a
-bisection on the field frequency) and :func:`_openloop_variant` makes the open-loop check's
+One ``measure_*`` function per built-in scenario (fig2, fig3, fig4, and figs. 7/8 as
+``measure_exp``) turns a scenario's :class:`~helixcosim.cosim.master.RunResult` into a plain dict of
+numbers with :mod:`helixcosim.analysis`; :func:`measure_step_out` runs its own co-simulations (a
+bisection on the field frequency) and :func:`openloop_variant` makes the open-loop check's
 scenario.  A measurement that cannot be taken is None, its reason appended to ``errs``.  The driver
 (:func:`helixcosim.paper.reproduce.reproduce`) calls these; the report's texts
-(:mod:`helixcosim.paper.report`) read their dicts.
+(:mod:`helixcosim.paper.quantities`) read their dicts, with :func:`phase_value` and
+:func:`sync_ratio`.
 """
 from __future__ import annotations
 
@@ -25,18 +26,20 @@ from helixcosim.studies import study
 from helixcosim.cosim.master import RunResult, run_scenario
 from helixcosim.cosim.scenario import Component, Scenario
 
+__all__ = ["SYNC_THRESHOLD", "TRACKED_POSITIONS", "scenario_variant", "scenario_param", "phase_value",
+           "sync_ratio", "measure_fig2", "measure_fig3", "measure_fig4", "measure_exp", "measure_step_out",
+           "openloop_variant"]
+
 #: Mean spin/field rotation-rate ratio below which a robot counts as stepped out [1].
 SYNC_THRESHOLD = 0.95
-_EST = ("est_x", "est_y", "est_z")
+#: The tracker's position estimates (Figs. 7, 8 are measured on them when they are recorded).
+TRACKED_POSITIONS = ("est_x", "est_y", "est_z")
 
 
 # ---------------------------------------------------------------------------
 # small helpers
 # ---------------------------------------------------------------------------
-_fin = finite_or_none  # the one cleaner (helixcosim.cosim.fileio)
-
-
-def _shorten(sc: Scenario, stop: float | None = None, sweep: Mapping | None = None,
+def scenario_variant(sc: Scenario, stop: float | None = None, sweep: Mapping | None = None,
              params: Mapping[str, Mapping[str, Any]] | None = None) -> Scenario:
     """A copy of ``sc`` with another stop time, sweep or component parameters."""
     ex = sc.experiment if stop is None else dataclasses.replace(sc.experiment, stop=float(stop))
@@ -48,17 +51,18 @@ def _shorten(sc: Scenario, stop: float | None = None, sweep: Mapping | None = No
                                sweep=sc.sweep if sweep is None else {k: tuple(v) for k, v in sweep.items()})
 
 
-def _param(sc: Scenario, unit: str, name: str, default: Any = None) -> Any:
+def scenario_param(sc: Scenario, unit: str, name: str, default: Any = None) -> Any:
+    """The parameter ``name`` of the component ``unit`` as the scenario sets it, else ``default``."""
     comp = sc.components.get(unit)
     return default if comp is None else comp.parameters.get(name, default)
 
 
-def _measure_step_out(fig3: Scenario, eta: float, quick: bool, errs: list[str],
+def measure_step_out(fig3: Scenario, eta: float, quick: bool, errs: list[str],
                       fmu_dir: Path | None) -> dict[str, Any] | None:
     """The step-out frequency in one medium, measured (:func:`helixcosim.analysis.step_out_frequency`):
     the fig3 set-up (ideal radial control, p = 75 mm) with the robot wholly in a fluid of ``eta``
     [Pa s], one co-simulation per trial frequency, judged over whole slip cycles."""
-    base = _shorten(fig3, sweep={}, params={"plant": {"eta1": eta, "eta2": eta, "interface_x": 10.0}})
+    base = scenario_variant(fig3, sweep={}, params={"plant": {"eta1": eta, "eta2": eta, "interface_x": 10.0}})
     base = dataclasses.replace(base, outputs=dataclasses.replace(
         base.outputs, variables=["plant.spin_rate", "plant.field_rate_x", "plant.field_rate_y",
                                  "plant.field_rate_z"], decimate=1))
@@ -66,7 +70,7 @@ def _measure_step_out(fig3: Scenario, eta: float, quick: bool, errs: list[str],
 
     def run(f: float) -> Mapping[str, np.ndarray]:
         stop = round(an.T_SKIP + turns / f, 2)
-        sc = _shorten(base, stop=stop, params={"actuator": {"f": float(f)}})
+        sc = scenario_variant(base, stop=stop, params={"actuator": {"f": float(f)}})
         res = run_scenario(sc, fmu_dir=fmu_dir)
         if res.outcome == "failed":
             raise RuntimeError(f"the run at f = {f:g} Hz failed: {res.error}")
@@ -90,17 +94,20 @@ def _safe(fn: Callable[[], Any], errors: list[str], what: str) -> Any:
         return None
 
 
-def _phase(speed: Mapping | None, medium: str, key: str) -> float | None:
+def phase_value(speed: Mapping | None, medium: str, key: str) -> float | None:
+    """``speed[medium][key]`` of a :func:`helixcosim.analysis.mean_speed_per_medium` result, finite
+    or None (also when the medium was not visited)."""
     if not speed or not speed.get(medium):
         return None
-    return _fin(speed[medium].get(key))
+    return finite_or_none(speed[medium].get(key))
 
 
-def _ratio(medium: str, so: Mapping | None) -> float | None:
+def sync_ratio(medium: str, so: Mapping | None) -> float | None:
+    """The spin/field rate ratio in ``medium`` of a :func:`helixcosim.analysis.step_out` result,
+    finite or None."""
     if not so or not so.get(medium):
         return None
-    return _fin(so[medium].get("ratio"))
-
+    return finite_or_none(so[medium].get("ratio"))
 
 
 # ---------------------------------------------------------------------------
@@ -125,7 +132,8 @@ def _windowed_wobble(c, speed: Mapping | None, medium: str, width: float = an.SM
     return out
 
 
-def _measure_fig2(res: RunResult, errs: list[str]) -> dict[str, Any]:
+def measure_fig2(res: RunResult, errs: list[str]) -> dict[str, Any]:
+    """Fig. 2: speeds, wobble (per phase and over 1 s windows), step-out and RMSE per medium."""
     c = res.columns
     speed = _safe(lambda: an.mean_speed_per_medium(c), errs, "fig2 speed")
     return {"speed": speed,
@@ -153,10 +161,11 @@ def _spectra(c, window, errs, what) -> dict[str, Any] | None:
     return _safe(go, errs, what)
 
 
-def _measure_fig3(results: Sequence[RunResult], errs: list[str]) -> dict[float, dict[str, Any]]:
+def measure_fig3(results: Sequence[RunResult], errs: list[str]) -> dict[float, dict[str, Any]]:
+    """Fig. 3, per field frequency [Hz]: speeds, step-out and the spectra in eta1 and after contact."""
     out: dict[float, dict[str, Any]] = {}
     for r in results:
-        f = float(r.point.get("actuator.f", _param(r.scenario, "actuator", "f", 3.0)))
+        f = float(r.point.get("actuator.f", scenario_param(r.scenario, "actuator", "f", 3.0)))
         c = r.columns
         m: dict[str, Any] = {"f": f, "complete": r.complete, "valid": r.valid, "outcome": r.outcome}
         out[f] = m
@@ -164,8 +173,8 @@ def _measure_fig3(results: Sequence[RunResult], errs: list[str]) -> dict[float, 
             continue
         t_end = float(c["time"][-1])
         m["speed"] = sp = _safe(lambda: an.mean_speed_per_medium(c), errs, f"fig3 {f:g} Hz speed")
-        m["step_out"] = so = _safe(lambda: an.step_out(c, threshold=SYNC_THRESHOLD), errs,
-                                   f"fig3 {f:g} Hz step-out")
+        m["step_out"] = _safe(lambda: an.step_out(c, threshold=SYNC_THRESHOLD), errs,
+                              f"fig3 {f:g} Hz step-out")
         tc = sp and sp.get("t_contact")
         t1 = tc if tc is not None else t_end
         m["spectra_eta1"] = (_spectra(c, (an.T_SKIP, t1), errs, f"fig3 {f:g} Hz spectra eta1")
@@ -198,30 +207,31 @@ def _trend(grid: Sequence[Mapping[str, Any]], axis: str, tol: float = 1e-9) -> d
             "holds": bool(n and inc / n > 0.5), "not_increasing": flat}
 
 
-def _measure_fig4(results: Sequence[RunResult], eta1_default: float, errs: list[str]) -> dict[str, Any]:
+def measure_fig4(results: Sequence[RunResult], eta1_default: float, errs: list[str]) -> dict[str, Any]:
+    """Fig. 4: the Eq. 12 RMSE of every grid run and its trends along f, p and the viscosity ratio."""
     grid = []
     for r in results:
-        eta1 = float(_param(r.scenario, "plant", "eta1", eta1_default))
-        f = float(r.point.get("actuator.f", _param(r.scenario, "actuator", "f", 3.0)))
-        p = float(r.point.get("actuator.p", _param(r.scenario, "actuator", "p", 0.075)))
-        eta2 = float(r.point.get("plant.eta2", _param(r.scenario, "plant", "eta2", 10.0)))
+        eta1 = float(scenario_param(r.scenario, "plant", "eta1", eta1_default))
+        f = float(r.point.get("actuator.f", scenario_param(r.scenario, "actuator", "f", 3.0)))
+        p = float(r.point.get("actuator.p", scenario_param(r.scenario, "actuator", "p", 0.075)))
+        eta2 = float(r.point.get("plant.eta2", scenario_param(r.scenario, "plant", "eta2", 10.0)))
         rm = _safe(lambda: an.rotation_rmse(r.columns), errs, f"fig4 {study.point_label(r.point)} rmse") \
             if r.columns else None
         grid.append({"f": f, "p": p, "eta_ratio": round(eta2 / eta1, 6), "eta2": eta2,
-                     "rmse": _fin(rm), "complete": r.complete, "error": r.error,
+                     "rmse": finite_or_none(rm), "complete": r.complete, "error": r.error,
                      "valid": r.valid, "outcome": r.outcome,
                      "wall_time_s": r.wall_time})
     return {"grid": grid, "trend_f": _trend(grid, "f"), "trend_p": _trend(grid, "p"),
             "trend_eta0": _trend(grid, "eta_ratio")}
 
 
-def _measure_exp(res: RunResult, errs: list[str], what: str) -> dict[str, Any]:
+def measure_exp(res: RunResult, errs: list[str], what: str) -> dict[str, Any]:
     """Figs. 7, 8: speeds, box and rise from the tracked positions (plant truth alongside)."""
     c = res.columns
     sc = res.scenario
-    ix = float(_param(sc, "plant", "interface_x", 0.048))
+    ix = float(scenario_param(sc, "plant", "interface_x", 0.048))
     tracked = "tracker.est_x" in c
-    pref, names = ("tracker", _EST) if tracked else ("plant", ("x", "y", "z"))
+    pref, names = ("tracker", TRACKED_POSITIONS) if tracked else ("plant", ("x", "y", "z"))
     m: dict[str, Any] = {"interface_x": ix, "tracked": tracked}
     m["speed"] = _safe(lambda: an.mean_speed_per_medium(c, pref, pos_names=names, medium_prefix="plant"),
                        errs, f"{what} speed")
@@ -255,7 +265,7 @@ def _measure_exp(res: RunResult, errs: list[str], what: str) -> dict[str, Any]:
             vz = float(np.mean(c["plant.vz"][oil]))
             out.update(oil_axis_z=ax_z, oil_pitch_deg=math.degrees(math.asin(max(-1.0, min(1.0, ax_z)))),
                        oil_vz=vz, oil_vz_swim=ax_z * v_ax, oil_vz_rest=vz - ax_z * v_ax)
-        if "actuator.magnet_x" in c and _param(sc, "actuator", "mode", 2) in (0, 1):
+        if "actuator.magnet_x" in c and scenario_param(sc, "actuator", "mode", 2) in (0, 1):
             out["magnet_ahead_end"] = float(c["actuator.magnet_x"][-1] - x[-1])
         if all(f"plant.B{k}" in c for k in "xyz"):
             b = np.linalg.norm(np.column_stack([c[f"plant.B{k}"] for k in "xyz"]), axis=1)
@@ -268,12 +278,12 @@ def _measure_exp(res: RunResult, errs: list[str], what: str) -> dict[str, Any]:
     return m
 
 
-def _openloop_variant(sc: Scenario, travel: float) -> Scenario | None:
+def openloop_variant(sc: Scenario, travel: float) -> Scenario | None:
     """The same experiment with open-loop radial travel (mode 1) at ``travel`` m/s, if ``sc`` uses
     ideal radial control; None otherwise."""
-    if int(_param(sc, "actuator", "mode", 2)) != 2 or not travel > 0:
+    if int(scenario_param(sc, "actuator", "mode", 2)) != 2 or not travel > 0:
         return None
-    v = _shorten(sc, params={"actuator": {"mode": 1, "travel_speed": float(travel), "preset": 0}})
+    v = scenario_variant(sc, params={"actuator": {"mode": 1, "travel_speed": float(travel), "preset": 0}})
     return dataclasses.replace(v, name=f"{sc.name}_openloop",
                                description=f"{sc.name} with open-loop radial travel (actuator mode 1) at "
                                            f"{travel * 1e3:.2f} mm/s, the robot's mean oil speed under "

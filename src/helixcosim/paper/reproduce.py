@@ -2,8 +2,8 @@
 
 :func:`reproduce` runs the built-in scenarios ``fig2``, ``fig3``, ``fig4`` (the 60-run grid, in
 ``jobs`` worker processes through :func:`helixcosim.studies.study.run_sweep`), ``fig7`` and ``fig8``;
-computes our value of every quantity in :data:`PAPER` (the paper's numbers, read from its text and figures) with
-:mod:`helixcosim.analysis`; and writes into ``out``:
+computes our value of every quantity in :data:`helixcosim.paper.paperdata.PAPER` (the paper's numbers,
+read from its text and figures) with :mod:`helixcosim.analysis`; and writes into ``out``:
 
 - ``report.md``  — one table paper vs ours (with ours/paper) and, per quantity, a sentence on
   where and why they differ;
@@ -22,10 +22,9 @@ built in) is run to :data:`FIG2_MIN_STOP` seconds, because at 5 Hz our robot is 
 10 Pa s and needs about 20 s to cross the interface completely.
 
 The work is split by what it is: the paper's numbers are data in :mod:`helixcosim.paper.paperdata`,
-the measurements on the runs in :mod:`helixcosim.paper.measure`, the report's rows, verdicts
-and rendering in :mod:`helixcosim.paper.report`; this module is the driver (the scenarios
-as run, the runs, the figures) and re-exports the public names (:class:`PaperValue`,
-:data:`PAPER`, :data:`VERDICTS`, :func:`verdict_counts`, :data:`SYNC_THRESHOLD`).
+the measurements on the runs in :mod:`helixcosim.paper.measure`, the report's rows and verdicts
+in :mod:`helixcosim.paper.quantities` and their rendering in :mod:`helixcosim.paper.report`; this
+module is the driver (the scenarios as run, the runs, the figures).
 """
 from __future__ import annotations
 
@@ -42,17 +41,14 @@ from typing import Any
 from helixcosim.studies import study
 from helixcosim.studies.engine import Engine
 from helixcosim.cosim.master import RunResult, fmu_file, run_scenario
-# PaperValue, SYNC_THRESHOLD, VERDICTS and verdict_counts are re-exported (the public names of
-# helixcosim.paper.reproduce before the split)
-from helixcosim.paper.paperdata import PAPER, PaperValue  # noqa: F401
-from helixcosim.paper.measure import (_EST, SYNC_THRESHOLD, _measure_exp, _measure_fig2,  # noqa: F401
-                                _measure_fig3, _measure_fig4, _measure_step_out, _openloop_variant,
-                                _param, _phase, _shorten)
-from helixcosim.paper.report import (VERDICTS, _fig3_panel_metrics, _rows, verdict_counts,  # noqa: F401
-                               write_report)
 from helixcosim.cosim.scenario import Scenario, load_scenario
+from helixcosim.paper.measure import (TRACKED_POSITIONS, measure_exp, measure_fig2, measure_fig3, measure_fig4,
+                                      measure_step_out, openloop_variant, phase_value, scenario_param,
+                                      scenario_variant)
+from helixcosim.paper.quantities import quantity_rows
+from helixcosim.paper.report import fig3_panel_metrics, write_report
 
-__all__ = ["PaperValue", "PAPER", "reproduce", "FIG2_MIN_STOP", "SCENARIOS"]
+__all__ = ["reproduce", "FIG2_MIN_STOP", "SCENARIOS"]
 
 #: The built-in scenarios this module runs, in order.
 SCENARIOS = ("fig2", "fig3", "fig4", "fig7", "fig8")
@@ -65,7 +61,7 @@ _ACTUATION = {0: "direct commands (actuator mode 0)",
 
 
 def _actuation(sc: Scenario) -> str:
-    mode = _param(sc, "actuator", "mode", 2)
+    mode = scenario_param(sc, "actuator", "mode", 2)
     return _ACTUATION.get(int(mode), f"actuator mode {mode}")
 
 
@@ -101,7 +97,7 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
     quick : bool
         Shorten every run and shrink the Fig. 4 grid to 2 x 2 x 2 (for tests); the report says so.
     progress : callable(label) -> callable(k, n), optional
-        Makes one progress callback per stage (e.g. ``lambda s: cli.Progress(s)``); a stage that
+        Makes one progress callback per stage (e.g. ``lambda s: helixcosim.studies.engine.Progress(s)``); a stage that
         is one run reports its steps, a sweep its finished runs.
     fmu_dir : Path, optional
         Where the built-in FMUs are found or built (default :func:`helixcosim.cosim.build.default_fmu_dir`).
@@ -119,12 +115,34 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
         raise ValueError(f"jobs = {jobs!r} and workers = {workers!r} are the same option")
     engine = Engine(workers=workers if workers is not None else jobs, scheduler=scheduler)
     jobs = engine.workers
-    errors: list[str] = []
 
     def prog(label: str):
         return progress(label) if progress is not None else None
 
-    # resolve (and if need be build) the FMUs once, here, before any worker process looks for them
+    scen, changed = _scenarios_as_run(quick, fmu_dir)
+    kw = {"fmu_dir": fmu_dir}
+    runs = _run_all(scen, changed, engine, prog, runs_dir, timeout, kw)
+    errors = runs.errors
+    merr: list[str] = []
+    ctx, openloop = _measurements(scen, runs, quick, prog, runs_dir, kw, merr)
+    quantities = quantity_rows(ctx, quick)
+    merr.extend(ctx.get("notes", []))
+    figs = _figures(out, runs.results, ctx, quantities, errors)
+    doc = {"title": "Reproduction of Venezian & Khalil: paper vs ours", "quick": bool(quick),
+           "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+           "wall_time_s": time.perf_counter() - t_wall, "jobs": jobs,
+           "quantities": quantities, "scenarios": runs.info, "fig4_parallel": runs.fig4_parallel,
+           "fig4_grid": ctx["fig4"]["grid"],
+           "fig3": {f"{f:g}": v for f, v in ctx["fig3"].items()},
+           "openloop_check": openloop, "figures": figs, "errors": errors,
+           "measurement_notes": merr,
+           "notes": ["Fig. 5 (sensitivity functions) is not part of this comparison."]}
+    return write_report(out, doc, t_wall)
+
+
+def _scenarios_as_run(quick: bool, fmu_dir: Path | None) -> tuple[dict[str, Scenario], dict[str, str]]:
+    """The built-in scenarios as this comparison runs them, and what was changed in each (the
+    FMUs resolved, and if need be built, once, here, before any worker process looks for them)."""
     scen = {n: load_scenario(n) for n in SCENARIOS}
     for sc in scen.values():
         for c in sc.components.values():
@@ -132,13 +150,13 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
 
     changed: dict[str, str] = {}
     if quick:
-        scen["fig2"] = _shorten(scen["fig2"], stop=4.0)
-        scen["fig3"] = _shorten(scen["fig3"], stop=3.0)
-        scen["fig4"] = _shorten(scen["fig4"], stop=1.5, sweep={"actuator.f": [5.0, 10.0],
-                                                               "actuator.p": [0.075, 0.085],
-                                                               "plant.eta2": [6.5, 12.0]})
-        scen["fig7"] = _shorten(scen["fig7"], stop=6.0)
-        scen["fig8"] = _shorten(scen["fig8"], stop=6.0)
+        scen["fig2"] = scenario_variant(scen["fig2"], stop=4.0)
+        scen["fig3"] = scenario_variant(scen["fig3"], stop=3.0)
+        scen["fig4"] = scenario_variant(scen["fig4"], stop=1.5, sweep={"actuator.f": [5.0, 10.0],
+                                                                       "actuator.p": [0.075, 0.085],
+                                                                       "plant.eta2": [6.5, 12.0]})
+        scen["fig7"] = scenario_variant(scen["fig7"], stop=6.0)
+        scen["fig8"] = scenario_variant(scen["fig8"], stop=6.0)
         for n in SCENARIOS:
             changed[n] = f"quick run: shortened to {scen[n].experiment.stop:g} s" + \
                 (", grid 2 x 2 x 2" if n == "fig4" else "")
@@ -146,12 +164,31 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
         changed["fig2"] = (f"run to {FIG2_MIN_STOP:g} s instead of {scen['fig2'].experiment.stop:g} s, so "
                            "that the robot (past step-out in 10 Pa s) crosses the interface completely and "
                            "swims about 10 s wholly in eta2")
-        scen["fig2"] = _shorten(scen["fig2"], stop=FIG2_MIN_STOP)
+        scen["fig2"] = scenario_variant(scen["fig2"], stop=FIG2_MIN_STOP)
+    return scen, changed
 
-    kw = {"fmu_dir": fmu_dir}
+
+@dataclasses.dataclass
+class _Runs:
+    """What the runs of :func:`_run_all` gave: each scenario's results, its entry of the report's
+    ``scenarios`` section, the runs that are not scorable (per scenario), the run errors and the
+    Fig. 4 grid's parallel run."""
+
+    results: dict[str, list[RunResult]]
+    info: dict[str, dict[str, Any]]
+    unscorable: dict[str, list[str]]
+    errors: list[str]
+    fig4_parallel: dict[str, Any]
+
+
+def _run_all(scen: dict[str, Scenario], changed: dict[str, str], engine: Engine, prog: Callable,
+             runs_dir: Path, timeout: float | None, kw: dict[str, Any]) -> _Runs:
+    """Run every scenario (a sweep through the engine, which is closed afterwards) and write its
+    runs under ``runs_dir``."""
     info: dict[str, dict[str, Any]] = {}
     results: dict[str, list[RunResult]] = {}
     unscorable: dict[str, list[str]] = {}  # per scenario: its runs a row must not rest on silently
+    errors: list[str] = []
 
     def record(name: str, res: list[RunResult], wall: float) -> None:
         results[name] = res
@@ -168,6 +205,7 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
                       "not_scorable": unscorable.get(name, []),
                       "wall_time_s": wall, "changed": changed.get(name)}
 
+    jobs = engine.workers
     try:
         for name in SCENARIOS:
             sc = scen[name]
@@ -188,63 +226,80 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
         engine.close()
     fig4_par = info.pop("_fig4")
     fig4_par["wall_time_s"] = info["fig4"]["wall_time_s"]
+    return _Runs(results, info, unscorable, errors, fig4_par)
 
-    # measurements
-    merr: list[str] = []
+
+def _measurements(scen: dict[str, Scenario], runs: _Runs, quick: bool, prog: Callable, runs_dir: Path,
+                  kw: dict[str, Any], merr: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The measurements on the runs (the context of :func:`helixcosim.paper.quantities.quantity_rows`),
+    the step-out bisections and the open-loop checks of Figs. 7 and 8 (run here); returns the
+    context and the open-loop checks' measurements.  Measurements that cannot be taken are noted
+    in ``merr``."""
+    results, errors = runs.results, runs.errors
     ctx: dict[str, Any] = {"fig2_stop": scen["fig2"].experiment.stop}
-    ctx["fig2"] = _measure_fig2(results["fig2"][0], merr) if results["fig2"][0].columns else {}
-    ctx["fig3"] = _measure_fig3(results["fig3"], merr)
-    eta1 = float(_param(scen["fig3"], "plant", "eta1", 5.0))
-    eta2 = float(_param(scen["fig3"], "plant", "eta2", 9.0))
+    ctx["fig2"] = measure_fig2(results["fig2"][0], merr) if results["fig2"][0].columns else {}
+    ctx["fig3"] = measure_fig3(results["fig3"], merr)
+    eta1 = float(scenario_param(scen["fig3"], "plant", "eta1", 5.0))
+    eta2 = float(scenario_param(scen["fig3"], "plant", "eta2", 9.0))
     t0 = time.perf_counter()
-    ctx["step_out"] = {"eta1": _measure_step_out(scen["fig3"], eta1, quick, merr, fmu_dir),
-                       "eta2": _measure_step_out(scen["fig3"], eta2, quick, merr, fmu_dir),
+    ctx["step_out"] = {"eta1": measure_step_out(scen["fig3"], eta1, quick, merr, kw["fmu_dir"]),
+                       "eta2": measure_step_out(scen["fig3"], eta2, quick, merr, kw["fmu_dir"]),
                        "eta1_Pa_s": eta1, "eta2_Pa_s": eta2, "wall_time_s": time.perf_counter() - t0}
-    ctx["fig4"] = _measure_fig4(results["fig4"], float(_param(scen["fig4"], "plant", "eta1", 5.0)), merr)
+    ctx["fig4"] = measure_fig4(results["fig4"], float(scenario_param(scen["fig4"], "plant", "eta1", 5.0)), merr)
     openloop: dict[str, Any] = {}
     for name in ("fig7", "fig8"):
         r = results[name][0]
-        ctx[name] = _measure_exp(r, merr, name) if r.columns else {}
+        ctx[name] = measure_exp(r, merr, name) if r.columns else {}
         # the check the scenario descriptions report: does open-loop travel keep the robot?
-        travel = _phase(ctx[name].get("speed"), "medium1", "speed_x")
-        variant = _openloop_variant(scen[name], travel or 0.0)
+        travel = phase_value(ctx[name].get("speed"), "medium1", "speed_x")
+        variant = openloop_variant(scen[name], travel or 0.0)
         if variant is None:
             continue
-        t0 = time.perf_counter()
-        ro = run_scenario(variant, progress=prog(variant.name), **kw)
-        ro.write(runs_dir / variant.name)
-        # the check's own outcome, not a failure of the reproduction: without control the magnet
-        # can pull the robot onto itself (the plant ends the run: outcome "terminated"; an older
-        # plant refused the step, naming the distance)
-        captured = ro.outcome == "terminated" or (
-            ro.outcome == "failed" and ro.error is not None and "is at the robot's head" in ro.error
-            and "fmi2DoStep" in ro.error)
-        if ro.outcome == "failed" and not captured:
-            errors.append(f"{variant.name}: {ro.error}")
-        # measured on the physics rows only: none after the run left its model
-        mask = ro.physics_mask() if ro.columns else None
-        phys = ro if mask is None or mask.all() else dataclasses.replace(
-            ro, columns={k: v[mask] for k, v in ro.columns.items()})
-        mo = _measure_exp(phys, merr, variant.name) if mask is not None and mask.sum() > 1 else {}
-        t_end = float(ro.columns["time"][-1]) if ro.columns.get("time") is not None and len(ro.columns["time"]) else None
-        ok, why = ro.scorable()
-        said = []
-        if captured and t_end is not None:
-            said.append(f"the magnet pulled the robot onto itself at t = {t_end:.1f} s (the run stops there)")
-        if not ro.valid:
-            inv = ro.invalid
-            said.append(f"it left its model at t = {inv['time']:.2f} s ({inv['unit']}: {inv['reason']}); the "
-                        "numbers above cover the run up to then")
-        mo.update(travel_speed=travel, complete=ro.complete, error=ro.error, valid=ro.valid,
-                  run=ro.outcome_fields(), not_scorable=None if ok or captured else why,
-                  outcome="; ".join(said) or None, wall_time_s=time.perf_counter() - t0)
-        ctx[name]["openloop"] = openloop[name] = mo
+        ctx[name]["openloop"] = openloop[name] = _openloop_check(variant, travel, prog, runs_dir, kw,
+                                                                 errors, merr)
     ctx["errors"] = errors
-    ctx["unscorable"] = unscorable
-    quantities = _rows(ctx, quick)
-    merr.extend(ctx.get("notes", []))
+    ctx["unscorable"] = runs.unscorable
+    return ctx, openloop
 
-    # figures
+
+def _openloop_check(variant: Scenario, travel: float | None, prog: Callable, runs_dir: Path,
+                    kw: dict[str, Any], errors: list[str], merr: list[str]) -> dict[str, Any]:
+    """Run the open-loop variant of Fig. 7 or 8 and measure it (on its physics rows only)."""
+    t0 = time.perf_counter()
+    ro = run_scenario(variant, progress=prog(variant.name), **kw)
+    ro.write(runs_dir / variant.name)
+    # the check's own outcome, not a failure of the reproduction: without control the magnet
+    # can pull the robot onto itself (the plant ends the run: outcome "terminated"; an older
+    # plant refused the step, naming the distance)
+    captured = ro.outcome == "terminated" or (
+        ro.outcome == "failed" and ro.error is not None and "is at the robot's head" in ro.error
+        and "fmi2DoStep" in ro.error)
+    if ro.outcome == "failed" and not captured:
+        errors.append(f"{variant.name}: {ro.error}")
+    # measured on the physics rows only: none after the run left its model
+    mask = ro.physics_mask() if ro.columns else None
+    phys = ro if mask is None or mask.all() else dataclasses.replace(
+        ro, columns={k: v[mask] for k, v in ro.columns.items()})
+    mo = measure_exp(phys, merr, variant.name) if mask is not None and mask.sum() > 1 else {}
+    t_end = float(ro.columns["time"][-1]) if ro.columns.get("time") is not None and len(ro.columns["time"]) else None
+    ok, why = ro.scorable()
+    said = []
+    if captured and t_end is not None:
+        said.append(f"the magnet pulled the robot onto itself at t = {t_end:.1f} s (the run stops there)")
+    if not ro.valid:
+        inv = ro.invalid
+        said.append(f"it left its model at t = {inv['time']:.2f} s ({inv['unit']}: {inv['reason']}); the "
+                    "numbers above cover the run up to then")
+    mo.update(travel_speed=travel, complete=ro.complete, error=ro.error, valid=ro.valid,
+              run=ro.outcome_fields(), not_scorable=None if ok or captured else why,
+              outcome="; ".join(said) or None, wall_time_s=time.perf_counter() - t0)
+    return mo
+
+
+def _figures(out: Path, results: dict[str, list[RunResult]], ctx: dict[str, Any],
+             quantities: list[dict[str, Any]], errors: list[str]) -> dict[str, str]:
+    """Draw the figures into ``out``: {name: file name} of those drawn; a figure that fails is an
+    entry of ``errors``, never the report's loss."""
     figs: dict[str, str] = {}
 
     def figure(name: str, draw: Callable[[Path], Path]) -> None:
@@ -257,28 +312,19 @@ def reproduce(out: Path, jobs: int | None = None, quick: bool = False,
     from helixcosim.paper import figures as fg
     r2 = results["fig2"][0]
     figure("fig2", lambda p: fg.fig2_trajectory(
-        r2.columns, p, interface_x=_param(r2.scenario, "plant", "interface_x"),
+        r2.columns, p, interface_x=scenario_param(r2.scenario, "plant", "interface_x"),
         title="Fig. 2: 5 Hz, 5 -> 10 Pa s, ideal radial control"))
     figure("fig3", lambda p: fg.fig3_rates(
         {f"f = {r.point.get('actuator.f', 0):g} Hz": r.columns for r in results["fig3"] if r.columns}, p,
         title="Fig. 3: 5 -> 9 Pa s, ideal radial control, p = 7.5 cm",
-        panel_metrics=_fig3_panel_metrics(quantities)))
+        panel_metrics=fig3_panel_metrics(quantities)))
     figure("fig4", lambda p: fg.fig4_rmse_grid(ctx["fig4"]["grid"], p))
     for name, f in (("fig7", 2), ("fig8", 3)):
         r = results[name][0]
         figure(name, lambda p, r=r, f=f: fg.fig78_experiment(
-            r.columns, p, interface_x=_param(r.scenario, "plant", "interface_x"),
+            r.columns, p, interface_x=scenario_param(r.scenario, "plant", "interface_x"),
             prefix="tracker" if "tracker.est_x" in r.columns else "plant",
-            pos_names=_EST if "tracker.est_x" in r.columns else ("x", "y", "z"), medium_prefix="plant",
+            pos_names=TRACKED_POSITIONS if "tracker.est_x" in r.columns else ("x", "y", "z"),
+            medium_prefix="plant",
             title=f"Fig. {name[-1]}: oil -> gel at {f} Hz ({_actuation(r.scenario).split(' (')[0]})"))
-
-    doc = {"title": "Reproduction of Venezian & Khalil: paper vs ours", "quick": bool(quick),
-           "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-           "wall_time_s": time.perf_counter() - t_wall, "jobs": jobs,
-           "quantities": quantities, "scenarios": info, "fig4_parallel": fig4_par,
-           "fig4_grid": ctx["fig4"]["grid"],
-           "fig3": {f"{f:g}": v for f, v in ctx["fig3"].items()},
-           "openloop_check": openloop, "figures": figs, "errors": errors,
-           "measurement_notes": merr,
-           "notes": ["Fig. 5 (sensitivity functions) is not part of this comparison."]}
-    return write_report(out, doc, t_wall)
+    return figs
