@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from helixcosim.studies import gsa, study
+from helixcosim.studies import designs, evaluators, gsa, study
 from helixcosim.studies.engine import Engine, usable_cpus
 from helixcosim.cosim.master import run_scenario
 from helixcosim.cosim.scenario import Component, load_scenario
@@ -59,6 +59,62 @@ def _cluster(k: int):
     return cluster, Client(cluster)
 
 
+def _overhead(sc, n: int) -> dict:
+    """The engine's overhead per run: ``n`` runs of ``sc`` in a bare loop (fresh units, and with a
+    pool), through the engine serially and on one worker, and whether all give the same numbers."""
+    many = _points(sc, n)
+    a = time.perf_counter()
+    bare = [run_scenario(s, point=p) for p, s in many]
+    t_bare = time.perf_counter() - a
+    from helixcosim.cosim.master import fmu_file
+    from helixcosim.cosim.units import UnitPool
+    pool = UnitPool(fmu_file)
+    run_scenario(many[0][1], point=many[0][0], pool=pool)  # warm: FMUs extracted once
+    a = time.perf_counter()
+    pooled = [run_scenario(s, point=p, pool=pool) for p, s in many]
+    t_pooled = time.perf_counter() - a
+    pool.close()
+    a = time.perf_counter()
+    serial = study.run_many(many, workers=1)
+    t_serial = time.perf_counter() - a
+    cluster, client = _cluster(1)
+    eng = Engine(client=client)
+    try:
+        study.run_many(many[:1], engine=eng)
+        a = time.perf_counter()
+        on1 = study.run_many(many, engine=eng)
+        t_one = time.perf_counter() - a
+    finally:
+        eng.close()
+        client.close()
+        cluster.close()
+    same = all(np.array_equal(b.columns["plant.x"], s.columns["plant.x"])
+               and np.array_equal(b.columns["plant.x"], o.columns["plant.x"])
+               for b, s, o in zip(bare, serial, on1))
+    same &= all(np.array_equal(b.columns["plant.x"], q.columns["plant.x"]) for b, q in zip(bare, pooled))
+    return {"n_runs": n, "bare_loop_s": t_bare,
+            "bare_pooled_loop_s": t_pooled,
+            "engine_serial_s": t_serial, "engine_one_worker_s": t_one,
+            "ratio_serial": t_serial / t_bare, "ratio_one_worker": t_one / t_bare,
+            "ratio_one_worker_vs_pooled": t_one / t_pooled,
+            "identical_results": same}
+
+
+def _print(doc: dict) -> None:
+    """The benchmark's table and lines on stdout."""
+    print(f"{'workers':>8s} {'sweep s':>9s} {'sens s':>8s} {'gsa s':>8s} {'run on worker s':>16s}")
+    for k, c in doc["clusters"].items():
+        print(f"{k:8d} {c['sweep_s']:9.2f} {c['sensitivity_s']:8.2f} {c['gsa_s']:8.2f} "
+              f"{c['sweep_run_on_worker_s']:16.3f}")
+    print("speed-up 2 vs 1: " + ", ".join(f"{w} {v:.2f}x" for w, v in doc["speedup"].items())
+          + f"; identical results: {doc.get('identical_results')}")
+    o = doc["overhead"]
+    print(f"{o['n_runs']} runs: bare loop {o['bare_loop_s']:.2f} s (fresh units; with a pool "
+          f"{o['bare_pooled_loop_s']:.2f} s), engine serial {o['engine_serial_s']:.2f} s "
+          f"({o['ratio_serial']:.3f}x the fresh loop), engine on one worker {o['engine_one_worker_s']:.2f} s "
+          f"({o['ratio_one_worker_vs_pooled']:.3f}x the pooled loop); identical: {o['identical_results']}")
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--stop", type=float, default=0.5, help="simulated time of each run [s]")
@@ -70,9 +126,9 @@ def main(argv: list[str] | None = None) -> dict:
     sc = _short("fig2", args.stop)
     pts = _points(sc, args.n_sweep)
     sens_sc = _short("fig5", args.stop)
-    gstudy = gsa.Study("sobol", gsa.parse_params("actuator.f=3:7,plant.eta1=3:8"), args.n_gsa,
-                       "mean_speed", seed=0)
-    ev = gsa.ScenarioEvaluator(sc, tuple(gstudy.names), "mean_speed", t_skip=0.1).resolved()
+    gstudy = designs.Study("sobol", designs.parse_params("actuator.f=3:7,plant.eta1=3:8"), args.n_gsa,
+                           "mean_speed", seed=0)
+    ev = evaluators.ScenarioEvaluator(sc, tuple(gstudy.names), "mean_speed", t_skip=0.1).resolved()
     study.run_many(pts[:1], workers=1)  # builds the FMUs outside the timings
     doc: dict = {"cpus": usable_cpus(), "simulated_s_per_run": args.stop, "clusters": {}}
     ref: dict = {}
@@ -82,7 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
             cluster, client = _cluster(k)
             eng = Engine(client=client)
             study.run_many(pts[:k], engine=eng)  # warm-up: one run per worker, for each kind
-            gsa.warm_up(client, ev, [5.0, 5.5])
+            evaluators.warm_up(client, ev, [5.0, 5.5])
             t1 = time.perf_counter()
             row: dict = {"startup_and_warm_up_s": t1 - t0}
             try:
@@ -112,53 +168,8 @@ def main(argv: list[str] | None = None) -> dict:
         doc["speedup"] = {w: c1[f"{w}_s"] / c2[f"{w}_s"] for w in ("sweep", "sensitivity", "gsa")}
 
         # 2. overhead per run
-        many = _points(sc, args.n_overhead)
-        a = time.perf_counter()
-        bare = [run_scenario(s, point=p) for p, s in many]
-        t_bare = time.perf_counter() - a
-        from helixcosim.cosim.master import fmu_file
-        from helixcosim.cosim.units import UnitPool
-        pool = UnitPool(fmu_file)
-        run_scenario(many[0][1], point=many[0][0], pool=pool)  # warm: FMUs extracted once
-        a = time.perf_counter()
-        pooled = [run_scenario(s, point=p, pool=pool) for p, s in many]
-        t_pooled = time.perf_counter() - a
-        pool.close()
-        a = time.perf_counter()
-        serial = study.run_many(many, workers=1)
-        t_serial = time.perf_counter() - a
-        cluster, client = _cluster(1)
-        eng = Engine(client=client)
-        try:
-            study.run_many(many[:1], engine=eng)
-            a = time.perf_counter()
-            on1 = study.run_many(many, engine=eng)
-            t_one = time.perf_counter() - a
-        finally:
-            eng.close()
-            client.close()
-            cluster.close()
-        same = all(np.array_equal(b.columns["plant.x"], s.columns["plant.x"])
-                   and np.array_equal(b.columns["plant.x"], o.columns["plant.x"])
-                   for b, s, o in zip(bare, serial, on1))
-        same &= all(np.array_equal(b.columns["plant.x"], q.columns["plant.x"]) for b, q in zip(bare, pooled))
-        doc["overhead"] = {"n_runs": args.n_overhead, "bare_loop_s": t_bare,
-                           "bare_pooled_loop_s": t_pooled,
-                           "engine_serial_s": t_serial, "engine_one_worker_s": t_one,
-                           "ratio_serial": t_serial / t_bare, "ratio_one_worker": t_one / t_bare,
-                           "ratio_one_worker_vs_pooled": t_one / t_pooled,
-                           "identical_results": same}
-    print(f"{'workers':>8s} {'sweep s':>9s} {'sens s':>8s} {'gsa s':>8s} {'run on worker s':>16s}")
-    for k, c in doc["clusters"].items():
-        print(f"{k:8d} {c['sweep_s']:9.2f} {c['sensitivity_s']:8.2f} {c['gsa_s']:8.2f} "
-              f"{c['sweep_run_on_worker_s']:16.3f}")
-    print("speed-up 2 vs 1: " + ", ".join(f"{w} {v:.2f}x" for w, v in doc["speedup"].items())
-          + f"; identical results: {doc.get('identical_results')}")
-    o = doc["overhead"]
-    print(f"{o['n_runs']} runs: bare loop {o['bare_loop_s']:.2f} s (fresh units; with a pool "
-          f"{o['bare_pooled_loop_s']:.2f} s), engine serial {o['engine_serial_s']:.2f} s "
-          f"({o['ratio_serial']:.3f}x the fresh loop), engine on one worker {o['engine_one_worker_s']:.2f} s "
-          f"({o['ratio_one_worker_vs_pooled']:.3f}x the pooled loop); identical: {o['identical_results']}")
+        doc["overhead"] = _overhead(sc, args.n_overhead)
+    _print(doc)
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2, default=float))
     return doc

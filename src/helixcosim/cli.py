@@ -1,4 +1,9 @@
-"""The ``helixcosim`` command-line program."""
+"""Long file: the command line, one handler and one parser function per subcommand.
+
+The ``helixcosim`` command-line program: :func:`make_parser` (the subcommands' parsers, ``gsa``'s and
+``closed-loop``'s arguments added on first use) and :func:`main` (the handler of the subcommand,
+its errors mapped to one line on stderr and an exit status).
+"""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +12,7 @@ from pathlib import Path
 
 from helixcosim import __version__
 from helixcosim.cosim.build import FMUS, build_all, default_fmu_dir
-from helixcosim.studies.engine import Progress as _EngineProgress
+from helixcosim.studies.engine import Progress
 
 # Building the parser and --help import the standard library only; each handler imports its
 # implementation, the gsa and closed-loop parsers add their arguments on first use (_LazyParser).
@@ -32,10 +37,6 @@ def _cmd_build(args: argparse.Namespace) -> int:
     if not any(built for _, built in done) and not args.quiet:
         print("everything was up to date (--force rebuilds)", file=sys.stderr)
     return 0
-
-
-#: the one progress display (a run's steps, a study's runs with rate and ETA)
-Progress = _EngineProgress
 
 
 def _first_line(text: str | None) -> str:
@@ -103,7 +104,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from helixcosim.paper.reproduce import reproduce, verdict_counts
+    from helixcosim.paper.quantities import verdict_counts
+    from helixcosim.paper.reproduce import reproduce
     from helixcosim.cosim.fileio import check_output_folder
     out = Path(args.out)
     check_output_folder(out)
@@ -126,7 +128,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_sensitivity(args: argparse.Namespace) -> int:
     from helixcosim.studies.designs import GsaError
     from helixcosim.cosim.scenario import load_scenario
-    from helixcosim.studies.sensitivity import local_sensitivity, write_study
+    from helixcosim.studies.sensitivity import local_sensitivity
+    from helixcosim.studies.sensitivity_report import write_study
     from helixcosim.cosim.fileio import check_output_folder
     try:
         sc = load_scenario(args.scenario)
@@ -208,7 +211,20 @@ def make_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_LazyParser)
     sub.required = True
 
-    p = sub.add_parser("build", help="build the FMUs (HelixPlant, HelixPlantNative, RpmActuator, Tracker)",
+    _add_build(sub)
+    _add_run(sub)
+    _add_reproduce(sub)
+    _add_sensitivity(sub)
+    _add_export_fmu(sub)
+    _add_export_ssp(sub)
+    _add_gsa(sub)
+    _add_closed_loop(sub)
+    return parser
+
+
+def _add_build(subparsers) -> None:
+    """The ``build`` subcommand."""
+    p = subparsers.add_parser("build", help="build the FMUs (HelixPlant, HelixPlantNative, RpmActuator, Tracker)",
                        description="Build every FMU the project has into DIR.")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default $HELIXCOSIM_FMU_DIR, else helixcosim/fmus in the "
@@ -225,7 +241,10 @@ def make_parser() -> argparse.ArgumentParser:
                         "and aarch64, cross-compiled with zig cc when the ziglang package is installed)")
     p.set_defaults(func=_cmd_build)
 
-    p = sub.add_parser("run", help="run a scenario (built-in name or TOML file)",
+
+def _add_run(subparsers) -> None:
+    """The ``run`` subcommand."""
+    p = subparsers.add_parser("run", help="run a scenario (built-in name or TOML file)",
                        description="Run a co-simulation scenario and write results.csv, "
                                    "results.npz and summary.json.")
     p.add_argument("scenario", nargs="?", default=None,
@@ -242,7 +261,10 @@ def make_parser() -> argparse.ArgumentParser:
     _common_options(p)
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("reproduce", help="rerun the paper's Figs. 2, 3, 4, 7, 8 and compare with its numbers",
+
+def _add_reproduce(subparsers) -> None:
+    """The ``reproduce`` subcommand."""
+    p = subparsers.add_parser("reproduce", help="rerun the paper's Figs. 2, 3, 4, 7, 8 and compare with its numbers",
                        description="Run the built-in scenarios fig2, fig3, fig4 (the 60-run grid, in "
                                    "parallel), fig7 and fig8, and write report.md and report.json (paper "
                                    "vs ours, the ratio and why they differ), the figures as PNGs and every "
@@ -255,7 +277,10 @@ def make_parser() -> argparse.ArgumentParser:
     _common_options(p)
     p.set_defaults(func=_cmd_reproduce)
 
-    p = sub.add_parser("sensitivity", help="analytic sensitivities checked against central differences",
+
+def _add_sensitivity(subparsers) -> None:
+    """The ``sensitivity`` subcommand."""
+    p = subparsers.add_parser("sensitivity", help="analytic sensitivities checked against central differences",
                        description="Run the scenario with the plant's analytic sensitivities for PARAMS "
                                    "and perturbed co-simulations (central differences at two steps, in "
                                    "parallel); write sensitivity.json, sensitivities.npz, report.md and "
@@ -279,7 +304,10 @@ def make_parser() -> argparse.ArgumentParser:
     _common_options(p)
     p.set_defaults(func=_cmd_sensitivity)
 
-    p = sub.add_parser("export-fmu", help="the open-loop system as one FMU (an fmpy container FMU)",
+
+def _add_export_fmu(subparsers) -> None:
+    """The ``export-fmu`` subcommand."""
+    p = subparsers.add_parser("export-fmu", help="the open-loop system as one FMU (an fmpy container FMU)",
                        description="Write the scenario's components, wiring and parameters as one FMI 2.0 "
                                    "co-simulation FMU (fmpy's container; Jacobi exchange after each step "
                                    "of H, the parts' outputs passed during initialisation).")
@@ -290,7 +318,10 @@ def make_parser() -> argparse.ArgumentParser:
     _common_options(p)
     p.set_defaults(func=_cmd_export, kind="fmu")
 
-    p = sub.add_parser("export-ssp", help="the system as an SSP 1.0 package (SystemStructure.ssd + FMUs)",
+
+def _add_export_ssp(subparsers) -> None:
+    """The ``export-ssp`` subcommand."""
+    p = subparsers.add_parser("export-ssp", help="the system as an SSP 1.0 package (SystemStructure.ssd + FMUs)",
                        description="Write the scenario as a System Structure and Parameterization package: "
                                    "SystemStructure.ssd (components, connections, parameter values, "
                                    "experiment) and the FMUs under resources/.  `helixcosim run X.ssp` runs it.")
@@ -301,10 +332,6 @@ def make_parser() -> argparse.ArgumentParser:
                         "fails at its first step, where it passes 0.0 on every connection)")
     _common_options(p)
     p.set_defaults(func=_cmd_export, kind="ssp")
-
-    _add_gsa(sub)
-    _add_closed_loop(sub)
-    return parser
 
 
 def _add_gsa(subparsers) -> argparse.ArgumentParser:
@@ -363,8 +390,6 @@ def _gsa_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress display or table")
     from helixcosim.studies.gsa import main_gsa
     p.set_defaults(func=main_gsa)
-
-
 
 
 def _add_closed_loop(subparsers) -> argparse.ArgumentParser:

@@ -226,7 +226,17 @@ def check(python: str | None = None, fmus: list[Path] | None = None) -> tuple[in
     lines.append(f"version:        {info['version']}")
     lines.append(f"prefix:         {info['prefix']}"
                  + ("" if info["prefix"] == info["base_prefix"] else f" (venv of {info['base_prefix']})"))
+    lib = _check_libpython(info, env, facts, lines, problems)
+    _check_modules(info, REQUIRED + BUNDLED, lines, problems)
+    _check_fmus(fmus, info, facts, lines, problems)
+    _check_modules(info, OPTIONAL, lines, problems)
+    _check_fmi3(info, lib, env, facts, lines, problems)
+    _environment_lines(which, info, env, lines)
+    return (1 if problems else 0), facts, lines, problems
 
+
+def _check_libpython(info: dict, env, facts: dict, lines: list[str], problems: list[str]) -> Path | None:
+    """The shared libpython a non-Python host must preload (a problem when there is none)."""
     lib, tried = find_libpython(info)
     facts["libpython"] = str(lib) if lib else None
     if lib is None:
@@ -244,18 +254,31 @@ def check(python: str | None = None, fmus: list[Path] | None = None) -> tuple[in
         if pre and str(lib) not in pre.split() and not any(
                 os.path.realpath(p) == os.path.realpath(lib) for p in pre.replace(":", " ").split()):
             lines.append(f"note:           LD_PRELOAD is set to {pre!r}, which does not include {lib}")
+    return lib
 
-    for name in REQUIRED:
+
+def _check_modules(info: dict, names, lines: list[str], problems: list[str]) -> None:
+    """One line per module of ``names`` (:data:`REQUIRED`, :data:`BUNDLED` or :data:`OPTIONAL`):
+    a required one that the interpreter cannot import is a problem, the others are only said."""
+    for name in names:
         m = info["modules"][name]
-        if m["ok"]:
-            lines.append(f"{name + ':':<16}{m['version'] or 'ok'}")
+        if name in REQUIRED:
+            if m["ok"]:
+                lines.append(f"{name + ':':<16}{m['version'] or 'ok'}")
+            else:
+                problems.append(f"{name} is not importable by {info['executable']} ({m['error']}); "
+                                f"install it there: {info['executable']} -m pip install {name}")
+        elif name in BUNDLED:
+            lines.append(f"{name + ':':<16}{'installed' if m['ok'] else 'not installed'} (not needed: "
+                         "every FMU bundles it)")
+        elif m["ok"]:
+            lines.append(f"{name + ':':<16}installed ({m['file']})")
         else:
-            problems.append(f"{name} is not importable by {info['executable']} ({m['error']}); "
-                            f"install it there: {info['executable']} -m pip install {name}")
-    for name in BUNDLED:
-        m = info["modules"][name]
-        lines.append(f"{name + ':':<16}{'installed' if m['ok'] else 'not installed'} (not needed: "
-                     "every FMU bundles it)")
+            lines.append(f"{name + ':':<16}not installed (not needed: the FMUs bundle their physics)")
+
+
+def _check_fmus(fmus: list[Path] | None, info: dict, facts: dict, lines: list[str], problems: list[str]) -> None:
+    """The FMUs' Python against the interpreter's (default: those of the default folder)."""
     given = fmus is not None
     fmus = default_fmus() if fmus is None else [Path(f) for f in fmus]
     facts["fmus"] = [str(f) for f in fmus]
@@ -268,16 +291,12 @@ def check(python: str | None = None, fmus: list[Path] | None = None) -> tuple[in
         # this one: a note; one named with --fmu is what the host will load: a problem
         lines += [] if given else [f"note:           {w}" for w in wrong if "records no Python" in w]
         problems += [w for w in wrong if given or "records no Python" not in w]
-    for name in OPTIONAL:
-        m = info["modules"][name]
-        if m["ok"]:
-            lines.append(f"{name + ':':<16}installed ({m['file']})")
-        else:
-            lines.append(f"{name + ':':<16}not installed (not needed: the FMUs bundle their physics)")
 
-    # FMI 3 variants: pythonfmu3's wrapper names its program "./PythonFMU", so the embedded
-    # interpreter takes the prefix compiled into libpython (the base interpreter's), never the
-    # venv on PATH: its packages must come from PYTHONPATH
+
+def _check_fmi3(info: dict, lib: Path | None, env, facts: dict, lines: list[str], problems: list[str]) -> None:
+    """FMI 3 variants: pythonfmu3's wrapper names its program "./PythonFMU", so the embedded
+    interpreter takes the prefix compiled into libpython (the base interpreter's), never the
+    venv on PATH: its packages must come from PYTHONPATH."""
     base_python = _base_interpreter(info)
     facts["fmi3_python"] = base_python
     recipe = f"export PYTHONPATH={info['purelib']}"
@@ -285,24 +304,28 @@ def check(python: str | None = None, fmus: list[Path] | None = None) -> tuple[in
     if base_python is None:
         problems.append(f"FMI 3 FMUs: cannot find the base interpreter of {info['executable']} under "
                         f"{info['base_prefix']}/bin to check what pythonfmu3's embedded Python imports")
+        return
+    try:
+        fmi3 = probe(base_python, modules=REQUIRED_FMI3)
+    except (OSError, RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
+        fmi3 = {"modules": {n: {"ok": False, "error": str(exc)} for n in REQUIRED_FMI3}}
+    missing3 = [n for n in REQUIRED_FMI3 if not fmi3["modules"][n]["ok"]]
+    facts["fmi3_missing"] = missing3
+    if missing3:
+        problems.append(f"FMI 3 FMUs (pythonfmu3 ignores the venv on PATH and runs {base_python}'s "
+                        f"prefix): {', '.join(missing3)} not importable there with the current "
+                        f"PYTHONPATH; set it: {recipe}")
+        lines.append(f"FMI 3:          {', '.join(missing3)} missing; {recipe}")
     else:
-        try:
-            fmi3 = probe(base_python, modules=REQUIRED_FMI3)
-        except (OSError, RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
-            fmi3 = {"modules": {n: {"ok": False, "error": str(exc)} for n in REQUIRED_FMI3}}
-        missing3 = [n for n in REQUIRED_FMI3 if not fmi3["modules"][n]["ok"]]
-        facts["fmi3_missing"] = missing3
-        if missing3:
-            problems.append(f"FMI 3 FMUs (pythonfmu3 ignores the venv on PATH and runs {base_python}'s "
-                            f"prefix): {', '.join(missing3)} not importable there with the current "
-                            f"PYTHONPATH; set it: {recipe}")
-            lines.append(f"FMI 3:          {', '.join(missing3)} missing; {recipe}")
-        else:
-            lines.append(f"FMI 3:          ok (pythonfmu3 uses {base_python}'s prefix; "
-                         f"{'PYTHONPATH supplies the packages' if env.get('PYTHONPATH') else 'its own site-packages have the packages'})")
-        lines.append(f"both FMI versions: export LD_PRELOAD={lib}; {recipe}" if lib else
-                     f"both FMI versions: {recipe}")
+        lines.append(f"FMI 3:          ok (pythonfmu3 uses {base_python}'s prefix; "
+                     f"{'PYTHONPATH supplies the packages' if env.get('PYTHONPATH') else 'its own site-packages have the packages'})")
+    lines.append(f"both FMI versions: export LD_PRELOAD={lib}; {recipe}" if lib else
+                 f"both FMI versions: {recipe}")
 
+
+def _environment_lines(which: str, info: dict, env, lines: list[str]) -> None:
+    """PYTHONHOME and PYTHONPATH as set, and what to set when the host may not find the
+    standard library."""
     home, path = env.get("PYTHONHOME"), env.get("PYTHONPATH")
     lines.append(f"PYTHONHOME:     {home if home is not None else '(not set)'}")
     lines.append(f"PYTHONPATH:     {path if path is not None else '(not set)'}")
@@ -315,7 +338,6 @@ def check(python: str | None = None, fmus: list[Path] | None = None) -> tuple[in
         lines.append(f"                export PYTHONHOME={info['base_prefix']}")
         if info["prefix"] != info["base_prefix"]:
             lines.append(f"                export PYTHONPATH={info['purelib']}")
-    return (1 if problems else 0), facts, lines, problems
 
 
 def main(argv: list[str] | None = None) -> int:
