@@ -9,7 +9,8 @@ import pytest
 from helixcosim.control.closedloop import _ref_of, closed_and_open_scenarios
 from helixcosim.cosim.master import run_scenario
 from helixcosim.control.pathmetrics import path_metrics
-from helixcosim.studies.robustness import max_error_tangent, rms_error_tangent, robustness, robustness_markdown
+from helixcosim.control.pathtangents import max_error_tangent, rms_error_tangent
+from helixcosim.studies.robustness import robustness, robustness_markdown
 from helixcosim.studies.sensitivity import with_parameter, without_pixel_rounding
 
 

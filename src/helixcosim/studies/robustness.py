@@ -2,7 +2,7 @@
 the RMS cross-track error's derivative d(RMS)/dλ from the closed loop's tangents, beside the
 open-loop twin's, and their ratio (the robustness figure).
 
-The metrics' derivatives are :mod:`helixcosim.control.pathtangents`' (re-exported here).
+The metrics' derivatives are :mod:`helixcosim.control.pathtangents`'.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from helixcosim.cosim.master import run_scenario
 from helixcosim.control.pathtangents import max_error_tangent, rms_error_tangent
 from helixcosim.cosim.scenario import ScenarioError
 
-__all__ = ["rms_error_tangent", "max_error_tangent", "robustness", "robustness_markdown", "main_robustness"]
+__all__ = ["robustness", "robustness_markdown", "main_robustness"]
 
 
 def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "plant.E_gel",
