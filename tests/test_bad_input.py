@@ -1,4 +1,6 @@
-"""Bad input at the four doors (issue 8, hardening): FMU parameters, FMU inputs during a run,
+"""Long file: the four doors' refusal tables (FMU parameters, FMU inputs, scenario files, command line) in one sweep.
+
+Bad input at the four doors (issue 8, hardening): FMU parameters, FMU inputs during a run,
 scenario files and the command line.
 
 Every case checks that the error names the thing and its value, that the host lives on (the

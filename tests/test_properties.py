@@ -1,4 +1,6 @@
-"""Property-based tests (issue 8, hardening): for random valid geometries, media, magnet and
+"""Long file: the property-based tests of the three physics packages share one set of strategies.
+
+Property-based tests (issue 8, hardening): for random valid geometries, media, magnet and
 robot states the plant's right-hand side is finite, its resistance matrix symmetric positive
 definite and the dissipation non-negative; the actuator's field is finite and consistent; the
 tracker's noise is a deterministic function of its seed and frame number.

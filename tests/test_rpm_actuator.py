@@ -1,4 +1,6 @@
-"""Tests of the RpmActuator FMU and its physics package ``rpmactuator``.
+"""Long file: the actuator's known answers and its FMU tests share one FMU harness.
+
+Tests of the RpmActuator FMU and its physics package ``rpmactuator``.
 
 Known answers: the rotation-axis map of Eq. 3 (field perpendicular to the wanted
 axis, documented sense), closed-form step responses of the critically damped

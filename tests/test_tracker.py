@@ -1,4 +1,6 @@
-"""Tests of the Tracker FMU (two cameras, x–y and y–z views) and its physics package."""
+"""Long file: the tracker's known answers and its FMU tests share one set of helpers and fixtures.
+
+Tests of the Tracker FMU (two cameras, x–y and y–z views) and its physics package."""
 from __future__ import annotations
 
 import math
