@@ -20,7 +20,7 @@ from helixcosim.units.glue.tangents import N_TAN, tangent_name, tangent_names
 from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, TANGENT_STATE_NAMES, ActuatorInputs,
                                           ActuatorParams, RpmActuatorModel)
 from fmuinstance import FmuInstance, unzip_fixture
-from test_actuator_tangents import _inputs
+from test_actuator_tangents import actuator_inputs
 
 TANGENT_OUTPUT_NAMES = tangent_names(TANGENT_STATE_NAMES)
 
@@ -32,7 +32,7 @@ VALUE_NAMES = [s.name for s in STATE_OUTPUTS]
 
 def inputs(t: float) -> dict[str, float]:
     """The inputs of the model's own tangent tests (smooth, away from every clip and switch)."""
-    return _inputs(t, "")
+    return actuator_inputs(t, "")
 
 
 _RNG = np.random.default_rng(17)

@@ -29,7 +29,7 @@ RTOL = 1e-6
 VEL_Y = 0.0097
 
 
-def _inputs(t: float, mode_case: str) -> dict[str, float]:
+def actuator_inputs(t: float, mode_case: str) -> dict[str, float]:
     """Time-varying inputs (smooth, away from every clip and branch switch)."""
     u = {"f_cmd": 2.0 + 0.5 * math.sin(3.0 * t),
          "vel_cmd_x": 0.02 * math.sin(4.0 * t), "vel_cmd_y": VEL_Y * math.cos(5.0 * t),
@@ -59,7 +59,7 @@ def run(params: dict, tangent_params=(), tangents=None, du=None, delta=0.0, case
     record(state)
     for k in range(N_STEPS):
         t = k * H
-        u = _inputs(t, case)
+        u = actuator_inputs(t, case)
         tan = None
         if du is not None:
             d = du(t)
@@ -183,7 +183,7 @@ def test_open_loop_outputs_are_the_seeded_case(mode, q):
     plain = RpmActuatorModel(ActuatorParams.from_mapping(params))
     st, st1, st0 = model.initial_state(), other.initial_state(), plain.initial_state()
     for k in range(N_STEPS):
-        u = ActuatorInputs.from_mapping(_inputs(k * H, ""))
+        u = ActuatorInputs.from_mapping(actuator_inputs(k * H, ""))
         st, _ = model.step(st, u, H)
         st1, _ = other.step(st1, u, H)
         st0, _ = plain.step(st0, u, H)
