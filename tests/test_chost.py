@@ -80,7 +80,7 @@ def run_host(host: Path, env: dict, folder: Path, md, vrs: list[int]) -> subproc
 
 def fmpy_reference(fmu: Path, folder: Path, md, vrs: list[int]) -> np.ndarray:
     from fmpy.fmi2 import FMU2Slave
-    from helixcosim.cosim.units import _forget_path
+    from helixcosim.cosim.units import forget_path
     slave = FMU2Slave(guid=md.guid, unzipDirectory=str(extract(fmu, folder)),
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="host")
     slave.instantiate()
@@ -95,7 +95,7 @@ def fmpy_reference(fmu: Path, folder: Path, md, vrs: list[int]) -> np.ndarray:
         slave.terminate()
     finally:
         slave.freeInstance()
-        _forget_path(str(folder / "resources"))
+        forget_path(str(folder / "resources"))
     return np.array(rows)
 
 

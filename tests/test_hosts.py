@@ -58,7 +58,7 @@ def test_failed_initialisation_is_logged_as_error_and_the_step_says_terminate(fm
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                            fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Terminated)
     from fmpy import calloc, free
-    from helixcosim.cosim.units import _forget_path
+    from helixcosim.cosim.units import forget_path
 
     path = fmus / "HelixPlant.fmu"
     md = read_model_description(str(path))
@@ -85,7 +85,7 @@ def test_failed_initialisation_is_logged_as_error_and_the_step_says_terminate(fm
         assert any("eta1 = -1.0" in m for st, m in log[len(errors):] if st >= 2)
     finally:
         s.freeInstance()
-        _forget_path(os.path.join(folder, "resources"))
+        forget_path(os.path.join(folder, "resources"))
 
 
 # ------------------------------------------------------------------------------ item 5

@@ -22,7 +22,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from helixcosim.cosim.units import _forget_path
+from helixcosim.cosim.units import forget_path
 
 MODELS = ("HelixPlant", "RpmActuator", "Tracker")
 
@@ -89,7 +89,7 @@ class Probe:
             return np.array(got)
         finally:
             s.freeInstance()
-            _forget_path(str(Path(self.dir) / "resources"))
+            forget_path(str(Path(self.dir) / "resources"))
 
     def close(self):
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -1,5 +1,8 @@
-"""Co-simulation units: an FMU loaded with fmpy's low-level API, or the same slave class run
-in-process (no FMI layer), behind one interface the master steps.
+"""Long file: the three kinds of unit and the pool that reuses them, one concern (loading a component).
+
+Co-simulation units: an FMU loaded with fmpy's low-level API, or the same slave class run
+in-process (no FMI layer), or a user's Python class, each keeping the unit contract the master steps
+(:class:`helixcosim.cosim.contract.Unit`).
 
 Variables are always found by name from the model description (or the slave's own table),
 never by hard-coded value references.
@@ -16,10 +19,12 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from helixcosim.cosim.build import FMUS
+from helixcosim.cosim.contract import Unit, missing_members
 from helixcosim.units import slave_class
 
-__all__ = ["CosimError", "VarInfo", "Unit", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class",
-           "PYTHON_PREFIX", "load_python_unit", "OUTCOME_OUTPUTS", "outcome_outputs", "newest_message"]
+__all__ = ["CosimError", "VarInfo", "UnitBase", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class",
+           "PYTHON_PREFIX", "load_python_unit", "OUTCOME_OUTPUTS", "outcome_outputs", "newest_message",
+           "forget_path"]
 
 
 class CosimError(RuntimeError):
@@ -33,6 +38,9 @@ class CosimError(RuntimeError):
 
 @dataclass(frozen=True)
 class VarInfo:
+    """One variable of a unit: name, value reference, type, causality, variability, description
+    (with its SI unit in brackets) and start value (None: none declared)."""
+
     name: str
     vr: int
     type: str          # "Real" | "Integer" | "Boolean" | "String"
@@ -42,23 +50,27 @@ class VarInfo:
     start: Any = None
 
 
-class Unit:
-    """What the master needs from a component (see :class:`FmuUnit`, :class:`InProcessUnit`)."""
+class UnitBase:
+    """Helpers shared by :class:`FmuUnit` and :class:`InProcessUnit` (both keep the contract
+    :class:`helixcosim.cosim.contract.Unit` with them); a user's unit need not use it."""
 
     name: str
     variables: dict[str, VarInfo]
     model: str
 
     def outputs(self) -> list[str]:
+        """The names of the unit's outputs, in declaration order."""
         return [v.name for v in self.variables.values() if v.causality == "output"]
 
     def info(self, name: str) -> VarInfo:
+        """The variable ``name``; a KeyError naming the unit and its model if it has none."""
         try:
             return self.variables[name]
         except KeyError:
             raise KeyError(f"{self.name} ({self.model}) has no variable {name!r}") from None
 
     def last_errors(self) -> str:
+        """The newest logged errors (else the newest messages), joined: a failed call's reason."""
         msgs = [m for s, m in self.messages if s >= 2] or [m for _, m in self.messages[-3:]]
         return " | ".join(msgs[-3:]) if msgs else "no reason logged"
 
@@ -106,7 +118,7 @@ def newest_message(unit) -> str | None:
 
 
 # --------------------------------------------------------------------------- FMU
-def _forget_path(folder: str) -> None:
+def forget_path(folder: str) -> None:
     """Drop ``folder`` from ``sys.path`` and the import system's cache of it.
 
     pythonfmu's fmi2Instantiate inserts the FMU's ``resources`` folder at the front of
@@ -118,7 +130,7 @@ def _forget_path(folder: str) -> None:
         sys.path_importer_cache.pop(key, None)
 
 
-class FmuUnit(Unit):
+class FmuUnit(UnitBase):
     """An FMI 2.0 co-simulation FMU instance driven through fmpy's FMU2Slave.
 
     Parameters
@@ -335,7 +347,7 @@ class FmuUnit(Unit):
                 self.fmu.freeLibrary()
             except Exception:  # noqa: BLE001
                 pass
-            _forget_path(os.path.join(self._tmp, "resources"))
+            forget_path(os.path.join(self._tmp, "resources"))
             shutil.rmtree(self._tmp, ignore_errors=True)
 
 
@@ -346,12 +358,13 @@ PYTHON_PREFIX = "python:"
 def load_python_unit(spec: str, name: str) -> Unit:
     """A unit implemented in Python, named ``python:package.module:Class`` in a scenario.
 
-    The class is called with the instance name and must provide the :class:`Unit` interface
-    (``variables``, ``messages``, ``initialize``, ``setter``, ``getter``, ``set``, ``get``,
-    ``do_step``, ``reset``, ``free``); controllers in the loop are units of this kind.  A unit
-    that can leave its model's assumptions declares the outputs of :data:`OUTCOME_OUTPUTS`
-    (units/OUTCOMES.md) and logs the reason of an event in ``messages`` ((status, text), a
-    warning has status 1).
+    The class is called with the instance name and must keep the unit contract
+    :class:`helixcosim.cosim.contract.Unit` (``name``, ``model``, ``variables``, ``messages``,
+    ``outputs``, ``initialize``, ``setter``, ``getter``, ``set``, ``get``, ``do_step``, ``reset``,
+    ``free``); controllers in the loop are units of this kind.  An instance that lacks members is
+    refused with a ValueError naming them.  A unit that can leave its model's assumptions declares
+    the outputs of :data:`OUTCOME_OUTPUTS` (units/OUTCOMES.md) and logs the reason of an event in
+    ``messages`` ((status, text), a warning has status 1).
     """
     target = spec[len(PYTHON_PREFIX):] if spec.startswith(PYTHON_PREFIX) else spec
     mod_name, _, attr = target.partition(":")
@@ -362,10 +375,10 @@ def load_python_unit(spec: str, name: str) -> Unit:
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"python unit {spec!r} cannot be loaded: {exc}") from None
     unit = cls(name)
-    missing = [m for m in ("variables", "initialize", "setter", "getter", "do_step", "free")
-               if not hasattr(unit, m)]
+    missing = missing_members(unit)
     if missing:
-        raise ValueError(f"python unit {spec!r} lacks {', '.join(missing)} of the unit interface")
+        raise ValueError(f"python unit {spec!r} lacks {', '.join(missing)} of the unit contract "
+                         "(helixcosim.cosim.contract.Unit)")
     return unit
 
 
@@ -380,7 +393,7 @@ def load_slave_class(model: str) -> type:
     return slave_class(FMUS[model].table_model or model)
 
 
-class InProcessUnit(Unit):
+class InProcessUnit(UnitBase):
     """The same slave class as the FMU, called directly in this process (no FMI layer)."""
 
     def __init__(self, model: str, name: str):
