@@ -24,7 +24,9 @@ import numpy as np
 from helixcosim.control import controllers as control
 from helixcosim.control.closedloop import closed_and_open_scenarios
 from helixcosim.cosim.fileio import write_json
-from helixcosim.cosim.master import FmuUnit, fmu_file, run_scenario
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.master import run_scenario
+from helixcosim.cosim.units import FmuUnit
 
 CASES = {"PID": ("pid", {}), "LQR": ("lqr", {}), "LQR + Kalman": ("lqr", {"controller.kalman": True}),
          "MPC (+ Kalman)": ("mpc", {})}

@@ -12,7 +12,8 @@ import argparse
 import time
 
 from helixcosim.cosim.fileio import write_json
-from helixcosim.cosim.master import fmu_file, run_scenario
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.master import run_scenario
 from helixcosim.cosim.scenario import load_scenario
 
 

@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
         a = time.perf_counter()
         bare = [run_scenario(s, point=p) for p, s in many]
         t_bare = time.perf_counter() - a
-        from helixcosim.cosim.master import fmu_file
+        from helixcosim.cosim.fmufiles import fmu_file
         from helixcosim.cosim.units import UnitPool
         pool = UnitPool(fmu_file)
         run_scenario(many[0][1], point=many[0][0], pool=pool)  # warm: FMUs extracted once

@@ -297,9 +297,11 @@ def long_run(hours: float = 1.0, scenario: str = "fig2", step: float = 0.05, sam
     """``hours`` of simulated time of an open-loop scenario through the three FMUs
     (:func:`long_run_scenario`), with RSS sampled ``samples`` times through the run; returns
     the report and the recorded columns."""
+    from helixcosim.cosim.fmufiles import ensure_built
     from helixcosim.cosim.master import run_scenario
 
     sc = long_run_scenario(hours, scenario, step)
+    ensure_built(sc, fmu_dir)  # built outside the measurement
     ex = sc.experiment
     n = ex.n_steps
     marks = {int(round(n * (i + 1) / samples)) for i in range(samples)}
@@ -335,7 +337,7 @@ def long_run(hours: float = 1.0, scenario: str = "fig2", step: float = 0.05, sam
 
 # ------------------------------------------------------------------------- main
 def _fmu_paths(models, fmu_dir: Path | None) -> dict[str, Path]:
-    from helixcosim.cosim.master import fmu_file
+    from helixcosim.cosim.fmufiles import fmu_file
     return {m: fmu_file(m, fmu_dir) for m in models}
 
 

@@ -15,7 +15,8 @@ import time
 from dataclasses import replace
 
 from helixcosim.cosim.fileio import write_json
-from helixcosim.cosim.master import fmu_file, run_scenario
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.master import run_scenario
 from helixcosim.cosim.scenario import load_scenario
 from helixcosim.studies.sensitivity import _defaults, _difference_step, _param_info, _with_param
 

@@ -7,7 +7,7 @@ import pytest
 
 from helixcosim.control.controllers import (ControllerError, ControllerUnit, linearise, pid_controller,
                                   _spin_axis, steady_state)
-from helixcosim.cosim.scenario import _raw_builtin, parse_scenario
+from helixcosim.cosim.scenario import parse_scenario, raw_scenario
 from helixcosim.cosim.master import run_scenario
 
 
@@ -68,7 +68,7 @@ def test_step_must_match_dt():
 
 
 def _short(name, stop, **ctrl):
-    d = _raw_builtin(name)
+    d = raw_scenario(name)
     d["experiment"]["stop"] = stop
     d["components"]["controller"]["parameters"].update(ctrl)
     return d

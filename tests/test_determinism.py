@@ -21,8 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helixcosim.cosim.master import _link_position_mode, fmu_file, recorded_by_default, run_scenario
-from helixcosim.cosim.scenario import load_scenario
+from helixcosim.cosim.loop import recorded_by_default
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.master import run_scenario
+from helixcosim.cosim.scenario import load_scenario, start_values
 from helixcosim.cosim.units import FmuUnit
 
 SCENARIO = """\
@@ -155,7 +157,7 @@ def test_on_dask_workers(reference, fmus, scenario_file, tmp_path):
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     res, ref = reference
     # rebuild here if the sources changed since the fixture built the FMUs: two workers finding
-    # them stale at once would both rebuild into one folder (helixcosim.cosim.master.fmu_file)
+    # them stale at once would both rebuild into one folder (helixcosim.cosim.fmufiles.fmu_file)
     for model in ("HelixPlant", "RpmActuator", "Tracker"):
         fmu_file(model, fmus)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -189,7 +191,7 @@ class Cosim:
         assert all(c.every == 1 for c in scenario.components.values()) and not scenario.events
         assert ex.algorithm == "gauss-seidel"
         self.h, self.t0 = ex.step, ex.start
-        starts = _link_position_mode(scenario)
+        starts = start_values(scenario)
         self.units = {n: FmuUnit(fmu_file(c.fmu, fmu_dir), n) for n, c in scenario.components.items()}
         if initialize:
             for n, u in self.units.items():

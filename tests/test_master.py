@@ -213,7 +213,7 @@ def test_extends_overrides_key_by_key(tmp_path):
 
 
 def test_unit_pool_reuses_instances_and_reproduces_runs(fmus):
-    from helixcosim.cosim.master import fmu_file
+    from helixcosim.cosim.fmufiles import fmu_file
     from helixcosim.cosim.units import UnitPool
     pool = UnitPool(lambda m: fmu_file(m, fmus))
     try:

@@ -388,13 +388,13 @@ def test_packaged_start_values_are_applied_at_instantiation(fmu_path, tmp_path):
     """An SSP package's copy of the FMU (helixcosim export-ssp: resources/helixcosim_starts.json)
     starts at its packaged parameter values in a host that sets none, as the pythonfmu plant
     does; a bad file is a refused instantiation with the reason logged."""
-    from helixcosim.cosim.export import _fmu_with_starts
+    from helixcosim.cosim.export import fmu_with_starts
     values = {"eta1": 2.5, "interface_x": 0.004, "gravity": False, "n_segments": 48, "tan0_param": "eta1"}
     mag = REC.magnet({"kind": "radial", "f": 5.0, "p": 0.075, "moment": 18.89, "offset_mode": True})
     rows = {}
     for m in PAIR:
         copy = tmp_path / f"{m}.fmu"
-        copy.write_bytes(_fmu_with_starts(fmu_path(m), values))
+        copy.write_bytes(fmu_with_starts(fmu_path(m), values))
         inst = FmuInstance(Path(extract(str(copy), str(tmp_path / m))), magnet_inputs(mag), name=m)
         try:
             assert inst.get(["eta1", "interface_x"]) == [2.5, 0.004]

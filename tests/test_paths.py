@@ -144,8 +144,8 @@ def test_bad_path_parameters_are_refused():
 def test_scenario_string_parameters_are_typed():
     """A string is accepted for a Python unit's String parameter only, and named otherwise."""
     from helixcosim.cosim.master import run_scenario
-    from helixcosim.cosim.scenario import ScenarioError, _raw_builtin, parse_scenario
-    d = _raw_builtin("turn")
+    from helixcosim.cosim.scenario import ScenarioError, parse_scenario, raw_scenario
+    d = raw_scenario("turn")
     d["experiment"]["stop"] = 0.05
     d["components"]["controller"]["parameters"]["kp"] = "150"
     with pytest.raises(ScenarioError, match=r"parameters.kp: '150' must be a number or a boolean \(kp is a Real"):

@@ -45,6 +45,7 @@ def _first_line(text: str | None) -> str:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from helixcosim.studies.designs import GsaError
+    from helixcosim.cosim.fmufiles import ensure_built
     from helixcosim.cosim.master import check_step, run_scenario
     from helixcosim.cosim.scenario import load_scenario
     from helixcosim.studies.study import run_sweep, write_sweep
@@ -64,6 +65,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_step(sc, args.step)  # a sweep's points differ in parameters only
         kw = dict(inprocess=args.inprocess, step=args.step,
                   fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
+        ensure_built(sc, kw["fmu_dir"], inprocess=args.inprocess)  # the FMUs are built before the run
         if sc.sweep:
             results = run_sweep(sc, progress=Progress(f"{sc.name} runs", args.quiet), **engine_kw,
                                 out=out, resume=args.resume, **kw)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from helixcosim.control.controllers import ENV_CONTROLLER, path_metrics
+from helixcosim.cosim.fmufiles import ensure_built
 from helixcosim.cosim.master import RunResult, run_scenario, write_atomic
 from helixcosim.cosim.scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
@@ -86,6 +87,7 @@ def closed_and_open(spec: str = "line", controller: str | None = None, stop: flo
         ``{"closed": ..., "open": ..., "rms_ratio": open/closed}``.
     """
     scenarios, data = closed_and_open_scenarios(spec, controller, stop, overrides)
+    ensure_built(scenarios.values(), inprocess=inprocess)  # before the runs (announced on stderr)
     runs = {label: run_scenario(sc, inprocess=inprocess,
                                 progress=None if progress is None else progress(sc.name))
             for label, sc in scenarios.items()}

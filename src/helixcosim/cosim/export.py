@@ -1,4 +1,6 @@
-"""The open-loop system in standard forms: one FMU (an fmpy container) or an SSP package.
+"""Long file: the two export forms (container FMU, SSP package) share one plan of the parts and wiring.
+
+The open-loop system in standard forms: one FMU (an fmpy container) or an SSP package.
 
 Both carry a scenario's components, its wiring (the connections the master would use) and its
 parameter values, so another FMI tool runs the same system without this orchestrator.
@@ -34,11 +36,13 @@ from pathlib import Path
 from typing import Any
 
 from helixcosim.cosim.fileio import write_atomic
-from helixcosim.cosim.master import _check_names, _link_position_mode, _tangent_wiring, fmu_file
-from helixcosim.cosim.scenario import Connection, Scenario, ScenarioError
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.scenario import Connection, Scenario, ScenarioError, start_values
 from helixcosim.cosim.units import PYTHON_PREFIX
+from helixcosim.cosim.wiring import check_names, tangent_wiring
 
-__all__ = ["export_fmu", "export_ssp", "load_ssp", "fmpy_parameter_set", "SSD_NAMESPACES"]
+__all__ = ["export_fmu", "export_ssp", "load_ssp", "fmpy_parameter_set", "fmu_with_starts", "SSD_NAMESPACES",
+           "max_extract_bytes", "MAX_EXTRACT_ENV"]
 
 SSD_NAMESPACES = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -62,7 +66,7 @@ class _Part:
 
     @functools.cached_property
     def variables(self) -> dict[str, Any]:
-        """Its model variables by name (what :func:`helixcosim.cosim.master._check_names` reads)."""
+        """Its model variables by name (what :func:`helixcosim.cosim.wiring.check_names` reads)."""
         return {v.name: v for v in self.md.modelVariables}
 
 
@@ -76,7 +80,7 @@ def _plan(scenario: Scenario, fmu_dir: Path | None, target: str) -> tuple[list[_
     if scenario.events:
         raise ScenarioError(f"events: {target} cannot schedule the scenario's {len(scenario.events)} "
                             "event(s); drive those inputs from the importing tool")
-    starts = _link_position_mode(scenario)
+    starts = start_values(scenario)
     parts = {}
     for n, c in scenario.components.items():
         if c.every != 1:
@@ -90,9 +94,9 @@ def _plan(scenario: Scenario, fmu_dir: Path | None, target: str) -> tuple[list[_
         except ScenarioError as exc:
             raise ScenarioError(f"components.{n}.{exc}") from None
         parts[n] = _Part(n, path, read_model_description(str(path)), starts[n])
-    _check_names(scenario, parts)  # the master's checks of names and causalities
+    check_names(scenario, parts)  # the master's checks of names and causalities
     # the scenario's tangent directions travel as plain connections of tan<k>_* variables
-    links, _ = _tangent_wiring(scenario, parts, starts)
+    links, _ = tangent_wiring(scenario, parts, starts)
     return list(parts.values()), scenario.connections + links
 
 
@@ -362,7 +366,7 @@ def export_ssp(scenario: Scenario, out: str | Path, *, fmu_dir: Path | None = No
         with zipfile.ZipFile(tmp_path, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", xml)
             for p in parts:
-                z.writestr(sources[p.name], _fmu_with_starts(p.fmu, packaged[p.name]))
+                z.writestr(sources[p.name], fmu_with_starts(p.fmu, packaged[p.name]))
     write_atomic(out, write)
     return out
 
@@ -403,7 +407,7 @@ def fmpy_parameter_set(path: str | Path):
     return ParameterSet(name=f"{ssd.name}_parameters", parameters=params)
 
 
-def _fmu_with_starts(fmu: Path, values: dict[str, Any]) -> bytes:
+def fmu_with_starts(fmu: Path, values: dict[str, Any]) -> bytes:
     """A copy of ``fmu`` whose parameters start at ``values``: in its model description's
     ``start`` attributes and in ``resources/helixcosim_starts.json``, which the glue applies at
     instantiation.  A host that applies no SSP parameter bindings (fmpy's ``simulate_ssp``
@@ -475,9 +479,33 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
     schema that fmpy ships.  Anything else (sub-systems, parameter mappings, external .ssv
     files, signal dictionaries) is refused with a ScenarioError.
     """
+    path, workdir = Path(path), Path(workdir)
+    src = str(path)
+    root = _extract_ssp(path, workdir)
+    ns = SSD_NAMESPACES
+    system = root.find("ssd:System", ns)
+    if system.find("ssd:Elements/ssd:System", ns) is not None:
+        raise ScenarioError(f"{src}: sub-systems are not supported (a flat system of FMUs only)")
+    comps = _ssp_components(system, workdir, src)
+    conns = []
+    for c in system.findall("ssd:Connections/ssd:Connection", ns):
+        if not c.get("startElement") or not c.get("endElement"):
+            raise ScenarioError(f"{src}: connection {c.get('startConnector')!r} -> {c.get('endConnector')!r}: "
+                                "connections to the system's own connectors are not supported")
+        conns.append({"from": f"{c.get('startElement')}.{c.get('startConnector')}",
+                      "to": f"{c.get('endElement')}.{c.get('endConnector')}"})
+    from helixcosim.cosim.scenario import parse_scenario
+    data = {"name": root.get("name") or path.stem, "description": system.get("description", ""),
+            "components": comps, "default_wiring": False, "connections": conns,
+            **_ssp_experiment(root, system, src)}
+    return parse_scenario(data, source=src)
+
+
+def _extract_ssp(path: Path, workdir: Path):
+    """The SSD's root element of the package ``path``, every entry extracted into ``workdir`` (none
+    outside it, at most :func:`max_extract_bytes`), validated against the SSP schema."""
     from lxml import etree
 
-    path, workdir = Path(path), Path(workdir)
     src = str(path)
     if not path.is_file():
         raise ScenarioError(f"{src}: no such SSP file")
@@ -508,33 +536,40 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
         validate_tree(root, "SystemStructureDescription.xsd")
     except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception with the schema errors
         raise ScenarioError(f"{src}: SystemStructure.ssd: {exc}") from None
+    return root
+
+
+def _ssp_parameters(el, src: str) -> list[tuple[str, Any]]:
+    """The (name, value) pairs of the inline parameter bindings of the SSD element ``el``."""
+    from lxml import etree
+
     ns = SSD_NAMESPACES
-    system = root.find("ssd:System", ns)
-    if system.find("ssd:Elements/ssd:System", ns) is not None:
-        raise ScenarioError(f"{src}: sub-systems are not supported (a flat system of FMUs only)")
+    out = []
+    for b in el.findall("ssd:ParameterBindings/ssd:ParameterBinding", ns):
+        if b.get("source") or b.find("ssd:ParameterMapping", ns) is not None:
+            raise ScenarioError(f"{src}: ParameterBinding of {el.get('name')!r}: external parameter "
+                                "files and parameter mappings are not supported")
+        prefix = b.get("prefix", "")
+        for pp in b.findall("ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/ssv:Parameter", ns):
+            val = next(iter(pp), None)
+            if val is None:
+                raise ScenarioError(f"{src}: parameter {pp.get('name')!r} has no value")
+            kind = etree.QName(val).localname
+            raw = val.get("value")
+            try:
+                value: Any = {"Real": float, "Integer": int,
+                              "Boolean": lambda s: s.strip().lower() in ("true", "1")}[kind](raw)
+            except (KeyError, ValueError):
+                raise ScenarioError(f"{src}: parameter {pp.get('name')!r}: {kind} value {raw!r} "
+                                    "is not supported") from None
+            out.append((prefix + pp.get("name"), value))
+    return out
 
-    def parameter_sets(el):
-        out = []
-        for b in el.findall("ssd:ParameterBindings/ssd:ParameterBinding", ns):
-            if b.get("source") or b.find("ssd:ParameterMapping", ns) is not None:
-                raise ScenarioError(f"{src}: ParameterBinding of {el.get('name')!r}: external parameter "
-                                    "files and parameter mappings are not supported")
-            prefix = b.get("prefix", "")
-            for pp in b.findall("ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/ssv:Parameter", ns):
-                val = next(iter(pp), None)
-                if val is None:
-                    raise ScenarioError(f"{src}: parameter {pp.get('name')!r} has no value")
-                kind = etree.QName(val).localname
-                raw = val.get("value")
-                try:
-                    value: Any = {"Real": float, "Integer": int,
-                                  "Boolean": lambda s: s.strip().lower() in ("true", "1")}[kind](raw)
-                except (KeyError, ValueError):
-                    raise ScenarioError(f"{src}: parameter {pp.get('name')!r}: {kind} value {raw!r} "
-                                        "is not supported") from None
-                out.append((prefix + pp.get("name"), value))
-        return out
 
+def _ssp_components(system, workdir: Path, src: str) -> dict[str, dict]:
+    """The scenario's ``components`` table of an SSD system: each one's FMU (inside the package)
+    and its parameters, those bound at the component and then those bound at the system."""
+    ns = SSD_NAMESPACES
     comps: dict[str, dict] = {}
     for c in system.findall("ssd:Elements/ssd:Component", ns):
         name, source = c.get("name"), c.get("source")
@@ -549,22 +584,22 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
         if not fmu.is_file():
             raise ScenarioError(f"{src}: component {name!r}: source {source!r} is not in the package")
         params = {}
-        for k, v in parameter_sets(c):
+        for k, v in _ssp_parameters(c, src):
             params[k] = v
         comps[name] = {"fmu": str(fmu), "parameters": params}
-    for k, v in parameter_sets(system):
+    for k, v in _ssp_parameters(system, src):
         unit, _, var = k.partition(".")
         if unit not in comps or not var:
             raise ScenarioError(f"{src}: system parameter {k!r} does not name a component's parameter "
                                 f"(<component>.<parameter>, components: {', '.join(comps)})")
         comps[unit]["parameters"][var] = v
-    conns = []
-    for c in system.findall("ssd:Connections/ssd:Connection", ns):
-        if not c.get("startElement") or not c.get("endElement"):
-            raise ScenarioError(f"{src}: connection {c.get('startConnector')!r} -> {c.get('endConnector')!r}: "
-                                "connections to the system's own connectors are not supported")
-        conns.append({"from": f"{c.get('startElement')}.{c.get('startConnector')}",
-                      "to": f"{c.get('endElement')}.{c.get('endConnector')}"})
+    return comps
+
+
+def _ssp_experiment(root, system, src: str) -> dict[str, Any]:
+    """The scenario's ``experiment`` (and ``outputs``) tables: the ``DefaultExperiment`` and this
+    tool's annotation (step, algorithm, order, decimate, recorded variables)."""
+    ns = SSD_NAMESPACES
     de = root.find("ssd:DefaultExperiment", ns)
     start = float(de.get("startTime", 0.0)) if de is not None else 0.0
     stop = float(de.get("stopTime", 1.0)) if de is not None else 1.0
@@ -575,9 +610,7 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
         exp["algorithm"] = ann.get("algorithm", "gauss-seidel")
         if ann.get("order"):
             exp["order"] = ann.get("order").split()
-    from helixcosim.cosim.scenario import parse_scenario
-    data = {"name": root.get("name") or path.stem, "description": system.get("description", ""),
-            "experiment": exp, "components": comps, "default_wiring": False, "connections": conns}
+    data: dict[str, Any] = {"experiment": exp}
     if ann is not None and (ann.get("decimate") is not None or ann.get("outputs") is not None):
         try:
             outputs: dict = {"decimate": int(ann.get("decimate", "1"))}
@@ -587,4 +620,4 @@ def load_ssp(path: str | Path, workdir: str | Path) -> Scenario:
         if ann.get("outputs") is not None:
             outputs["variables"] = ann.get("outputs").split()
         data["outputs"] = outputs
-    return parse_scenario(data, source=src)
+    return data

@@ -15,7 +15,7 @@ kept and marked incomplete; every instance is freed in all cases.  A failing cal
 status or an exception of any call on a unit, a NaN or infinite value in an output the run uses
 (checked where the run reads it, before it reaches a connected input or a row), or the run's wall-clock
 timeout, counted from the first step (a call still running then is interrupted when it runs Python
-code, see :class:`_Alarm`; :func:`helixcosim.studies.study.run_many` also kills a worker whose call never
+code, see :class:`helixcosim.cosim.clock.Alarm`; :func:`helixcosim.studies.study.run_many` also kills a worker whose call never
 returns); loading and initialising the units has its own budget (:data:`LOAD_TIMEOUT`).  Result
 files are written as one set, never half (:func:`helixcosim.cosim.fileio.write_atomic_set`).
 
@@ -23,33 +23,38 @@ A unit that declares the outcome outputs (units/OUTCOMES.md) is read after each 
 (:class:`helixcosim.cosim.outcomes.OutcomeWatch`): a terminated unit ends the run after that step's row
 (not a failure: ``complete`` False, ``error`` None, ``outcome`` "terminated"), an invalid one
 marks the run invalid from its event; :meth:`RunResult.scorable` is what studies ask.
+
+:func:`run_scenario` is a short composition: the units loaded (:func:`_load_units`), the names and the
+tangent wiring checked (:mod:`helixcosim.cosim.wiring`), the units initialised, then the run loop's
+parts (:mod:`helixcosim.cosim.loop`: links, output guard, events, recorder, stepping loop) under the
+run's clock (:mod:`helixcosim.cosim.clock`), every unit freed at the end.
 """
 from __future__ import annotations
 
 import json
 import math
 import re
-import signal
-import threading
-import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from helixcosim.cosim.build import FMUS, build_fmus, default_fmu_dir, stale, up_to_date
+from helixcosim.cosim.build import FMUS
+from helixcosim.cosim.clock import RunClock
 from helixcosim.cosim.fileio import jsonable, write_atomic, write_atomic_set, write_json
-from helixcosim.cosim import interrupts
-from helixcosim.cosim.scenario import Scenario, ScenarioError, steps_bound
-from helixcosim.cosim.units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, Unit, UnitPool, load_python_unit
+from helixcosim.cosim.fmufiles import built_fmu
+from helixcosim.cosim.loop import (C_FREE, C_INIT, C_LOAD, EventSchedule, LinkTable, OutputGuard, Recorder,
+                                   SteppingLoop, call_name)
+from helixcosim.cosim.scenario import Scenario, ScenarioError, start_values, steps_bound
+from helixcosim.cosim.units import PYTHON_PREFIX, CosimError, FmuUnit, InProcessUnit, UnitPool, load_python_unit
 from helixcosim.cosim.outcomes import OutcomeWatch
-from helixcosim.units.glue.tangents import seed_name, tangent_name
+from helixcosim.cosim.wiring import check_names, tangent_wiring
 
 # write_atomic, write_atomic_set and write_json live in helixcosim.cosim.fileio; re-exported here, where
 # they used to be, so that ``from helixcosim.cosim.master import write_atomic`` keeps working
-__all__ = ["RunResult", "run_scenario", "fmu_file", "write_atomic", "write_atomic_set", "write_json", "RunTimeout",
-           "INCOMPLETE_MARKER", "CALLS", "LOAD_TIMEOUT", "OUTCOMES"]
+__all__ = ["RunResult", "run_scenario", "write_atomic", "write_atomic_set", "write_json",
+           "INCOMPLETE_MARKER", "LOAD_TIMEOUT", "OUTCOMES", "check_step"]
 
 #: written next to the results of a run that failed (its text is the error); a run that a unit
 #: terminated (units/OUTCOMES.md) gets none: nothing failed, its summary.json says why it ended
@@ -62,31 +67,6 @@ LOAD_TIMEOUT = 120.0
 OUTCOMES = ("completed", "terminated", "failed")
 #: "unit: call failed at t = 1.5 s: reason" (:class:`~helixcosim.cosim.units.CosimError`)
 _ERROR = re.compile(r"^(?P<unit>[^:\s]+): .*? failed(?: at t = (?P<t>[-+0-9.eE]+|nan|inf) s)?:")
-
-
-def fmu_file(model_or_path: str, fmu_dir: Path | None = None) -> Path:
-    """The FMU file for a built-in model name (built into ``fmu_dir``, default
-    :func:`~helixcosim.cosim.build.default_fmu_dir`, if missing or not built from the installed
-    sources; the build is announced on stderr with the folder) or the given path."""
-    if model_or_path.startswith(PYTHON_PREFIX):
-        raise ScenarioError(f"fmu: {model_or_path!r} is a Python unit, not an FMU file")
-    if model_or_path in FMUS:
-        folder = Path(fmu_dir) if fmu_dir else default_fmu_dir()
-        path = FMUS[model_or_path].fmu_path(folder)
-        if not up_to_date(FMUS[model_or_path], path):
-            # every pythonfmu FMU of the folder (a run uses all three), and a native one when asked for
-            todo = [s for s in stale(folder) if not s.native or s.model == model_or_path]
-            import sys
-            why = "not built yet" if not path.is_file() else "built from other sources"
-            print(f"helixcosim: building {', '.join(s.model + '.fmu' for s in todo)} into "
-                  f"{folder.resolve()} ({why}; about a second, once)", file=sys.stderr, flush=True)
-            build_fmus(todo, folder)
-        return path
-    path = Path(model_or_path)
-    if not path.is_file():
-        raise ScenarioError(f"fmu: {model_or_path!r} is neither a built-in model "
-                            f"({', '.join(FMUS)}) nor an existing .fmu file")
-    return path
 
 
 @dataclass
@@ -251,202 +231,6 @@ def _first_line(text: str | None) -> str:
     return str(text).strip().splitlines()[0] if text and str(text).strip() else "no reason given"
 
 
-class _EventState:
-    """An event while a run goes: applied from step ``k0``; a ramp interpolates linearly from
-    the value the target had when the event began."""
-
-    def __init__(self, event, var: str, k0: int):
-        self.event, self.var, self.k0 = event, var, k0
-        self.v0: float | None = None
-        self.done = False
-
-    def value_at(self, t: float, current: Callable[[], float]) -> float:
-        e = self.event
-        if self.v0 is None:
-            self.v0 = float(current())
-        frac = 1.0 if e.ramp == 0.0 else min(1.0, max(0.0, (t - e.time) / e.ramp))
-        if frac >= 1.0:
-            self.done = True
-            return e.value  # exactly (v0 + (value - v0) * 1.0 need not be)
-        return self.v0 + (e.value - self.v0) * frac
-
-
-#: the built-in plant FMUs (the pythonfmu one and the native C one: the same variables)
-PLANT_FMUS = ("HelixPlant", "HelixPlantNative")
-
-
-def _link_position_mode(scenario: Scenario) -> dict[str, dict[str, Any]]:
-    """Start values per unit; the plant's position_mode follows the actuator's mode."""
-    starts = {n: dict(c.parameters) for n, c in scenario.components.items()}
-    comps = scenario.components
-    if "actuator" in comps and "plant" in comps and comps["plant"].fmu in PLANT_FMUS \
-            and comps["actuator"].fmu == "RpmActuator":
-        mode = starts["actuator"].get("mode", 2)
-        wanted = 1 if mode in (2, 3) else 0
-        have = starts["plant"].get("position_mode")
-        if have is None:
-            starts["plant"]["position_mode"] = wanted
-        elif have != wanted:
-            raise ScenarioError(f"components.plant.parameters.position_mode: {have!r} does not match "
-                                f"components.actuator.parameters.mode = {mode!r} (needs {wanted})")
-    return starts
-
-
-def _tangent_wiring(scenario: Scenario, units: dict[str, Unit],
-                    starts: dict[str, dict[str, Any]]) -> tuple[tuple, list[str]]:
-    """For ``scenario.tangents`` (units/TANGENTS.md): set ``tan<k>_param`` on the unit that owns
-    parameter k (in ``starts``) and return the tangent connections ``tan<k>_<src>`` ->
-    ``tan<k>_<dst>`` beside every value connection whose two ends both carry direction k, and
-    the value connections that do not (they break the tangent chain: named in the results)."""
-    from helixcosim.cosim.scenario import Connection
-    if not scenario.tangents:
-        return (), []
-    links, breaks = [], []
-    for k, ref in enumerate(scenario.tangents):
-        unit, var = ref.split(".", 1)
-        u = units[unit]
-        info = u.variables.get(var)
-        if info is None or info.causality != "parameter" or info.type != "Real":
-            raise ScenarioError(f"tangents[{k}]: {ref!r}: {u.model} has no Real parameter {var!r}")
-        if seed_name(k) not in u.variables:
-            raise ScenarioError(f"tangents[{k}]: {ref!r}: {u.model} carries no tangent directions "
-                                "(tan<k>_param; see units/TANGENTS.md)")
-        starts.setdefault(unit, {})[seed_name(k)] = var
-    for c in scenario.connections:
-        if _TANGENT.match(c.src_var):
-            continue
-        src, dst = units[c.src_unit], units[c.dst_unit]
-        ok = True
-        for k in range(len(scenario.tangents)):
-            s_name, d_name = tangent_name(k, c.src_var), tangent_name(k, c.dst_var)
-            s_info, d_info = src.variables.get(s_name), dst.variables.get(d_name)
-            if s_info is not None and s_info.causality == "output" and d_info is not None \
-                    and d_info.causality == "input":
-                links.append(Connection(f"{c.src_unit}.{s_name}", f"{c.dst_unit}.{d_name}"))
-            elif src.variables[c.src_var].type == "Real" and dst.variables[c.dst_var].type == "Real":
-                ok = False
-        if not ok:
-            breaks.append(f"{c.src} -> {c.dst}")
-    return tuple(links), breaks
-
-
-def _check_names(scenario: Scenario, units: dict[str, Unit]) -> None:
-    for n, c in scenario.components.items():
-        for k in c.parameters:
-            info = units[n].variables.get(k)
-            if info is None:
-                raise ScenarioError(f"components.{n}.parameters.{k}: {units[n].model} has no such variable")
-            if info.causality not in ("parameter", "input"):
-                raise ScenarioError(f"components.{n}.parameters.{k}: {c.parameters[k]!r} cannot be set: "
-                                    f"{k} is an {info.causality}, not a parameter or input")
-            if (info.type == "String") != isinstance(c.parameters[k], str):
-                raise ScenarioError(f"components.{n}.parameters.{k}: {c.parameters[k]!r} must be "
-                                    + ("a string" if info.type == "String" else "a number or a boolean")
-                                    + f" ({k} is a {info.type} {info.causality} of {units[n].model})")
-    for c in scenario.connections:
-        for ref, want in ((c.src, "output"), (c.dst, "input")):
-            unit, var = ref.split(".", 1)
-            info = units[unit].variables.get(var)
-            if info is None:
-                raise ScenarioError(f"connections: {ref!r}: {units[unit].model} has no variable {var!r}")
-            if info.causality != want:
-                raise ScenarioError(f"connections: {ref!r} is an {info.causality}, expected an {want}")
-    for i, e in enumerate(scenario.events):
-        unit, var = e.target.split(".", 1)
-        info = units[unit].variables.get(var)
-        if info is None or not (info.causality == "input" or info.variability == "tunable"):
-            raise ScenarioError(f"events[{i}].target: {e.target!r} is not an input or tunable "
-                                f"parameter of {units[unit].model}")
-    for i, v in enumerate(scenario.outputs.variables or ()):
-        unit, var = v.split(".", 1)
-        if var not in units[unit].variables:
-            raise ScenarioError(f"outputs.variables[{i}]: {v!r}: {units[unit].model} has no such variable")
-
-
-class RunTimeout(Exception):
-    """Raised by the wall-clock alarm inside the call that overran ``experiment.timeout``.
-
-    An ``Exception`` (not a ``BaseException``) on purpose: inside an FMU built on the project's
-    glue it becomes a failed, logged step (fmi2Discard), never an fmi2Fatal."""
-
-
-class _Alarm:
-    """The run's wall-clock timeout as a SIGALRM that interrupts the call in progress.
-
-    Only armed in the main thread, on a platform with ``setitimer``, and when no other alarm or
-    SIGALRM handler is installed (pytest-timeout, a host's own).  Python code running in a call
-    (a Python unit, the slave code of a pythonfmu FMU) is interrupted; compiled code that never
-    returns to the interpreter (the plant's C kernels, any C library) cannot be, and is caught when the call
-    returns, or by :func:`helixcosim.studies.study.run_many`, which kills the worker process."""
-
-    def __init__(self, timeout: float | None, what: str = "wall-clock timeout"):
-        self.timeout, self.armed, self.fired, self.what = timeout, False, False, what
-        self._prev = None
-        if (timeout is None or not hasattr(signal, "setitimer")
-                or threading.current_thread() is not threading.main_thread()):
-            return
-        try:
-            if signal.getitimer(signal.ITIMER_REAL) != (0.0, 0.0):
-                return
-            prev = signal.getsignal(signal.SIGALRM)
-            if prev not in (signal.SIG_DFL, signal.SIG_IGN, None):
-                return
-            self._prev = prev
-            signal.signal(signal.SIGALRM, self._fire)
-            signal.setitimer(signal.ITIMER_REAL, timeout)
-            self.armed = True
-        except (ValueError, OSError):  # not allowed here: the between-step check remains
-            self.armed = False
-
-    def _fire(self, signum, frame) -> None:
-        if self.armed:
-            self.fired = True
-            raise RunTimeout(f"{self.what} of {self.timeout} s exceeded (interrupted)")
-
-    def disarm(self) -> None:
-        if self.armed:
-            self.armed = False
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
-            signal.signal(signal.SIGALRM, self._prev if self._prev is not None else signal.SIG_DFL)
-
-
-#: the calls the master makes on a unit, by code (see ``monitor`` of :func:`run_scenario`)
-CALLS = ("load", "initialize", "set", "get", "do_step", "event", "record", "free")
-_FMI_CALLS = {"load": "fmi2Instantiate", "initialize": "initialisation", "set": "fmi2SetReal",
-              "get": "fmi2GetReal", "do_step": "fmi2DoStep", "event": "fmi2SetReal (event)",
-              "record": "fmi2GetReal (recording)", "free": "fmi2FreeInstance"}
-C_LOAD, C_INIT, C_SET, C_GET, C_STEP, C_EVENT, C_RECORD, C_FREE = range(len(CALLS))
-
-
-def call_name(code: int, fmu: bool) -> str:
-    """The name of call ``code`` (:data:`CALLS`) as the error messages give it."""
-    name = CALLS[code] if 0 <= code < len(CALLS) else f"call {code}"
-    return _FMI_CALLS.get(name, name) if fmu else name
-
-
-def _nonfinite(names: list[str], values) -> tuple[str, Any] | None:
-    """The first (name, value) of ``values`` that is not a finite number, or None."""
-    try:
-        if math.isfinite(sum(values)):  # the usual case, in one pass (an overflow falls through)
-            return None
-    except TypeError:  # a string among them
-        pass
-    for n, v in zip(names, values):
-        if isinstance(v, (float, np.floating)) and not math.isfinite(v):
-            return n, v
-    return None
-
-
-#: an output of a tangent direction, ``tan<k>_<variable>`` (units/TANGENTS.md)
-_TANGENT = re.compile(r"tan\d+_")
-
-
-def recorded_by_default(outputs: list[str]) -> list[str]:
-    """The outputs a run records when the scenario names none: every output but the tangent
-    directions (units/TANGENTS.md), which a study records by naming them in outputs.variables."""
-    return [v for v in outputs if not _TANGENT.match(v)]
-
-
 def check_step(scenario: Scenario, step: float | None = None) -> int:
     """The number of macro steps of ``scenario`` with the communication step ``step`` (default
     ``experiment.step``); a :class:`ScenarioError` naming the step if it is not a positive finite
@@ -463,6 +247,124 @@ def check_step(scenario: Scenario, step: float | None = None) -> int:
     if n_steps <= 0 or abs(n_steps * h - (ex.stop - ex.start)) > 1e-9 * max(1.0, ex.stop):
         raise ScenarioError(f"{label}: {h!r} must divide the experiment into whole steps")
     return n_steps
+
+
+class _Units:
+    """The run's units by component name (filled as they load) and the call in progress: ``where``,
+    [unit index, call code, step index] (the monitor's, if it has one)."""
+
+    def __init__(self, scenario: Scenario, inprocess: bool, monitor: Any):
+        self.unames = list(scenario.components)
+        self.uindex = {n: i for i, n in enumerate(self.unames)}
+        #: per unit index: an FMU (the error messages name FMI calls); set again once loaded
+        self.is_fmu = [not (inprocess or c.fmu.startswith(PYTHON_PREFIX)) for c in scenario.components.values()]
+        self.where = monitor.where if monitor is not None else [0, 0, 0]
+        self.units: dict[str, Any] = {}
+
+    def failure(self, exc: BaseException, clock: RunClock, start: float, h: float) -> CosimError:
+        """The error of the call in progress (``where``) that raised ``exc``."""
+        i, code, k = self.where[0], self.where[1], self.where[2]
+        unit = self.unames[i] if 0 <= i < len(self.unames) else "master"
+        fmu = self.is_fmu[i] if 0 <= i < len(self.unames) else False
+        t = start + k * h
+        err = clock.timeout_error(exc, unit, call_name(code, fmu), t)
+        if err is not None:
+            return err
+        if isinstance(exc, CosimError):
+            return exc
+        return CosimError(unit, call_name(code, fmu), t, f"{type(exc).__name__}: {exc}")
+
+
+def _load_unit(name: str, fmu: str, inprocess: bool, fmu_dir: Path | None, pool: UnitPool | None):
+    """Component ``name``'s unit: from the pool, a Python unit, an in-process slave or an FMU."""
+    is_python = fmu.startswith(PYTHON_PREFIX)
+    if inprocess and fmu not in FMUS and not is_python:
+        raise ScenarioError(f"components.{name}.fmu: {fmu!r} has no in-process model")
+    if pool is not None:
+        return pool.get(name, fmu)
+    if is_python:
+        try:
+            return load_python_unit(fmu, name)
+        except ValueError as exc:
+            raise ScenarioError(f"components.{name}.fmu: {exc}") from None
+    if inprocess:
+        return InProcessUnit(fmu, name)
+    try:
+        path = built_fmu(fmu, fmu_dir)  # built before the run (helixcosim.cosim.fmufiles.ensure_built)
+    except ScenarioError as exc:
+        raise ScenarioError(f"components.{name}.{exc}") from None
+    try:
+        return FmuUnit(path, name)
+    except CosimError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - not an FMU fmpy can read
+        raise ScenarioError(f"components.{name}.fmu: {fmu!r} cannot be loaded as an FMU: "
+                            f"{type(exc).__name__}: {exc}") from None
+
+
+def _load_units(scenario: Scenario, us: _Units, inprocess: bool, fmu_dir: Path | None,
+                pool: UnitPool | None) -> None:
+    """Load every component into ``us.units`` (in the scenario's order; ``where`` names each)."""
+    for n, c in scenario.components.items():
+        us.where[0], us.where[1], us.where[2] = us.uindex[n], C_LOAD, 0
+        us.units[n] = _load_unit(n, c.fmu, inprocess, fmu_dir, pool)
+        us.is_fmu[us.uindex[n]] = isinstance(us.units[n], FmuUnit)
+
+
+def _initialise(scenario: Scenario, us: _Units, starts: dict[str, dict[str, Any]]) -> OutcomeWatch:
+    """Initialise every unit with its start values; the watch on their outcome outputs."""
+    ex = scenario.experiment
+    for n, u in us.units.items():
+        us.where[0], us.where[1], us.where[2] = us.uindex[n], C_INIT, 0
+        u.initialize(starts[n], ex.start, ex.stop)
+    try:
+        return OutcomeWatch([us.units[n] for n in us.unames])
+    except ValueError as exc:
+        raise ScenarioError(f"components: {exc}") from None
+
+
+def _free_units(us: _Units, pool: UnitPool | None, healthy: bool) -> None:
+    """Free every loaded unit (or give it back to the pool); a failure to free is not reported."""
+    for n, u in us.units.items():
+        us.where[0], us.where[1] = us.uindex[n], C_FREE
+        try:
+            if pool is not None:
+                pool.release(u, healthy=healthy)
+            else:
+                u.free()
+        except Exception:  # noqa: BLE001 - freeing must not hide the run's own error
+            pass
+
+
+def _run_limits(scenario: Scenario, step: float | None, timeout: float | None,
+                load_timeout: float | None) -> tuple[float, int, float | None, float | None]:
+    """The step [s], the number of steps, the timeout and the load budget [s] of a run, checked."""
+    if scenario.sweep:
+        raise ScenarioError("sweep: run_scenario runs one point; use helixcosim.studies.study.run_sweep")
+    ex = scenario.experiment
+    h = ex.step if step is None else step
+    n_steps = check_step(scenario, step)
+    timeout = ex.timeout if timeout is None else timeout
+    if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
+        raise ScenarioError(f"timeout: {timeout!r} must be a positive number of seconds")
+    if load_timeout is None and timeout is not None:
+        load_timeout = LOAD_TIMEOUT
+    if load_timeout is not None and not (isinstance(load_timeout, (int, float)) and load_timeout > 0):
+        raise ScenarioError(f"load_timeout: {load_timeout!r} must be a positive number of seconds")
+    return h, n_steps, timeout, load_timeout
+
+
+def _stepping_loop(scenario: Scenario, us: _Units, links: tuple, clock: RunClock, watch: OutcomeWatch,
+                   h: float, n_steps: int, progress, sink) -> SteppingLoop:
+    """The run's parts composed: links, output guard, events, recorder, the stepping loop."""
+    ex, units = scenario.experiment, us.units
+    every = {n: scenario.components[n].every for n in units}
+    table = LinkTable(units, scenario.connections + links)
+    guard = OutputGuard(us.unames, every, us.is_fmu, ex.start, h)
+    recorder = Recorder(scenario, units, guard, us.where, sink)
+    events = EventSchedule(scenario.events, us.unames, ex.start, h)
+    return SteppingLoop(units, ex.order, every, table, guard, events, recorder, watch, clock, us.where, ex,
+                        h, n_steps, scenario.outputs.decimate, progress)
 
 
 def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path | None = None,
@@ -487,13 +389,13 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
         Wall-clock limit of the run [s] (default ``experiment.timeout``; None: no limit), counted
         from the first step (after the units are loaded and initialised).  Checked after every
         call; in the main thread a call still running at the limit is interrupted when it runs
-        Python code (see :class:`_Alarm`).  Loading and initialising the units has its own budget,
+        Python code (see :class:`~helixcosim.cosim.clock.Alarm`).  Loading and initialising the units has its own budget,
         ``load_timeout`` (default :data:`LOAD_TIMEOUT`, only when ``timeout``
         is set): a cold start (a fresh worker extracting its FMUs on a loaded machine) does not
         eat the run's time.
     monitor : optional
         For a study's worker process: an object with ``where``, a mutable sequence of 3 ints set
-        to (unit index in ``scenario.components``, call code of :data:`CALLS`, step index k)
+        to (unit index in ``scenario.components``, call code of :data:`~helixcosim.cosim.loop.CALLS`, step index k)
         before each call on a unit, and ``row(names, row)``, called with each recorded row (or
         None), so that a parent process can name a call that never returns and keep the rows;
         ``started()``, if it has one, is called when the run clock starts (the first step).
@@ -508,262 +410,34 @@ def run_scenario(scenario: Scenario, *, inprocess: bool = False, fmu_dir: Path |
     and the simulated time; the rows recorded until then are kept (``complete`` False).
     Scenario errors (names, values) are raised as :class:`ScenarioError`.
     """
-    if scenario.sweep:
-        raise ScenarioError("sweep: run_scenario runs one point; use helixcosim.studies.study.run_sweep")
-    ex = scenario.experiment
-    h = ex.step if step is None else step
-    n_steps = check_step(scenario, step)
-    timeout = ex.timeout if timeout is None else timeout
-    if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
-        raise ScenarioError(f"timeout: {timeout!r} must be a positive number of seconds")
-    if load_timeout is None and timeout is not None:
-        load_timeout = LOAD_TIMEOUT
-    if load_timeout is not None and not (isinstance(load_timeout, (int, float)) and load_timeout > 0):
-        raise ScenarioError(f"load_timeout: {load_timeout!r} must be a positive number of seconds")
-    starts = _link_position_mode(scenario)
-    t_wall = _time.perf_counter()
-    unames = list(scenario.components)
-    uindex = {n: i for i, n in enumerate(unames)}
-    is_fmu = [not (inprocess or c.fmu.startswith(PYTHON_PREFIX)) for c in scenario.components.values()]
-    cur = monitor.where if monitor is not None else [0, 0, 0]
-    sink = getattr(monitor, "row", None) if monitor is not None else None
-    units: dict[str, Unit] = {}
-    tangent_breaks: list[str] = []
-    rows: list[list[float]] = []
-    names: list[str] = []
-    error = None
-    watch: OutcomeWatch | None = None
-    t_run = None  # the run clock: started at the first step
-    alarm = _Alarm(load_timeout, "load budget (loading and initialising the units)")
-
-    def fail(exc: BaseException) -> CosimError:
-        """The error of the call in progress (``cur``) that raised ``exc``."""
-        i, code, k = cur[0], cur[1], cur[2]
-        unit = unames[i] if 0 <= i < len(unames) else "master"
-        fmu = is_fmu[i] if 0 <= i < len(unames) else False
-        t = ex.start + k * h
-        if isinstance(exc, RunTimeout) or alarm.fired:
-            if isinstance(exc, CosimError):
-                unit, call, t = exc.unit, exc.call, exc.time
-            else:
-                call = call_name(code, fmu)
-            if t_run is None:
-                return CosimError(unit, call, t, f"load budget of {load_timeout} s (loading and initialising "
-                                                 f"the units) exceeded during this call "
-                                                 f"({_time.perf_counter() - t_wall:.3g} s after the start)")
-            elapsed = _time.perf_counter() - t_run
-            return CosimError(unit, call, t, f"wall-clock timeout of {timeout} s exceeded during this "
-                                             f"call ({elapsed:.3g} s into the run)")
-        if isinstance(exc, CosimError):
-            return exc
-        return CosimError(unit, call_name(code, fmu), t, f"{type(exc).__name__}: {exc}")
-
+    h, n_steps, timeout, load_timeout = _run_limits(scenario, step, timeout, load_timeout)
+    starts = start_values(scenario)
+    clock = RunClock(timeout, load_timeout)
+    us = _Units(scenario, inprocess, monitor)
+    error, watch, loop, breaks = None, None, None, []
     try:
-        for n, c in scenario.components.items():
-            cur[0], cur[1], cur[2] = uindex[n], C_LOAD, 0
-            is_python = c.fmu.startswith(PYTHON_PREFIX)
-            if inprocess and c.fmu not in FMUS and not is_python:
-                raise ScenarioError(f"components.{n}.fmu: {c.fmu!r} has no in-process model")
-            if pool is not None:
-                units[n] = pool.get(n, c.fmu)
-            elif is_python:
-                try:
-                    units[n] = load_python_unit(c.fmu, n)
-                except ValueError as exc:
-                    raise ScenarioError(f"components.{n}.fmu: {exc}") from None
-            elif inprocess:
-                units[n] = InProcessUnit(c.fmu, n)
-            else:
-                try:
-                    path = fmu_file(c.fmu, fmu_dir)
-                except ScenarioError as exc:
-                    raise ScenarioError(f"components.{n}.{exc}") from None
-                try:
-                    units[n] = FmuUnit(path, n)
-                except CosimError:
-                    raise
-                except Exception as exc:  # noqa: BLE001 - not an FMU fmpy can read
-                    raise ScenarioError(f"components.{n}.fmu: {c.fmu!r} cannot be loaded as an FMU: "
-                                        f"{type(exc).__name__}: {exc}") from None
-            is_fmu[uindex[n]] = isinstance(units[n], FmuUnit)
-        _check_names(scenario, units)
-        tangent_links, tangent_breaks = _tangent_wiring(scenario, units, starts)
-        order = [units[n] for n in ex.order]
-        every = {n: scenario.components[n].every for n in units}
-        for n, u in units.items():
-            cur[0], cur[1], cur[2] = uindex[n], C_INIT, 0
-            u.initialize(starts[n], ex.start, ex.stop)
-        try:
-            watch = OutcomeWatch([units[n] for n in unames])
-        except ValueError as exc:
-            raise ScenarioError(f"components: {exc}") from None
-        og = watch.getters
-
-        # connections into each unit, grouped by source: (getter, setter)
-        links: dict[str, list] = {n: [] for n in units}
-        connections = scenario.connections + tangent_links
-        for dst in units:
-            by_src: dict[str, tuple[list[str], list[str]]] = {}
-            for c in connections:
-                if c.dst_unit == dst:
-                    g = by_src.setdefault(c.src_unit, ([], []))
-                    g[0].append(c.src_var)
-                    g[1].append(c.dst_var)
-            for src, (svars, dvars) in by_src.items():
-                links[dst].append((uindex[src], units[src].getter(svars), units[dst].setter(dvars),
-                                   svars))
-        # what to record
-        if scenario.outputs.variables is None:
-            rec = {n: recorded_by_default(u.outputs()) for n, u in units.items()}
-        else:
-            rec = {}
-            for ref in scenario.outputs.variables:
-                unit, var = ref.split(".", 1)
-                rec.setdefault(unit, []).append(var)
-        for n, u in units.items():  # and the tangents of the directions the scenario asks for
-            more = [v for v in u.outputs() if _TANGENT.match(v)
-                    and int(v[3:v.index("_")]) < len(scenario.tangents) and v not in rec.get(n, ())]
-            if more:
-                rec.setdefault(n, []).extend(more)
-        rec_get = [(uindex[n], units[n].getter(vs)) for n, vs in rec.items()]
-        names = ["time"] + [f"{n}.{v}" for n, vs in rec.items() for v in vs]
-        # where each unit's outputs come from: None (initialisation) or the step index its last
-        # step ended at; a non-finite value is caught where the run reads it (connections,
-        # recording), before it reaches an input or a row, and blamed on that call
-        stepped_to: dict[str, int | None] = {n: None for n in units}
-        # events per step index
-        ev_by_unit: dict[str, list[_EventState]] = {n: [] for n in units}
-        for e in scenario.events:
-            unit, var = e.target.split(".", 1)
-            ev_by_unit[unit].append(_EventState(e, var, int(math.ceil((e.time - ex.start) / h - 1e-9))))
-
-        def checked(n: str, names_: list[str], vals: list) -> list:
-            """``vals`` read from unit ``n``, or the error of the call that produced a non-finite one."""
-            bad = _nonfinite(names_, vals)
-            if bad is None:
-                return vals
-            kt = stepped_to[n]
-            code, t_call = (C_INIT, ex.start) if kt is None else (C_STEP, ex.start + (kt - every[n]) * h)
-            after = (f"initialisation at t = {ex.start:.9g} s" if kt is None
-                     else f"step to t = {ex.start + kt * h:.9g} s")
-            raise CosimError(n, call_name(code, is_fmu[uindex[n]]), t_call,
-                             f"output {bad[0]} = {bad[1]!r} is not finite after the {after}")
-
-        def record(k: int) -> None:
-            row = [ex.start + k * h]
-            cur[1], cur[2] = C_GET, k
-            for (i, g), (n, vs) in zip(rec_get, rec.items()):
-                cur[0] = i
-                row.extend(checked(n, vs, g(row[0])))
-            rows.append(row)
-            if sink is not None:
-                sink(names, row)
-
-        # the run clock starts here: loading and initialisation had their own budget
-        alarm.disarm()
-        if alarm.fired:  # the load alarm's exception was swallowed inside a call
-            raise RunTimeout(f"load budget of {load_timeout} s exceeded")
-        took = _time.perf_counter() - t_wall
-        if load_timeout is not None and took > load_timeout:  # no alarm here (not the main thread)
-            raise CosimError("master", "load", ex.start, f"load budget of {load_timeout} s (loading and "
-                             f"initialising the units) exceeded: they took {took:.3g} s")
-        alarm = _Alarm(timeout)
-        t_run = _time.perf_counter()
+        _load_units(scenario, us, inprocess, fmu_dir, pool)
+        check_names(scenario, us.units)
+        links, breaks = tangent_wiring(scenario, us.units, starts)
+        watch = _initialise(scenario, us, starts)
+        loop = _stepping_loop(scenario, us, links, clock, watch, h, n_steps, progress,
+                              getattr(monitor, "row", None) if monitor is not None else None)
+        clock.start_run(scenario.experiment.start)  # loading and initialisation had their own budget
         if monitor is not None and hasattr(monitor, "started"):
             monitor.started()
-        record(0)
-        ended = False
-        cur[1] = C_GET
-        for i in range(len(unames)):  # a unit may start outside its model (or ended)
-            if og[i] is not None:
-                cur[0] = i
-                ended = watch.check(i, ex.start) or ended
-        decim = scenario.outputs.decimate
-        jacobi = ex.algorithm == "jacobi"
-        for k in range(0 if ended else n_steps):
-            t = ex.start + k * h
-            cur[2] = k
-            if jacobi:
-                cur[1] = C_GET
-                snap = {}
-                for dst, ls in links.items():
-                    for i, (src, get, _, svars) in enumerate(ls):
-                        cur[0] = src
-                        snap[(dst, i)] = checked(unames[src], svars, get(t))
-                if k == 0 and ex.initial_inputs == "zero":
-                    snap = {key: [0.0] * len(vals) for key, vals in snap.items()}
-            slow = (0.0, -1)
-            for u in order:
-                if k % every[u.name]:
-                    continue
-                ui = uindex[u.name]
-                for i, (src, get, set_, svars) in enumerate(links[u.name]):
-                    if jacobi:
-                        vals = snap[(u.name, i)]
-                    else:
-                        cur[0], cur[1] = src, C_GET
-                        vals = checked(unames[src], svars, get(t))
-                    cur[0], cur[1] = ui, C_SET
-                    set_(vals, t)
-                cur[0], cur[1] = ui, C_EVENT
-                for ev in ev_by_unit[u.name]:
-                    if k >= ev.k0 and not ev.done:
-                        u.set([ev.var], [ev.value_at(t, lambda: u.get([ev.var], t)[0])], t)
-                cur[1] = C_STEP
-                t0 = _time.perf_counter()
-                u.do_step(t, every[u.name] * h)
-                took = _time.perf_counter() - t0
-                if took > slow[0]:
-                    slow = (took, ui)
-                if alarm.fired:  # the alarm's exception was swallowed inside the call
-                    raise RunTimeout(f"wall-clock timeout of {timeout} s exceeded")
-                stepped_to[u.name] = k + every[u.name]
-                if og[ui] is not None:
-                    cur[1] = C_GET
-                    ended = watch.check(ui, ex.start + stepped_to[u.name] * h) or ended
-            if ended or (k + 1) % decim == 0 or k + 1 == n_steps:
-                record(k + 1)
-            if progress is not None:
-                cur[0], cur[1] = -1, C_RECORD
-                progress(k + 1, n_steps)
-            sig = interrupts.pending()
-            if sig is not None:  # a signal: end here, the rows so far kept
-                raise CosimError("master", "run", ex.start + (k + 1) * h,
-                                 f"interrupted by {signal.Signals(sig).name}")
-            if ended:  # a unit terminated: the run ends after this step's row (units/OUTCOMES.md)
-                break
-            if timeout is not None and _time.perf_counter() - t_run > timeout:
-                took, ui = slow
-                if ui < 0:
-                    raise CosimError("master", "run", ex.start + (k + 1) * h,
-                                     f"wall-clock timeout of {timeout} s exceeded")
-                raise CosimError(unames[ui], call_name(C_STEP, is_fmu[ui]), t,
-                                 f"wall-clock timeout of {timeout} s exceeded: this call took "
-                                 f"{took:.3g} s, the run {_time.perf_counter() - t_run:.3g} s "
-                                 "(the call could not be interrupted)")
+        loop.run()
     except ScenarioError:
-        alarm.disarm()
+        clock.stop()
         raise
     except Exception as exc:  # noqa: BLE001 - every failure of a unit ends the run, reported
-        alarm.disarm()
-        error = str(fail(exc))
+        clock.stop()
+        error = str(us.failure(exc, clock, scenario.experiment.start, h))
     finally:
-        alarm.disarm()
-        for n, u in units.items():
-            cur[0], cur[1] = uindex[n], C_FREE
-            try:
-                if pool is not None:
-                    pool.release(u, healthy=error is None)
-                else:
-                    u.free()
-            except Exception:  # noqa: BLE001 - freeing must not hide the run's own error
-                pass
-    cols = {}
-    if rows:
-        arr = np.array(rows, dtype=float)
-        cols = {n: arr[:, i] for i, n in enumerate(names)}
+        clock.stop()
+        _free_units(us, pool, healthy=error is None)
     terminated = watch.terminated if watch is not None else None
-    return RunResult(scenario, cols, error is None and terminated is None, error, _time.perf_counter() - t_wall,
-                     "inprocess" if inprocess else "cosim", dict(point or {}), tangent_breaks,
+    return RunResult(scenario, loop.recorder.columns() if loop is not None else {},
+                     error is None and terminated is None, error, clock.wall_time(),
+                     "inprocess" if inprocess else "cosim", dict(point or {}), breaks,
                      events=list(watch.events) if watch is not None else [],
                      invalid=watch.invalid if watch is not None else None, terminated=terminated)

@@ -1,4 +1,6 @@
-"""Scenario files: TOML read with tomllib into typed, frozen objects.
+"""Long file: one schema -- the scenario's types, its defaults and its validating parser, one table a function.
+
+Scenario files: TOML read with tomllib into typed, frozen objects.
 
 A scenario names its components (built-in FMUs or paths to ``.fmu`` files) and their
 parameters, the experiment (start, stop, communication step, algorithm, order), the
@@ -9,13 +11,16 @@ built-in scenario and overrides it key by key.
 
 Unknown keys and bad values are refused with a :class:`ScenarioError` naming the full key
 path and the value, e.g. ``components.plant.parameters.eta1: -1.0 ...``.
+
+The built-in pairing of the units is here too, beside the default wiring: :func:`default_connections`
+and :func:`start_values` (the plant's ``position_mode`` follows the actuator's ``mode``).
 """
 from __future__ import annotations
 
 import itertools
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
@@ -29,7 +34,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 __all__ = ["ScenarioError", "Experiment", "Component", "Connection", "Event", "Outputs",
            "Scenario", "load_scenario", "builtin_scenarios", "parse_scenario", "DEFAULT_SCENARIO",
-           "default_connections", "raw_scenario"]
+           "default_connections", "raw_scenario", "start_values", "PLANT_FMUS"]
 
 DEFAULT_SCENARIO = "fig2"
 #: the most communication steps one run may take (a step far too small for the run is a typo)
@@ -166,6 +171,35 @@ def default_connections(components: Mapping[str, Component]) -> tuple[Connection
     return tuple(conns)
 
 
+#: the built-in plant FMUs (the pythonfmu one and the native C one: the same variables)
+PLANT_FMUS = ("HelixPlant", "HelixPlantNative")
+
+
+def start_values(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """The start values per unit: each component's parameters, and the built-in pairing of the
+    plant with the actuator -- the plant's ``position_mode`` follows the actuator's ``mode`` (1 for
+    modes 2 and 3, which move the magnet, else 0) unless it is given, when the two must agree.
+
+    Raises
+    ------
+    ScenarioError
+        ``components.plant.parameters.position_mode`` contradicts the actuator's mode.
+    """
+    starts = {n: dict(c.parameters) for n, c in scenario.components.items()}
+    comps = scenario.components
+    if "actuator" in comps and "plant" in comps and comps["plant"].fmu in PLANT_FMUS \
+            and comps["actuator"].fmu == "RpmActuator":
+        mode = starts["actuator"].get("mode", 2)
+        wanted = 1 if mode in (2, 3) else 0
+        have = starts["plant"].get("position_mode")
+        if have is None:
+            starts["plant"]["position_mode"] = wanted
+        elif have != wanted:
+            raise ScenarioError(f"components.plant.parameters.position_mode: {have!r} does not match "
+                                f"components.actuator.parameters.mode = {mode!r} (needs {wanted})")
+    return starts
+
+
 # ---------------------------------------------------------------------- parsing
 #: a component (FMU instance) name: ASCII letters, digits and underscores
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
@@ -223,7 +257,11 @@ def _merge(base: dict, over: Mapping) -> dict:
 
 
 def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int = 0) -> Scenario:
-    """Build a :class:`Scenario` from a TOML-like mapping (validated; see the module doc)."""
+    """Build a :class:`Scenario` from a TOML-like mapping (validated; see the module doc).
+
+    The tables are read in a fixed order (the top keys and ``extends``, ``name``, ``experiment``,
+    ``components``, ``experiment.order``, the connections, events, outputs, sweep, tangents), so a
+    scenario with several faults is refused for the first of them."""
     top = {"name", "description", "extends", "experiment", "components", "default_wiring",
            "connections", "events", "outputs", "sweep", "tangents"}
     _check_keys(data, top, "")
@@ -242,8 +280,21 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise _fail("description", desc, "must be a string")
+    ex_raw = data.get("experiment", {})
+    ex = _parse_experiment(ex_raw)
+    comps = _parse_components(data.get("components"))
+    ex = replace(ex, order=_parse_order(ex_raw, comps))
+    conns = _parse_connections(data, comps)
+    events = _parse_events(data, comps, ex.start, ex.stop)
+    outputs = _parse_outputs(data.get("outputs", {}), comps)
+    sweep = _parse_sweep(data.get("sweep", {}), comps)
+    tangents = _parse_tangents(data.get("tangents", []), comps)
+    _check_runs(sweep, ex_raw)
+    return Scenario(name, desc, ex, comps, conns, events, outputs, sweep, source, tangents)
 
-    ex = data.get("experiment", {})
+
+def _parse_experiment(ex: Any) -> Experiment:
+    """``[experiment]`` without its ``order`` (:func:`_parse_order`, once the components are known)."""
     _check_keys(ex, {"start", "stop", "step", "algorithm", "order", "timeout", "initial_inputs",
                      "max_steps", "max_runs"}, "experiment")
     start = _number(ex.get("start", 0.0), "experiment.start")
@@ -269,8 +320,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         raise _fail("experiment.initial_inputs", initial_inputs, "must be 'outputs' or 'zero'")
     if initial_inputs == "zero" and algo != "jacobi":
         raise _fail("experiment.initial_inputs", initial_inputs, "needs experiment.algorithm = 'jacobi'")
+    return Experiment(start, stop, step, algo, Experiment.order, timeout, initial_inputs, max_steps)
 
-    comps_raw = data.get("components")
+
+def _parse_components(comps_raw: Any) -> dict[str, Component]:
+    """``[components.NAME]``: each one's fmu, every and parameters."""
     if not isinstance(comps_raw, Mapping) or not comps_raw:
         raise _fail("components", comps_raw, "must be a table with at least one component")
     comps: dict[str, Component] = {}
@@ -290,23 +344,37 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         if not isinstance(params, Mapping):
             raise _fail(f"{path}.parameters", params, "must be a table")
         for k, v in params.items():
-            if isinstance(v, bool):
-                continue
-            if isinstance(v, (int, float)):
-                if not math.isfinite(v):
-                    raise _fail(f"{path}.parameters.{k}", v, "must be finite")
-                continue
-            if isinstance(v, str) and fmu.startswith("python:"):
-                continue  # a Python unit's String parameter (its type is checked against the unit's)
-            raise _fail(f"{path}.parameters.{k}", v, "must be a number or a boolean"
-                        + (" (strings only for a Python unit's String parameters)" if isinstance(v, str) else ""))
+            _check_parameter(v, f"{path}.parameters.{k}", fmu)
         comps[cname] = Component(cname, fmu, int(every), dict(params))
+    return comps
 
+
+def _check_parameter(v: Any, path: str, fmu: str) -> None:
+    """A parameter value: a boolean, a finite number, or a string of a Python unit."""
+    if isinstance(v, bool):
+        return
+    if isinstance(v, (int, float)):
+        if not math.isfinite(v):
+            raise _fail(path, v, "must be finite")
+        return
+    if isinstance(v, str) and fmu.startswith("python:"):
+        return  # a Python unit's String parameter (its type is checked against the unit's)
+    raise _fail(path, v, "must be a number or a boolean"
+                + (" (strings only for a Python unit's String parameters)" if isinstance(v, str) else ""))
+
+
+def _parse_order(ex: Mapping, comps: Mapping[str, Component]) -> tuple[str, ...]:
+    """``experiment.order``: every component once (default: tracker, plant, controller, actuator)."""
     order = ex.get("order", [n for n in ("tracker", "plant", "controller", "actuator") if n in comps])
     if not isinstance(order, list) or not all(isinstance(n, str) for n in order) \
             or sorted(order) != sorted(comps):
         raise _fail("experiment.order", order, f"must list every component once: {sorted(comps)}")
+    return tuple(order)
 
+
+def _parse_connections(data: Mapping, comps: Mapping[str, Component]) -> tuple[Connection, ...]:
+    """The default wiring (unless ``default_wiring = false``) and ``[[connections]]``; a later
+    connection to the same input replaces the earlier one."""
     wiring = data.get("default_wiring", True)
     if not isinstance(wiring, bool):
         raise _fail("default_wiring", wiring, "must be true or false")
@@ -319,8 +387,12 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
     seen: dict[str, str] = {}
     for c in conns:  # a later connection to the same input replaces the default one
         seen[c.dst] = c.src
-    conns = [Connection(s, d) for d, s in seen.items()]
+    return tuple(Connection(s, d) for d, s in seen.items())
 
+
+def _parse_events(data: Mapping, comps: Mapping[str, Component], start: float,
+                  stop: float) -> tuple[Event, ...]:
+    """``[[events]]`` inside the experiment [start, stop] s, sorted by time."""
     events = []
     for i, e in enumerate(_array_of_tables(data, "events")):
         path = f"events[{i}]"
@@ -331,8 +403,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         events.append(Event(t, _ref(e.get("target"), f"{path}.target", comps),
                             _number(e.get("value"), f"{path}.value"),
                             _number(e.get("ramp", 0.0), f"{path}.ramp", nonneg=True)))
+    return tuple(sorted(events, key=lambda e: e.time))
 
-    outs = data.get("outputs", {})
+
+def _parse_outputs(outs: Any, comps: Mapping[str, Component]) -> Outputs:
+    """``[outputs]``: the recorded variables and the decimation."""
     _check_keys(outs, {"variables", "decimate"}, "outputs")
     variables = outs.get("variables")
     if variables is not None:
@@ -340,8 +415,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
             raise _fail("outputs.variables", variables, "must be a list of 'unit.variable'")
         variables = tuple(_ref(v, f"outputs.variables[{i}]", comps) for i, v in enumerate(variables))
     decimate = int(_number(outs.get("decimate", 1), "outputs.decimate", positive=True, integer=True))
+    return Outputs(variables, decimate)
 
-    sweep_raw = data.get("sweep", {})
+
+def _parse_sweep(sweep_raw: Any, comps: Mapping[str, Component]) -> dict[str, tuple]:
+    """``[sweep]``: 'unit.parameter' = [values]."""
     if not isinstance(sweep_raw, Mapping):
         raise _fail("sweep", sweep_raw, "must be a table of 'unit.parameter' = [values]")
     sweep = {}
@@ -352,24 +430,28 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", _depth: int 
         for j, v in enumerate(vals):
             _number(v, f"sweep.{k}[{j}]")
         sweep[k] = tuple(vals)
-    tangents = data.get("tangents", [])
+    return sweep
+
+
+def _parse_tangents(tangents: Any, comps: Mapping[str, Component]) -> tuple[str, ...]:
+    """``tangents``: at most ``N_TAN`` distinct 'unit.parameter' names."""
     if not isinstance(tangents, list) or len(tangents) > N_TAN:
         raise _fail("tangents", tangents, f"must be a list of at most {N_TAN} 'unit.parameter' names")
     for i, ref in enumerate(tangents):
         _ref(ref, f"tangents[{i}]", comps)
     if len(set(tangents)) != len(tangents):
         raise _fail("tangents", tangents, "names a parameter twice")
+    return tuple(tangents)
+
+
+def _check_runs(sweep: Mapping[str, tuple], ex: Mapping) -> None:
+    """A sweep of at most ``experiment.max_runs`` runs."""
     n_runs = math.prod(len(v) for v in sweep.values())
     max_runs = _number(ex.get("max_runs", MAX_RUNS), "experiment.max_runs", positive=True)
     if sweep and n_runs > max_runs:
         raise _fail("sweep", f"{' x '.join(str(len(v)) for v in sweep.values())} values",
                     f"gives {n_runs} runs, more than experiment.max_runs = {max_runs:.3g} (set "
                     "experiment.max_runs in the scenario to allow a larger sweep)")
-
-    return Scenario(name, desc, Experiment(start, stop, step, algo, tuple(order), timeout, initial_inputs,
-                                                 max_steps),
-                    comps, tuple(conns), tuple(sorted(events, key=lambda e: e.time)),
-                    Outputs(variables, decimate), sweep, source, tuple(tangents))
 
 
 def builtin_scenarios() -> list[str]:
@@ -450,15 +532,5 @@ def load_scenario(spec: str | Path | None = None) -> Scenario:
     if p.suffix == ".toml" or p.is_file():
         if not p.is_file():
             raise _fail("scenario", str(spec), "is a directory, not a file" if p.is_dir() else "does not exist")
-        try:
-            text = p.read_text(encoding="utf-8")
-        except UnicodeDecodeError as exc:
-            raise _fail("scenario", str(p), f"is not UTF-8 text, as TOML must be ({exc})") from None
-        except OSError as exc:
-            raise _fail("scenario", str(p), f"cannot be read: {exc.strerror or exc}") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{p}: malformed TOML: {exc}") from None
-        return parse_scenario(data, str(p))
+        return parse_scenario(_read_toml(p, "scenario"), str(p))
     return parse_scenario(_raw_builtin(str(spec)), f"builtin:{spec}")

@@ -469,7 +469,7 @@ class UnitPool:
     Parameters
     ----------
     fmu_file : callable(model_or_path) -> Path
-        Resolves a component's ``fmu`` entry to a file (the master's :func:`fmu_file`).
+        Resolves a component's ``fmu`` entry to a file (:func:`helixcosim.cosim.fmufiles.fmu_file`).
     inprocess : bool
         Pool in-process slave instances instead of FMUs.
     """

@@ -41,7 +41,8 @@ from typing import Any
 
 from helixcosim.studies import study
 from helixcosim.studies.engine import Engine
-from helixcosim.cosim.master import RunResult, fmu_file, run_scenario
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.master import RunResult, run_scenario
 # PaperValue, SYNC_THRESHOLD, VERDICTS and verdict_counts are re-exported (the public names of
 # helixcosim.paper.reproduce before the split)
 from helixcosim.paper.paperdata import PAPER, PaperValue  # noqa: F401

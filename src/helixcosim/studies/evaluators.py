@@ -249,7 +249,7 @@ class ScenarioEvaluator(Evaluator):
         """A copy with every built-in FMU resolved to an absolute path (built if needed)."""
         if self.inprocess:
             return self
-        from helixcosim.cosim.master import fmu_file
+        from helixcosim.cosim.fmufiles import fmu_file
         fdir = Path(self.fmu_dir) if self.fmu_dir else None
         paths = {c.fmu: str(Path(fmu_file(c.fmu, fdir)).resolve())
                  for c in self.scenario.components.values()}

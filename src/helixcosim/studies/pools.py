@@ -31,7 +31,7 @@ class _Resolver:
         p = self.paths.get(model)
         if p is not None and Path(p).is_file():
             return Path(p)
-        from helixcosim.cosim.master import fmu_file
+        from helixcosim.cosim.fmufiles import fmu_file
         return fmu_file(model, Path(self.fmu_dir) if self.fmu_dir else None)
 
 

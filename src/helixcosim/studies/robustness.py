@@ -11,6 +11,7 @@ import math
 from typing import Any, Mapping, Sequence
 
 
+from helixcosim.cosim.fmufiles import ensure_built
 from helixcosim.cosim.master import run_scenario
 from helixcosim.control.pathtangents import max_error_tangent, rms_error_tangent
 from helixcosim.cosim.scenario import ScenarioError
@@ -38,6 +39,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
                                 f"parameter {var!r}")
     ref = _ref_of(data)
     out: dict[str, Any] = {"scenario": str(spec), "params": list(params), "reference": ref, "loops": {}}
+    ensure_built(scenarios.values(), fmu_dir)
     for label, sc in scenarios.items():
         sc = dataclasses.replace(without_pixel_rounding(sc), tangents=tuple(params))
         res = run_scenario(sc, fmu_dir=fmu_dir)

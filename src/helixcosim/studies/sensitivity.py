@@ -158,7 +158,7 @@ def local_sensitivity(scenario: Scenario, params: Sequence[str], *, jobs: int | 
         if unit not in scenario.components:
             raise ScenarioError(f"params: {q!r} belongs to the unit {unit!r}, which the scenario "
                                 f"{scenario.name!r} does not have")
-    from helixcosim.cosim.master import PLANT_FMUS
+    from helixcosim.cosim.scenario import PLANT_FMUS
     if "plant" not in scenario.components or scenario.components["plant"].fmu not in PLANT_FMUS:
         raise ScenarioError("components.plant: a local study needs the HelixPlant (or "
                             "HelixPlantNative) as 'plant'")

@@ -20,7 +20,9 @@ import numpy as np
 
 from helixcosim.cosim import interrupts
 from helixcosim.studies.engine import KILL_GRACE, Engine
-from helixcosim.cosim.master import RunResult, call_name, fmu_file, run_scenario, write_json
+from helixcosim.cosim.loop import call_name
+from helixcosim.cosim.fmufiles import ensure_built, fmu_file
+from helixcosim.cosim.master import RunResult, run_scenario, write_json
 from helixcosim.cosim.scenario import Scenario, ScenarioError
 from helixcosim.cosim.units import PYTHON_PREFIX, CosimError
 
@@ -198,6 +200,7 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
     todo = [i for i in range(n) if i not in have]
     limits = [timeout if timeout is not None else points[i][1].experiment.timeout for i in todo]
     paths = None if eng.serial else _resolve([points[i] for i in todo], kwargs)
+    ensure_built([points[i][1] for i in todo], kwargs.get("fmu_dir"), inprocess=bool(kwargs.get("inprocess")))
     tasks = []
     for i, lim in zip(todo, limits):
         point, sc = points[i]

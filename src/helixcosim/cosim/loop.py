@@ -1,0 +1,337 @@
+"""The parts of the master's run loop: links, events, recording and the stepping itself.
+
+:func:`helixcosim.cosim.master.run_scenario` loads and initialises the units and then composes these:
+
+* :class:`LinkTable` -- the value and tangent connections into each unit, grouped by source, with
+  their getters and setters resolved once (by name, never by hard-coded value references);
+* :class:`OutputGuard` -- where each unit's outputs come from (initialisation or the step index its
+  last step ended at) and the refusal of a non-finite value where the run reads it;
+* :class:`EventSchedule` -- the scenario's events (set or ramp an input from a step on);
+* :class:`Recorder` -- the recorded columns, every ``outputs.decimate`` steps;
+* :class:`SteppingLoop` -- the macro steps ``t_k = start + k h``: Gauss-Seidel in ``order`` or
+  Jacobi, each unit every ``every`` steps, its outcome outputs read after its step, then the row,
+  the progress, a pending signal and the wall-clock timeout.
+
+Every call on a unit is announced first in ``where`` (the monitor's mutable [unit index, call code of
+:data:`CALLS`, step index]), so a failure, a timeout or a parent process can name it.
+"""
+from __future__ import annotations
+
+import math
+import re
+import signal
+import time as _time
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from helixcosim.cosim import interrupts
+from helixcosim.cosim.clock import RunClock, RunTimeout
+from helixcosim.cosim.units import CosimError
+
+__all__ = ["CALLS", "call_name", "C_LOAD", "C_INIT", "C_SET", "C_GET", "C_STEP", "C_EVENT", "C_RECORD",
+           "C_FREE", "OutputGuard", "LinkTable", "EventState", "EventSchedule", "Recorder",
+           "SteppingLoop", "recorded_by_default", "TANGENT"]
+
+#: the calls the master makes on a unit, by code (see ``monitor`` of
+#: :func:`helixcosim.cosim.master.run_scenario`)
+CALLS = ("load", "initialize", "set", "get", "do_step", "event", "record", "free")
+_FMI_CALLS = {"load": "fmi2Instantiate", "initialize": "initialisation", "set": "fmi2SetReal",
+              "get": "fmi2GetReal", "do_step": "fmi2DoStep", "event": "fmi2SetReal (event)",
+              "record": "fmi2GetReal (recording)", "free": "fmi2FreeInstance"}
+C_LOAD, C_INIT, C_SET, C_GET, C_STEP, C_EVENT, C_RECORD, C_FREE = range(len(CALLS))
+
+#: an output of a tangent direction, ``tan<k>_<variable>`` (units/TANGENTS.md)
+TANGENT = re.compile(r"tan\d+_")
+
+
+def call_name(code: int, fmu: bool) -> str:
+    """The name of call ``code`` (:data:`CALLS`) as the error messages give it."""
+    name = CALLS[code] if 0 <= code < len(CALLS) else f"call {code}"
+    return _FMI_CALLS.get(name, name) if fmu else name
+
+
+def recorded_by_default(outputs: list[str]) -> list[str]:
+    """The outputs a run records when the scenario names none: every output but the tangent
+    directions (units/TANGENTS.md), which a study records by naming them in outputs.variables."""
+    return [v for v in outputs if not TANGENT.match(v)]
+
+
+def _nonfinite(names: Sequence[str], values) -> tuple[str, Any] | None:
+    """The first (name, value) of ``values`` that is not a finite number, or None."""
+    try:
+        if math.isfinite(sum(values)):  # the usual case, in one pass (an overflow falls through)
+            return None
+    except TypeError:  # a string among them
+        pass
+    for n, v in zip(names, values):
+        if isinstance(v, (float, np.floating)) and not math.isfinite(v):
+            return n, v
+    return None
+
+
+class OutputGuard:
+    """Where each unit's outputs come from, and the refusal of a non-finite one.
+
+    ``stepped_to[name]`` is None (the outputs of initialisation) or the step index the unit's last
+    step ended at; :meth:`checked` blames a non-finite value on the call that produced it."""
+
+    def __init__(self, unames: Sequence[str], every: Mapping[str, int], is_fmu: Sequence[bool],
+                 start: float, h: float):
+        self.uindex = {n: i for i, n in enumerate(unames)}
+        self.every, self.is_fmu, self.start, self.h = every, is_fmu, start, h
+        self.stepped_to: dict[str, int | None] = {n: None for n in unames}
+
+    def checked(self, n: str, names: Sequence[str], vals: list) -> list:
+        """``vals`` read from unit ``n``, or the CosimError of the call that produced a non-finite one."""
+        bad = _nonfinite(names, vals)
+        if bad is None:
+            return vals
+        kt, start, h = self.stepped_to[n], self.start, self.h
+        code, t_call = (C_INIT, start) if kt is None else (C_STEP, start + (kt - self.every[n]) * h)
+        after = (f"initialisation at t = {start:.9g} s" if kt is None
+                 else f"step to t = {start + kt * h:.9g} s")
+        raise CosimError(n, call_name(code, self.is_fmu[self.uindex[n]]), t_call,
+                         f"output {bad[0]} = {bad[1]!r} is not finite after the {after}")
+
+
+class LinkTable:
+    """The connections into each unit, grouped by source unit and resolved once.
+
+    ``into[dst]`` is a list of ``(source index, getter, setter, source variables)``: one getter of
+    the source's variables and one setter of the destination's per (source, destination) pair,
+    in the order of the connections."""
+
+    def __init__(self, units: Mapping[str, Any], connections: Sequence[Any]):
+        uindex = {n: i for i, n in enumerate(units)}
+        self.into: dict[str, list] = {n: [] for n in units}
+        for dst in units:
+            by_src: dict[str, tuple[list[str], list[str]]] = {}
+            for c in connections:
+                if c.dst_unit == dst:
+                    g = by_src.setdefault(c.src_unit, ([], []))
+                    g[0].append(c.src_var)
+                    g[1].append(c.dst_var)
+            for src, (svars, dvars) in by_src.items():
+                self.into[dst].append((uindex[src], units[src].getter(svars), units[dst].setter(dvars),
+                                       svars))
+
+
+class EventState:
+    """An event while a run goes: applied from step ``k0``; a ramp interpolates linearly from
+    the value the target had when the event began."""
+
+    def __init__(self, event, var: str, k0: int):
+        self.event, self.var, self.k0 = event, var, k0
+        self.v0: float | None = None
+        self.done = False
+
+    def value_at(self, t: float, current: Callable[[], float]) -> float:
+        """The target's value at ``t`` [s]; ``current()`` reads it when the event begins."""
+        e = self.event
+        if self.v0 is None:
+            self.v0 = float(current())
+        frac = 1.0 if e.ramp == 0.0 else min(1.0, max(0.0, (t - e.time) / e.ramp))
+        if frac >= 1.0:
+            self.done = True
+            return e.value  # exactly (v0 + (value - v0) * 1.0 need not be)
+        return self.v0 + (e.value - self.v0) * frac
+
+
+class EventSchedule:
+    """The scenario's events by target unit, each from the first step at or after its time."""
+
+    def __init__(self, events: Sequence[Any], unames: Sequence[str], start: float, h: float):
+        self.by_unit: dict[str, list[EventState]] = {n: [] for n in unames}
+        for e in events:
+            unit, var = e.target.split(".", 1)
+            self.by_unit[unit].append(EventState(e, var, int(math.ceil((e.time - start) / h - 1e-9))))
+
+    def apply(self, u: Any, k: int, t: float) -> None:
+        """Set the inputs of unit ``u`` that its events drive at step ``k`` (time ``t`` [s])."""
+        for ev in self.by_unit[u.name]:
+            if k >= ev.k0 and not ev.done:
+                u.set([ev.var], [ev.value_at(t, lambda: u.get([ev.var], t)[0])], t)
+
+
+class Recorder:
+    """The recorded columns: ``outputs.variables`` (default: every output but the tangents) and the
+    tangents of the directions the scenario asks for, one row every ``outputs.decimate`` steps.
+
+    ``sink(names, row)``, if given, gets every row as it is recorded (a study's monitor)."""
+
+    def __init__(self, scenario: Any, units: Mapping[str, Any], guard: OutputGuard, where: list,
+                 sink: Callable | None = None):
+        if scenario.outputs.variables is None:
+            rec = {n: recorded_by_default(u.outputs()) for n, u in units.items()}
+        else:
+            rec = {}
+            for ref in scenario.outputs.variables:
+                unit, var = ref.split(".", 1)
+                rec.setdefault(unit, []).append(var)
+        for n, u in units.items():  # and the tangents of the directions the scenario asks for
+            more = [v for v in u.outputs() if TANGENT.match(v)
+                    and int(v[3:v.index("_")]) < len(scenario.tangents) and v not in rec.get(n, ())]
+            if more:
+                rec.setdefault(n, []).extend(more)
+        uindex = {n: i for i, n in enumerate(units)}
+        self.rec = rec
+        self.getters = [(uindex[n], units[n].getter(vs)) for n, vs in rec.items()]
+        self.names = ["time"] + [f"{n}.{v}" for n, vs in rec.items() for v in vs]
+        self.start = scenario.experiment.start
+        self.guard, self.where, self.sink = guard, where, sink
+        self.rows: list[list[float]] = []
+
+    def record(self, k: int) -> None:
+        """Append the row of step index ``k`` (time ``start + k h``)."""
+        cur, checked = self.where, self.guard.checked
+        row = [self.start + k * self.guard.h]
+        cur[1], cur[2] = C_GET, k
+        for (i, g), (n, vs) in zip(self.getters, self.rec.items()):
+            cur[0] = i
+            row.extend(checked(n, vs, g(row[0])))
+        self.rows.append(row)
+        if self.sink is not None:
+            self.sink(self.names, row)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The rows so far as one array per column (empty if none was recorded)."""
+        if not self.rows:
+            return {}
+        arr = np.array(self.rows, dtype=float)
+        return {n: arr[:, i] for i, n in enumerate(self.names)}
+
+
+class SteppingLoop:
+    """The macro steps of one run, from the first row to the last (or the step a unit ended it).
+
+    Parameters
+    ----------
+    units : mapping of str to unit
+        In the scenario's component order (the index ``where`` names).
+    order : sequence of str
+        The order the units step in (Gauss-Seidel; with Jacobi every input is read first).
+    every : mapping of str to int
+        Each unit steps every ``every`` base steps, over ``every h``.
+    links, guard, events, recorder : LinkTable, OutputGuard, EventSchedule, Recorder
+        The run's parts.
+    watch : OutcomeWatch
+        The outcome outputs, read after each step of a unit that declares them.
+    clock : RunClock
+        The run's wall-clock timeout (started before :meth:`run`).
+    where : list of 3 ints
+        The call in progress (the monitor's ``where``).
+    experiment : Experiment
+        ``start``, ``algorithm``, ``initial_inputs``; ``h`` and ``n_steps`` are given.
+    decimate : int
+        A row every ``decimate`` steps (and at the last step, and at the step a unit terminated).
+    progress : callable(k, n), optional
+        Called after each macro step.
+    """
+
+    def __init__(self, units: Mapping[str, Any], order: Sequence[str], every: Mapping[str, int],
+                 links: LinkTable, guard: OutputGuard, events: EventSchedule, recorder: Recorder,
+                 watch: Any, clock: RunClock, where: list, experiment: Any, h: float, n_steps: int,
+                 decimate: int, progress: Callable[[int, int], None] | None = None):
+        self.unames = list(units)
+        self.uindex = {n: i for i, n in enumerate(units)}
+        self.order = [units[n] for n in order]
+        self.every, self.links, self.guard, self.events = every, links.into, guard, events
+        self.recorder, self.watch, self.clock, self.where = recorder, watch, clock, where
+        self.start, self.h, self.n_steps, self.decimate = experiment.start, h, n_steps, decimate
+        self.jacobi = experiment.algorithm == "jacobi"
+        self.zero_start = experiment.initial_inputs == "zero"
+        self.progress = progress
+        self.ended = False  # a unit terminated: the run ends after this step's row (units/OUTCOMES.md)
+        self._slow = (0.0, -1)  # the slowest step call of the macro step: (seconds, unit index)
+
+    def run(self) -> None:
+        """Record the first row, read the outcome outputs after initialisation, take the steps."""
+        self.recorder.record(0)
+        self._check_start()
+        for k in range(0 if self.ended else self.n_steps):
+            self._macro_step(k)
+            if self._after_step(k):
+                break
+
+    def _check_start(self) -> None:
+        cur, og = self.where, self.watch.getters
+        cur[1] = C_GET
+        for i in range(len(self.unames)):  # a unit may start outside its model (or ended)
+            if og[i] is not None:
+                cur[0] = i
+                self.ended = self.watch.check(i, self.start) or self.ended
+
+    def _snapshot(self, k: int, t: float) -> dict:
+        """Jacobi: every connected output at the start of the macro step (zeros at the first step
+        with ``initial_inputs = "zero"``)."""
+        cur, checked = self.where, self.guard.checked
+        cur[1] = C_GET
+        snap = {}
+        for dst, ls in self.links.items():
+            for i, (src, get, _, svars) in enumerate(ls):
+                cur[0] = src
+                snap[(dst, i)] = checked(self.unames[src], svars, get(t))
+        if k == 0 and self.zero_start:
+            snap = {key: [0.0] * len(vals) for key, vals in snap.items()}
+        return snap
+
+    def _macro_step(self, k: int) -> None:
+        t = self.start + k * self.h
+        self.where[2] = k
+        snap = self._snapshot(k, t) if self.jacobi else None
+        self._slow = (0.0, -1)
+        for u in self.order:
+            if k % self.every[u.name]:
+                continue
+            self._step_unit(u, k, t, snap)
+
+    def _step_unit(self, u: Any, k: int, t: float, snap: dict | None) -> None:
+        """Set unit ``u``'s connected inputs and its events, step it, read its outcome outputs."""
+        cur, checked, ui, every = self.where, self.guard.checked, self.uindex[u.name], self.every[u.name]
+        for i, (src, get, set_, svars) in enumerate(self.links[u.name]):
+            if snap is not None:
+                vals = snap[(u.name, i)]
+            else:
+                cur[0], cur[1] = src, C_GET
+                vals = checked(self.unames[src], svars, get(t))
+            cur[0], cur[1] = ui, C_SET
+            set_(vals, t)
+        cur[0], cur[1] = ui, C_EVENT
+        self.events.apply(u, k, t)
+        cur[1] = C_STEP
+        t0 = _time.perf_counter()
+        u.do_step(t, every * self.h)
+        took = _time.perf_counter() - t0
+        if took > self._slow[0]:
+            self._slow = (took, ui)
+        self.clock.check_alarm()
+        self.guard.stepped_to[u.name] = k + every
+        if self.watch.getters[ui] is not None:
+            cur[1] = C_GET
+            self.ended = self.watch.check(ui, self.start + (k + every) * self.h) or self.ended
+
+    def _after_step(self, k: int) -> bool:
+        """The row, the progress, a pending signal, the timeout after step ``k``; True: the run ends."""
+        cur, n = self.where, self.n_steps
+        if self.ended or (k + 1) % self.decimate == 0 or k + 1 == n:
+            self.recorder.record(k + 1)
+        if self.progress is not None:
+            cur[0], cur[1] = -1, C_RECORD
+            self.progress(k + 1, n)
+        sig = interrupts.pending()
+        if sig is not None:  # a signal: end here, the rows so far kept
+            raise CosimError("master", "run", self.start + (k + 1) * self.h,
+                             f"interrupted by {signal.Signals(sig).name}")
+        if self.ended:
+            return True
+        took, ui = self._slow
+        if self.clock.overran():
+            if ui < 0:
+                raise CosimError("master", "run", self.start + (k + 1) * self.h,
+                                 f"wall-clock timeout of {self.clock.timeout} s exceeded")
+            raise CosimError(self.unames[ui], call_name(C_STEP, self.guard.is_fmu[ui]), self.start + k * self.h,
+                             f"wall-clock timeout of {self.clock.timeout} s exceeded: this call took "
+                             f"{took:.3g} s, the run {self.clock.run_seconds():.3g} s "
+                             "(the call could not be interrupted)")
+        return False
