@@ -284,8 +284,8 @@ def test_python_unit_in_the_loop(fmus):
     assert abs(res.columns["actuator.magnet_rate"][-1]) == pytest.approx(2 * np.pi * 4.0, rel=1e-3)
 
 
-def test_bad_python_unit_is_a_scenario_error():
+def test_bad_python_unit_is_a_scenario_error(fmus):
     data = json.loads(json.dumps(BASE))
     data["components"]["controller"] = {"fmu": "python:no_such_module:X"}
     with pytest.raises(ScenarioError, match="components.controller.fmu: python unit"):
-        run_scenario(parse_scenario(data))
+        run_scenario(parse_scenario(data), fmu_dir=fmus)  # the FMUs built before it (a run never builds)

@@ -222,7 +222,11 @@ class SteppingLoop:
     where : list of 3 ints
         The call in progress (the monitor's ``where``).
     experiment : Experiment
-        ``start``, ``algorithm``, ``initial_inputs``; ``h`` and ``n_steps`` are given.
+        Its ``start`` [s], ``algorithm`` and ``initial_inputs`` (the step may be overridden: ``h``).
+    h : float
+        The base communication step [s].
+    n_steps : int
+        The number of base steps.
     decimate : int
         A row every ``decimate`` steps (and at the last step, and at the step a unit terminated).
     progress : callable(k, n), optional
@@ -255,6 +259,7 @@ class SteppingLoop:
                 break
 
     def _check_start(self) -> None:
+        """Read the outcome outputs after initialisation (a unit may start ended)."""
         cur, og = self.where, self.watch.getters
         cur[1] = C_GET
         for i in range(len(self.unames)):  # a unit may start outside its model (or ended)
