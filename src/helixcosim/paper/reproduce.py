@@ -40,7 +40,8 @@ from typing import Any
 
 from helixcosim.studies import study
 from helixcosim.studies.engine import Engine
-from helixcosim.cosim.master import RunResult, fmu_file, run_scenario
+from helixcosim.cosim.fmufiles import fmu_file
+from helixcosim.cosim.master import RunResult, run_scenario
 from helixcosim.cosim.scenario import Scenario, load_scenario
 from helixcosim.paper.measure import (TRACKED_POSITIONS, measure_exp, measure_fig2, measure_fig3, measure_fig4,
                                       measure_step_out, openloop_variant, phase_value, scenario_param,
