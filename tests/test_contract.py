@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from helixcosim.cosim.contract import UNIT_MEMBERS, Unit, missing_members
-from helixcosim.cosim.units import FmuUnit, InProcessUnit, VarInfo, load_python_unit
+from helixcosim.cosim.contract import VarInfo
+from helixcosim.cosim.units import FmuUnit, InProcessUnit, load_python_unit
 
 EXTENDING = Path(__file__).parent / "data" / "extending"
 

@@ -30,7 +30,8 @@ import pytest
 from helixcosim.cosim.master import INCOMPLETE_MARKER, run_scenario
 from helixcosim.cosim.scenario import parse_scenario
 from helixcosim.studies.study import run_many, run_sweep, write_sweep
-from helixcosim.cosim.units import CosimError, VarInfo
+from helixcosim.cosim.contract import VarInfo
+from helixcosim.cosim.units import CosimError
 
 #: fault kinds (the ``kind`` parameter of both faulty units)
 OK, RAISE, DISCARD, SLEEP, NAN_OUT, NAN_INIT, STALL, CRASH, GET_RAISES = range(9)

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 import helixcosim
-from helixcosim.cosim import fileio, master
 from helixcosim.cosim.fileio import finite_or_none, jsonable, write_atomic, write_atomic_set, write_json
 
 PACKAGE = Path(helixcosim.__file__).resolve().parent
@@ -70,12 +69,6 @@ def test_a_failed_set_renames_nothing_and_leaves_no_partial_file(tmp_path):
                              (tmp_path / "b.txt", lambda p: p.write_text("b"))]) == [tmp_path / "a.txt",
                                                                                      tmp_path / "b.txt"]
     assert {p.name: p.read_text() for p in tmp_path.iterdir()} == {"a.txt": "new a", "b.txt": "b"}
-
-
-def test_master_still_exports_the_helpers():
-    assert master.write_atomic is fileio.write_atomic
-    assert master.write_atomic_set is fileio.write_atomic_set
-    assert master.write_json is fileio.write_json
 
 
 # ----------------------------------------------------------------------------- imports

@@ -237,7 +237,7 @@ class ConstantSpin:
     """A minimal Python unit (the interface controllers use): outputs f_cmd = its parameter."""
 
     def __init__(self, name):
-        from helixcosim.cosim.units import VarInfo
+        from helixcosim.cosim.contract import VarInfo
         self.name, self.model, self.messages = name, "ConstantSpin", []
         self.variables = {"f": VarInfo("f", 0, "Real", "parameter", "fixed", "frequency [Hz]", 3.0),
                           "f_cmd": VarInfo("f_cmd", 1, "Real", "output", "discrete", "command [Hz]")}

@@ -17,7 +17,7 @@ import pytest
 from helixcosim.cosim.master import INCOMPLETE_MARKER, RunResult, run_scenario
 from helixcosim.cosim.scenario import ScenarioError, parse_scenario
 from helixcosim.studies.study import read_run, run_sweep, write_sweep
-from helixcosim.cosim.units import VarInfo
+from helixcosim.cosim.contract import VarInfo
 
 NONE, TERMINATE, INVALID, BOTH, AT_START = range(5)
 H = 0.01

@@ -20,7 +20,8 @@ import numpy as np
 
 from helixcosim.control.controllers import ControllerError, import_controller, path_metrics
 from helixcosim.cosim.fmufiles import ensure_built
-from helixcosim.cosim.master import RunResult, run_scenario, write_atomic
+from helixcosim.cosim.fileio import write_atomic
+from helixcosim.cosim.master import RunResult, run_scenario
 from helixcosim.cosim.scenario import Scenario, ScenarioError, parse_scenario, raw_scenario
 
 __all__ = ["controller_fmu", "closed_and_open", "closed_and_open_scenarios", "controller_name", "main_closed_loop",

@@ -75,7 +75,7 @@ from helixcosim.control.factories import lqr_system, lqr_system_gel, pid_system,
 from helixcosim.control.linearise import ActuatorSettings, linearise, steady_state
 from helixcosim.control.pathmetrics import path_metrics
 from helixcosim.control.refpath import ControllerError, make_path, project, reference, wrap_angle
-from helixcosim.cosim.units import VarInfo
+from helixcosim.cosim.contract import VarInfo
 from helixcosim.control import tangents as _tan
 from helixcosim.control import estimator as _est
 

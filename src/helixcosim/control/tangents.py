@@ -36,7 +36,7 @@ import numpy as np
 
 from helixcosim.control.coresystem import wrap_system
 from helixcosim.control.refpath import ControllerError
-from helixcosim.cosim.units import VarInfo
+from helixcosim.cosim.contract import VarInfo
 from helixcosim.units.glue import tangents as glue_tangents
 from helixcosim.units.glue.tangents import N_TAN, seed_name, tangent_name
 

@@ -12,12 +12,24 @@ units/TANGENTS.md and units/OUTCOMES.md.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
 
-if TYPE_CHECKING:
-    from helixcosim.cosim.units import VarInfo
+__all__ = ["Unit", "VarInfo", "UNIT_MEMBERS", "missing_members"]
 
-__all__ = ["Unit", "UNIT_MEMBERS", "missing_members"]
+
+@dataclass(frozen=True)
+class VarInfo:
+    """One variable of a unit: name, value reference, type, causality, variability, description
+    (with its SI unit in brackets) and start value (None: none declared)."""
+
+    name: str
+    vr: int
+    type: str          # "Real" | "Integer" | "Boolean" | "String"
+    causality: str     # "parameter" | "input" | "output" | "local" | ...
+    variability: str
+    description: str
+    start: Any = None
 
 
 @runtime_checkable

@@ -26,7 +26,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from helixcosim.cosim import interrupts
-from helixcosim.cosim.clock import RunClock, RunTimeout
+from helixcosim.cosim.clock import RunClock
 from helixcosim.cosim.units import CosimError
 
 __all__ = ["CALLS", "call_name", "C_LOAD", "C_INIT", "C_SET", "C_GET", "C_STEP", "C_EVENT", "C_RECORD",

@@ -42,7 +42,7 @@ import numpy as np
 
 from helixcosim.cosim.build import FMUS
 from helixcosim.cosim.clock import RunClock
-from helixcosim.cosim.fileio import jsonable, write_atomic, write_atomic_set, write_json
+from helixcosim.cosim.fileio import jsonable, write_atomic_set
 from helixcosim.cosim.fmufiles import built_fmu
 from helixcosim.cosim.loop import (C_FREE, C_INIT, C_LOAD, EventSchedule, LinkTable, OutputGuard, Recorder,
                                    SteppingLoop, call_name)
@@ -51,10 +51,7 @@ from helixcosim.cosim.units import PYTHON_PREFIX, CosimError, FmuUnit, InProcess
 from helixcosim.cosim.outcomes import OutcomeWatch
 from helixcosim.cosim.wiring import check_names, tangent_wiring
 
-# write_atomic, write_atomic_set and write_json live in helixcosim.cosim.fileio; re-exported here, where
-# they used to be, so that ``from helixcosim.cosim.master import write_atomic`` keeps working
-__all__ = ["RunResult", "run_scenario", "write_atomic", "write_atomic_set", "write_json",
-           "INCOMPLETE_MARKER", "LOAD_TIMEOUT", "OUTCOMES", "check_step"]
+__all__ = ["RunResult", "run_scenario", "INCOMPLETE_MARKER", "LOAD_TIMEOUT", "OUTCOMES", "check_step"]
 
 #: written next to the results of a run that failed (its text is the error); a run that a unit
 #: terminated (units/OUTCOMES.md) gets none: nothing failed, its summary.json says why it ended

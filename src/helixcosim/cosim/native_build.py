@@ -19,7 +19,7 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
-from xml.etree.ElementTree import Element, SubElement, tostring
+from xml.etree.ElementTree import tostring
 
 __all__ = ["NATIVE_MODEL", "NATIVE_MODEL3", "native_sources", "fmi_headers", "variables_header",
            "model_description_xml", "compile_library", "build_native", "CFLAGS"]

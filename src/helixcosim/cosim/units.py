@@ -14,15 +14,14 @@ import os
 import shutil
 import sys
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 from helixcosim.cosim.build import FMUS
-from helixcosim.cosim.contract import Unit, missing_members
+from helixcosim.cosim.contract import Unit, VarInfo, missing_members
 from helixcosim.units import slave_class
 
-__all__ = ["CosimError", "VarInfo", "UnitBase", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class",
+__all__ = ["CosimError", "UnitBase", "FmuUnit", "InProcessUnit", "UnitPool", "load_slave_class",
            "PYTHON_PREFIX", "load_python_unit", "OUTCOME_OUTPUTS", "outcome_outputs", "newest_message",
            "forget_path"]
 
@@ -34,20 +33,6 @@ class CosimError(RuntimeError):
         self.unit, self.call, self.time, self.reason = unit, call, time, reason
         at = "" if time is None else f" at t = {time:.9g} s"
         super().__init__(f"{unit}: {call} failed{at}: {reason}")
-
-
-@dataclass(frozen=True)
-class VarInfo:
-    """One variable of a unit: name, value reference, type, causality, variability, description
-    (with its SI unit in brackets) and start value (None: none declared)."""
-
-    name: str
-    vr: int
-    type: str          # "Real" | "Integer" | "Boolean" | "String"
-    causality: str     # "parameter" | "input" | "output" | "local" | ...
-    variability: str
-    description: str
-    start: Any = None
 
 
 class UnitBase:

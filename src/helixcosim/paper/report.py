@@ -3,7 +3,7 @@ and written with the rest of the document as report.json.
 
 :func:`_markdown` renders ``report.md`` (the table, the explanations, the scenarios as run, the
 open-loop check, the parallel grid, the figures, errors and notes); :func:`write_report` writes both
-files atomically (:func:`helixcosim.cosim.master.write_atomic`); :func:`fig3_panel_metrics` gives
+files atomically (:func:`helixcosim.cosim.fileio.write_atomic`); :func:`fig3_panel_metrics` gives
 the Fig. 3 panels' titles from the table's own quantities.
 """
 from __future__ import annotations

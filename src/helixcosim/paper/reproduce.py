@@ -12,7 +12,7 @@ read from its text and figures) with :mod:`helixcosim.analysis`; and writes into
 - ``fig2.png``, ``fig3.png``, ``fig4.png``, ``fig7.png``, ``fig8.png`` (:mod:`helixcosim.paper.figures`);
 - ``runs/<scenario>/...`` — each run's ``results.csv``, ``results.npz`` and ``summary.json``.
 
-Every file is written atomically (:func:`helixcosim.cosim.master.write_atomic`; the figures and the
+Every file is written atomically (:func:`helixcosim.cosim.fileio.write_atomic`; the figures and the
 runs' files have their own atomic writers).  ``quick=True`` shortens every run and shrinks the grid
 (for the tests); the report then says so, and quantities a quick run cannot reach are None with the
 reason.

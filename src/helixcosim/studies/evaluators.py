@@ -257,7 +257,8 @@ class ScenarioEvaluator(Evaluator):
 
     def check(self, params: Sequence[ParamRange]) -> None:
         from helixcosim.cosim.build import FMUS
-        from helixcosim.cosim.units import InProcessUnit, VarInfo
+        from helixcosim.cosim.contract import VarInfo
+        from helixcosim.cosim.units import InProcessUnit
         if [p.name for p in params] != list(self.names):
             raise GsaError(f"evaluator names {list(self.names)} differ from the study's "
                            f"{[p.name for p in params]}")

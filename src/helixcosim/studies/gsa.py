@@ -315,7 +315,7 @@ def write_outputs(res: StudyResult, out: str | Path) -> dict[str, Path]:
     ``reasons`` with counts).  ``samples.npz``: ``X`` (n_runs, D), ``y`` (n_runs,) with
     NaN exactly where ``failed`` (n_runs,) is True, and ``names``.
     """
-    from helixcosim.cosim.master import write_atomic, write_json
+    from helixcosim.cosim.fileio import write_atomic, write_json
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     st = res.study

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from helixcosim.cosim.master import write_atomic, write_json
+from helixcosim.cosim.fileio import write_atomic, write_json
 from helixcosim.studies.sensitivity import STATES, UNITS, SensitivityStudy
 
 __all__ = ["fig5_claim", "overall_verdict", "write_study"]

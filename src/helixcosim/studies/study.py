@@ -22,7 +22,8 @@ from helixcosim.cosim import interrupts
 from helixcosim.studies.engine import KILL_GRACE, Engine
 from helixcosim.cosim.loop import call_name
 from helixcosim.cosim.fmufiles import ensure_built, fmu_file
-from helixcosim.cosim.master import RunResult, run_scenario, write_json
+from helixcosim.cosim.fileio import write_json
+from helixcosim.cosim.master import RunResult, run_scenario
 from helixcosim.cosim.scenario import Scenario, ScenarioError
 from helixcosim.cosim.units import PYTHON_PREFIX, CosimError
 

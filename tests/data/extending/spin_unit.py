@@ -1,5 +1,5 @@
 """A Python unit: commands the actuator's field frequency f_cmd [Hz], ramping from f0 to f1 over ramp [s]."""
-from helixcosim.cosim.units import VarInfo
+from helixcosim.cosim.contract import VarInfo
 
 
 class SpinRamp:
