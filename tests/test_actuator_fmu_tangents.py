@@ -26,8 +26,8 @@ TANGENT_OUTPUT_NAMES = tangent_names(TANGENT_STATE_NAMES)
 
 H = 0.01
 N_STEPS = 50
-INPUT_NAMES = [s.name for s in INPUTS]
-VALUE_NAMES = [s.name for s in STATE_OUTPUTS]
+INPUT_NAMES = [name for name, *_ in INPUTS]
+VALUE_NAMES = [name for name, *_ in STATE_OUTPUTS]
 
 
 def inputs(t: float) -> dict[str, float]:

@@ -19,8 +19,8 @@ from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, ActuatorI
 
 H = 0.01
 N_STEPS = 50
-NAMES = [s.name for s in STATE_OUTPUTS]
-INPUT_NAMES = [s.name for s in INPUTS]
+NAMES = [name for name, *_ in STATE_OUTPUTS]
+INPUT_NAMES = [name for name, *_ in INPUTS]
 RTOL = 1e-6
 
 

@@ -30,13 +30,13 @@ from helixcosim.units.actuator.rpmactuator.follower import advance, position_pro
 from helixcosim.units.actuator.rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS
 from helixcosim.units.glue.tangents import SEED_NAMES, tangent_names
 
-DEFAULTS = {s.name: s.start for s in PARAMETERS}
+DEFAULTS = {name: start for name, _, _, start, _ in PARAMETERS}
 GEAR = DEFAULTS["gear_ratio"]
 MOTOR_WN = DEFAULTS["motor_wn"]
 MAG_ACC = DEFAULTS["motor_acc_max"] / GEAR   # magnet-side acceleration limit [rad/s2]
 MAG_SPEED = DEFAULTS["motor_speed_max"] / GEAR
 ARM_WN, ARM_V, ARM_A = DEFAULTS["arm_wn"], DEFAULTS["arm_v_max"], DEFAULTS["arm_a_max"]
-CONTRACT = [s.name for s in STATE_OUTPUTS]
+CONTRACT = [name for name, *_ in STATE_OUTPUTS]
 #: the actuation parameters, each seeding the tangent direction of its index (units/TANGENTS.md):
 #: the derivatives of the magnet outputs are tan{k}_magnet_*
 ACTUATION = ("f", "p", "moment")
@@ -491,13 +491,13 @@ def test_interface_contract(unzipped):
             assert (v.causality, v.unit) == ("output", unit)
     # issue 17: the tangents are the only derivative outputs (no dmagnet_*_d<q>)
     assert not [n for n in vars_ if n.startswith("dmagnet_")]
-    tangent_outputs = tangent_names(s.name for s in STATE_OUTPUTS)
-    tangent_inputs = tangent_names(s.name for s in INPUTS)
+    tangent_outputs = tangent_names(name for name, *_ in STATE_OUTPUTS)
+    tangent_inputs = tangent_names(name for name, *_ in INPUTS)
     assert [v.name for v in md.modelVariables if v.causality == "output"] == [
-        s.name for s in OUTPUTS] + list(tangent_outputs)
+        name for name, *_ in OUTPUTS] + list(tangent_outputs)
     assert all(not u.dependencies for u in md.outputs)  # no direct feedthrough
     assert [v.name for v in md.modelVariables if v.causality == "input"] == [
-        s.name for s in INPUTS] + list(tangent_inputs)
+        name for name, *_ in INPUTS] + list(tangent_inputs)
     # the tangent variables (units/TANGENTS.md): a String seed per direction, no unit on the rest
     assert [n for n in vars_ if n.endswith("_param")] == ["tan0_param", "tan1_param", "tan2_param",
                                                            "tan3_param"] == list(SEED_NAMES)
@@ -509,12 +509,12 @@ def test_interface_contract(unzipped):
         assert (v.type, v.unit) == ("Real", None) and "per unit of the parameter named by" in (
             v.description)
     assert [v.name for v in md.modelVariables][:len(PARAMETERS) + len(INPUTS) + len(OUTPUTS)] == [
-        s.name for s in PARAMETERS + INPUTS + OUTPUTS]  # value references kept: tangents last
+        name for name, *_ in PARAMETERS + INPUTS + OUTPUTS]  # value references kept: tangents last
     assert md.coSimulation.canGetAndSetFMUstate
 
 
 def test_state_save_restore_bit_identical(slave):
-    names = [s.name for s in OUTPUTS]
+    names = [name for name, *_ in OUTPUTS]
     s = slave()
     s.init({"mode": 0, "use_f_cmd": True, "start_at_rest": True})
     cmd = lambda t: {"f_cmd": 2.0 + t, "vel_cmd_y": 0.01 * math.sin(t), "axis_cmd_z": t}  # noqa

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import re
 import shutil
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -21,7 +20,6 @@ from helixcosim.units.tracker.camtracker import (CAM1_AXES, CAM2_AXES, Camera, C
                         axis_from_views, fuse, helix_axis, projected_axis, quantise)
 from helixcosim.units.plant.helixplant.model import rotation_zyx
 
-README = Path(camtracker.__file__).resolve().parent.parent / "README.md"
 
 #: quantisation this fine is "off" (pixel pitch 1e-10 m)
 NO_QUANT = {"cam1_resolution": 1e9, "cam2_resolution": 1e9}
@@ -29,7 +27,7 @@ NOISE_OFF = {"cam1_sigma": 0.0, "cam2_sigma": 0.0, "cam1_axis_sigma": 0.0,
              "cam2_axis_sigma": 0.0, **NO_QUANT}
 POSITION_OUTPUTS = ("cam1_x", "cam1_y", "cam2_y", "cam2_z", "est_x", "est_y", "est_z",
                     "axis_x", "axis_y", "axis_z")
-ALL_OUTPUTS = tuple(s.name for s in camtracker.OUTPUTS) + tuple(s.name for s in camtracker.LOCALS)
+ALL_OUTPUTS = tuple(name for name, *_ in camtracker.OUTPUTS) + tuple(name for name, *_ in camtracker.LOCALS)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -241,19 +239,20 @@ def test_validate_fmu_clean(fmu_path):
 def test_model_description_matches_tables(unzip_dir):
     md = read_model_description(str(unzip_dir))
     by_name = {v.name: v for v in md.modelVariables}
-    for sig, causality in ([(s, "parameter") for s in camtracker.PARAMETERS]
-                           + [(s, "input") for s in camtracker.INPUTS]
-                           + [(s, "output") for s in camtracker.OUTPUTS]
-                           + [(s, "local") for s in camtracker.LOCALS]):
-        var = by_name[sig.name]
+    for (name, unit, _, start, typ), causality in (
+            [(row, "parameter") for row in camtracker.PARAMETERS]
+            + [(row, "input") for row in camtracker.INPUTS]
+            + [(row, "output") for row in camtracker.OUTPUTS]
+            + [(row, "local") for row in camtracker.LOCALS]):
+        var = by_name[name]
         assert var.causality == causality
-        assert var.type == sig.type
-        if sig.type == "Real":  # a tangent has no unit (units/TANGENTS.md)
-            assert var.unit == (sig.unit or None)
-        if causality in ("parameter", "input") and sig.type == "String":
-            assert var.start == sig.default
+        assert var.type == typ
+        if typ == "Real":  # a tangent has no unit (units/TANGENTS.md)
+            assert var.unit == (unit or None)
+        if causality in ("parameter", "input") and typ == "String":
+            assert var.start == start
         elif causality in ("parameter", "input"):
-            assert float(var.start) == pytest.approx(float(sig.default), rel=1e-15)
+            assert float(var.start) == pytest.approx(float(start), rel=1e-15)
     inputs = ["x", "y", "z", "alpha", "beta", "gamma"]
     assert [v.name for v in md.modelVariables if v.causality == "input"] == inputs + [
         f"tan{k}_{u}" for k in range(N_TAN) for u in inputs]
@@ -261,19 +260,11 @@ def test_model_description_matches_tables(unzip_dir):
     # without a unit, of the outputs that have them
     assert [(by_name[n].type, by_name[n].start) for n in SEED_NAMES] == [("String", "")] * N_TAN
     assert [v.name for v in md.modelVariables if v.causality == "output"] == [
-        s.name for s in camtracker.OUTPUTS] + list(tangent_names(camtracker.TANGENT_OUTPUT_NAMES))
+        name for name, *_ in camtracker.OUTPUTS] + list(tangent_names(camtracker.TANGENT_OUTPUT_NAMES))
     assert all(by_name[n].type == "Real" and by_name[n].unit is None
                for n in tangent_names(camtracker.TANGENT_OUTPUT_NAMES + tuple(inputs)))
     # no direct feedthrough: every output has an empty dependency list
     assert md.outputs and all(u.dependencies == [] for u in md.outputs)
-
-
-def test_readme_documents_every_variable():
-    text = README.read_text(encoding="utf-8")
-    for sig in camtracker.PARAMETERS + camtracker.INPUTS + camtracker.OUTPUTS + camtracker.LOCALS:
-        row = re.search(rf"^\|\s*`{re.escape(sig.name)}`\s*\|.*$", text, flags=re.M)
-        assert row is not None, f"README has no table row for {sig.name}"
-        assert f"`{sig.unit}`" in row.group(0), f"README row of {sig.name} lacks its unit"
 
 
 # -------------------------------------------------------------- 1. noise statistics

@@ -226,7 +226,7 @@ unzip = unzip_fixture("Tracker")
 def test_fmu_tangents_equal_the_pure_model(unzip):
     p = {**BASE, "tan2_param": "cam1_sigma", "tan3_param": "cam2_axis_sigma"}
     vals, tans = run(p, 0.7, input_dirs=(0, 1))
-    fmu_p = {n: p[n] for n in p if n in {s.name for s in camtracker.PARAMETERS}
+    fmu_p = {n: p[n] for n in p if n in {name for name, *_ in camtracker.PARAMETERS}
              or n.startswith("tan")}
     r = _Run(unzip, fmu_p)
     md_string = r.vr["tan2_param"]

@@ -1,8 +1,8 @@
 """RpmActuator: FMI 2.0 co-simulation slave of the rotating-permanent-magnet actuator.
 
-A thin wrapper: the variables come from :mod:`rpmactuator.interface` (the tangents' from the
-glue's tangent protocol), the
-physics from :class:`rpmactuator.model.RpmActuatorModel`.  All outputs are
+A thin wrapper: the variables come from :mod:`rpmactuator.interface`'s rows (the tangents' from
+the glue's tangent protocol), made the table ``VARIABLES`` here, block by block from each block's
+first value reference; the physics from :class:`rpmactuator.model.RpmActuatorModel`.  All outputs are
 computed in ``do_step`` (no direct feedthrough), the tangent outputs
 ``tan{k}_magnet_*`` too (``units/TANGENTS.md``).  See the README for the
 equations and the modes.
@@ -34,15 +34,15 @@ N_TAN = tangents.N_TAN
     physics.model.ActuatorParameterError, physics.model.ActuatorParams,
     physics.model.RpmActuatorModel, physics.model.mode_seed_problems)
 
-_INPUT_NAMES = tuple(s.name for s in INPUTS)
+_INPUT_NAMES = tuple(name for name, *_ in INPUTS)
 #: per input, its tangent variables of the directions 0 .. N_TAN-1
 _TANGENT_INPUTS = tuple((u, tuple(tangents.tangent_name(k, u) for k in range(N_TAN)))
                         for u in _INPUT_NAMES)
 _TANGENT_INPUT_NAMES = tangents.tangent_names(_INPUT_NAMES)
 #: the tangent outputs tan{k}_magnet_*, direction by direction
 TANGENT_OUTPUT_NAMES = tangents.tangent_names(TANGENT_STATE_NAMES)
-_UNITS = {s.name: s.unit for s in INPUTS + OUTPUTS}
-_PARAMETER_TYPES = {s.name: s.type for s in PARAMETERS}
+_UNITS = {name: unit for name, unit, *_ in INPUTS + OUTPUTS}
+_PARAMETER_TYPES = {name: typ for name, _, _, _, typ in PARAMETERS}
 
 
 def _tangent_description(k: int, name: str) -> str:
@@ -50,7 +50,7 @@ def _tangent_description(k: int, name: str) -> str:
             f"{tangents.seed_name(k)}")
 
 
-def _tangent_variables() -> tuple[glue.Var, ...]:
+def _tangent_variables() -> tuple[tuple[glue.Var, ...], ...]:
     """The tangent variables (units/TANGENTS.md): the seeds, the input and the output tangents."""
     seeds = tuple(glue.Var(
         tangents.seed_name(k), "parameter", "", f"tangent direction {k}: the name of this unit's "
@@ -62,20 +62,17 @@ def _tangent_variables() -> tuple[glue.Var, ...]:
     # computed in do_step like the values (no direct feedthrough)
     outs = tuple(glue.Var(tangents.tangent_name(k, y), "output", "", _tangent_description(k, y),
                           0.0, depends=()) for k in range(N_TAN) for y in TANGENT_STATE_NAMES)
-    return seeds + ins + outs
+    return seeds, ins, outs
 
 
 def _variables() -> tuple[glue.Var, ...]:
-    # the tangent variables come after the others, so that the value references of the
-    # variables that existed before them are unchanged
-    return (
-        *(glue.Var(s.name, "parameter", s.unit, s.description, s.start, s.type)
-          for s in PARAMETERS),
-        *(glue.Var(s.name, "input", s.unit, s.description, s.start, s.type) for s in INPUTS),
-        *(glue.Var(s.name, "output", s.unit, s.description, s.start, s.type, depends=())
-          for s in OUTPUTS),
-        *_tangent_variables(),
-    )
+    """The table, block by block from each block's first value reference (the next: 193)."""
+    seeds, tangent_inputs, tangent_outputs = _tangent_variables()
+    return (glue.numbered(0, glue.from_rows("parameter", PARAMETERS))
+            + glue.numbered(38, glue.from_rows("input", INPUTS))
+            + glue.numbered(54, glue.from_rows("output", OUTPUTS, depends=()))
+            + glue.numbered(77, seeds) + glue.numbered(81, tangent_inputs)
+            + glue.numbered(145, tangent_outputs))
 
 
 class RpmActuator(glue.TableSlave):

@@ -12,13 +12,15 @@ with pickle.
 
 The modules (everything the FMU scripts and the orchestrator use is re-exported here):
 
-* :mod:`.variables` -- the variable table: :class:`Var`, :data:`SI_UNITS`, :class:`FmuInputError`;
+* :mod:`.variables` -- the variable table: :class:`Var` (with its value reference), :func:`numbered`,
+  :func:`from_rows`, :func:`table_problems`, :data:`SI_UNITS`, :class:`FmuInputError`;
+* :mod:`.markdown` -- a table rendered as the Markdown of a unit's README (generated, not copied);
 * :mod:`.lifecycle` -- the lifecycle phases (:data:`INSTANTIATED`, ...) and what each call expects;
 * :mod:`.slave` -- :class:`TableSlave`, the slave and its state machine (and :data:`STARTS_FILE`);
 * :mod:`.fmustate` -- a saved FMU state's checks and byte form;
 * :mod:`.model_description` -- the ``modelDescription.xml`` completed from the table;
-* :mod:`.pythonfmu_fixes` -- work-arounds for pythonfmu's C++ wrapper
-  (:func:`guard_library_exit`, the slave's metaclass);
+* :mod:`.pythonfmu_fixes` -- work-arounds for pythonfmu (:func:`guard_library_exit`, the slave's
+  metaclass, :func:`register_at`: a variable at its table's value reference);
 * :mod:`.tangents` -- the tangent protocol: :data:`~.tangents.N_TAN`, the names, the seeds' check;
 * :mod:`.fmi3` -- the FMI 3.0 adapter, loaded on demand by :func:`load_fmi3`.
 
@@ -33,20 +35,20 @@ so that the orchestrator's use of :mod:`.tangents` (a scenario, the master) impo
 """
 from __future__ import annotations
 
-from .fmustate import _INVALID_STATE, _STATE_MAGIC, _STATE_TAG  # noqa: F401
-from .lifecycle import (_EXPECTED, _TIME_RTOL, INITIALISATION_MODE, INITIALISED,  # noqa: F401
-                        INSTANTIATED, TERMINATED)
+from . import fmustate, lifecycle, markdown, model_description, tangents, variables  # noqa: F401
+from .lifecycle import INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED  # noqa: F401
 from .model_description import complete_model_description  # noqa: F401
-from . import tangents  # noqa: F401
-from .variables import _BAD_VALUE, _PY_TYPES, SI_UNITS, FmuInputError, Var  # noqa: F401
+from .variables import (BAD_VALUE, PY_TYPES, SI_UNITS, FmuInputError, Var, from_rows,  # noqa: F401
+                        numbered, table_problems)
 
-__all__ = ["Var", "TableSlave", "FmuInputError", "SI_UNITS", "INSTANTIATED", "INITIALISATION_MODE",
-           "INITIALISED", "TERMINATED"]
+__all__ = ["Var", "TableSlave", "FmuInputError", "SI_UNITS", "PY_TYPES", "BAD_VALUE", "numbered",
+           "from_rows", "table_problems", "INSTANTIATED", "INITIALISATION_MODE", "INITIALISED",
+           "TERMINATED"]
 
 #: the names of the modules that import pythonfmu, re-exported here (on first use in the source package)
 _PYTHONFMU_NAMES = {
-    "pythonfmu_fixes": ("_GUARDED", "_REEXECUTED_GLOBALS", "_OnceSlaveMeta", "guard_library_exit"),
-    "slave": ("_FMI_CLASSES", "STARTS_FILE", "TableSlave", "_article", "_fmi_entry", "_safe_text"),
+    "pythonfmu_fixes": ("guard_library_exit", "register_at"),
+    "slave": ("STARTS_FILE", "TableSlave"),
 }
 
 

@@ -48,8 +48,9 @@ from pythonfmu3 import (Boolean, DefaultExperiment, Fmi3Causality, Fmi3Initial, 
                         Fmi3Status, Fmi3StepResult, Fmi3Variability, Float64, Int32, String,
                         Unit)
 
-from . import _BAD_VALUE as _BAD
-from . import _PY_TYPES, SI_UNITS, TableSlave, Var
+from . import BAD_VALUE, PY_TYPES, SI_UNITS, TableSlave, Var
+from .fmustate import INVALID_STATE
+from .pythonfmu_fixes import register_at
 
 __all__ = ["Fmi3TableSlave", "fmi2_slave_class", "FMI3_TYPES", "fmi3_message", "TIME"]
 
@@ -176,7 +177,7 @@ class Fmi3TableSlave(Fmi3Slave):
         if TIME in by_name:
             raise ValueError(f"{cls.__name__} has a variable named {TIME!r}, the name of the FMI 3 "
                              "independent variable the adapter adds")
-        #: vr -> Var, in the FMI 2 slave's registration order (so the value references agree)
+        #: vr -> Var, in the FMI 2 slave's registration order, at its value references
         self.table: dict[int, Var] = {}
         for vr, v2 in inner.vars.items():
             var = by_name[v2.name]
@@ -191,20 +192,17 @@ class Fmi3TableSlave(Fmi3Slave):
             if var.causality == "output":
                 kw["initial"] = Fmi3Initial.calculated
             elif var.causality in ("parameter", "input"):
-                kw["start"] = _PY_TYPES[var.type](var.start)
+                kw["start"] = PY_TYPES[var.type](var.start)
             if var.type == "Real" and var.unit:
                 kw["unit"] = var.unit
-            self.register_variable(_CLASSES[var.type](var.name, **kw), nested=False)
-            if self.vars[len(self.vars) - 1].value_reference != vr:  # pragma: no cover - invariant
-                raise RuntimeError(f"{var.name}: FMI 3 value reference differs from the FMI 2 one ({vr})")
-        # FMI 3 requires exactly one independent variable; it comes after the table, so that the
-        # table's value references stay those of the FMI 2 FMU
+            register_at(self, _CLASSES[var.type](var.name, **kw), vr)
+        # FMI 3 requires exactly one independent variable; it takes the value reference after the
+        # table's largest, so that the table's value references stay those of the FMI 2 FMU
         self._t_end: float | None = None
-        self.time_vr = len(self.vars)
-        self.register_variable(Float64(TIME, causality=Fmi3Causality.independent,
-                                       variability=Fmi3Variability.continuous, unit="s",
-                                       description=TIME_DESCRIPTION, getter=self._time),
-                               nested=False)
+        self.time_vr = max(self.vars, default=-1) + 1
+        register_at(self, Float64(TIME, causality=Fmi3Causality.independent,
+                                  variability=Fmi3Variability.continuous, unit="s",
+                                  description=TIME_DESCRIPTION, getter=self._time), self.time_vr)
         units = sorted({var.unit for var in cls.VARIABLES if var.type == "Real" and var.unit}
                        | {"s"})
         self.register_units([Unit(u, **SI_UNITS[u]) for u in units])
@@ -310,8 +308,8 @@ class Fmi3TableSlave(Fmi3Slave):
         inner_vrs = [vr for vr in vrs if vr != self.time_vr] if time_at else vrs
         fn = {"Real": self.fmi2.get_real, "Integer": self.fmi2.get_integer,
               "Boolean": self.fmi2.get_boolean, "String": self.fmi2.get_string}[typ]
-        out = self._forward(call, fn, inner_vrs, on_error=lambda v: [_BAD[typ]] * len(v))
-        conv = _PY_TYPES[typ]
+        out = self._forward(call, fn, inner_vrs, on_error=lambda v: [BAD_VALUE[typ]] * len(v))
+        conv = PY_TYPES[typ]
         try:
             out = [conv(x) for x in out]
             for i in time_at:
@@ -319,7 +317,7 @@ class Fmi3TableSlave(Fmi3Slave):
             return out
         except Exception as exc:  # noqa: BLE001 - never raised into pythonfmu3
             self._internal_error(call, exc)
-            return [_BAD[typ]] * len(vrs)
+            return [BAD_VALUE[typ]] * len(vrs)
 
     def get_float64(self, vrs):
         return self._get("Real", vrs)
@@ -369,7 +367,7 @@ class Fmi3TableSlave(Fmi3Slave):
     def _get_fmu_state(self):
         """The FMI 2 slave's state (a dict its _set_fmu_state checks)."""
         return self._forward("fmi3GetFMUState", self.fmi2._get_fmu_state,
-                             on_error={"__helixcosim_invalid_state__": "fmi3GetFMUState failed"})
+                             on_error={INVALID_STATE: "fmi3GetFMUState failed"})
 
     def _set_fmu_state(self, state) -> None:
         self._forward("fmi3SetFMUState", self.fmi2._set_fmu_state, state)
@@ -397,7 +395,7 @@ class Fmi3TableSlave(Fmi3Slave):
             if var.type == "String":  # its start is a <Start value=.../> child (pythonfmu3's)
                 node.attrib.pop("start", None)
             elif var.causality in ("parameter", "input"):
-                start = _PY_TYPES[var.type](var.start)
+                start = PY_TYPES[var.type](var.start)
                 node.set("start", repr(start) if var.type == "Real" else
                          str(start).lower() if var.type == "Boolean" else str(start))
             else:

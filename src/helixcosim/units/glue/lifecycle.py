@@ -5,7 +5,7 @@ also the rounding allowed between the end of one step and the start of the next.
 """
 from __future__ import annotations
 
-__all__ = ["INSTANTIATED", "INITIALISATION_MODE", "INITIALISED", "TERMINATED"]
+__all__ = ["INSTANTIATED", "INITIALISATION_MODE", "INITIALISED", "TERMINATED", "EXPECTED", "TIME_RTOL"]
 
 # Lifecycle phases (FMI 2.0 co-simulation).  A refused call or a failed step also sets the
 # instance's error flag (``TableSlave.failed``), orthogonal to the phase.
@@ -15,7 +15,7 @@ INITIALISED = "initialised"
 TERMINATED = "terminated"
 
 #: what each lifecycle call expects, for the refusal messages
-_EXPECTED = {
+EXPECTED = {
     "fmi2SetupExperiment": f"state '{INSTANTIATED}' (after fmi2Instantiate or fmi2Reset, before "
                            "fmi2EnterInitializationMode)",
     "fmi2EnterInitializationMode": f"state '{INSTANTIATED}' (once, after fmi2Instantiate or fmi2Reset)",
@@ -25,6 +25,6 @@ _EXPECTED = {
     "fmi2Terminate": f"state '{INITIALISED}' (after fmi2ExitInitializationMode, once)",
 }
 
-# |currentCommunicationPoint - end of the previous step| allowed, relative to the times and steps
-# involved: a host's t_k + h_k and its t_{k+1} differ by rounding only (a few 1e-16 relative).
-_TIME_RTOL = 1e-9
+#: |currentCommunicationPoint - end of the previous step| allowed, relative to the times and steps
+#: involved: a host's t_k + h_k and its t_{k+1} differ by rounding only (a few 1e-16 relative)
+TIME_RTOL = 1e-9

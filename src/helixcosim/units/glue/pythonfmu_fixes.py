@@ -2,8 +2,10 @@
 
 :func:`guard_library_exit` (called at every instantiation) keeps the wrapper's library destructor
 from writing into freed memory when the library is unloaded or the process exits;
-:class:`_OnceSlaveMeta` (the metaclass of :class:`~.slave.TableSlave`) keeps fmi2Instantiate's
-re-execution of the slave script from creating and leaking a new slave class per instance.
+:class:`OnceSlaveMeta` (the metaclass of :class:`~.slave.TableSlave`) keeps fmi2Instantiate's
+re-execution of the slave script from creating and leaking a new slave class per instance;
+:func:`register_at` registers a variable at the value reference its table gives (pythonfmu and
+pythonfmu3 number them in registration order).
 """
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import sys
 
 from pythonfmu import Fmi2Slave
 
-__all__ = ["guard_library_exit"]
+__all__ = ["guard_library_exit", "OnceSlaveMeta", "register_at"]
 
 #: the FMU libraries whose exit handler is registered (see :func:`guard_library_exit`), process-wide
 #: (a set kept on ``sys``, because every FMU has its own copy of this module)
@@ -83,11 +85,11 @@ def guard_library_exit(resources: str | None) -> list[str]:
     return done
 
 
-#: one reference to a slave module's globals per re-execution (see :class:`_OnceSlaveMeta`)
+#: one reference to a slave module's globals per re-execution (see :class:`OnceSlaveMeta`)
 _REEXECUTED_GLOBALS: list[dict] = []
 
 
-class _OnceSlaveMeta(type(Fmi2Slave)):
+class OnceSlaveMeta(type(Fmi2Slave)):
     """Metaclass of :class:`TableSlave`: a slave class is created once per module.
 
     pythonfmu 0.7's fmi2Instantiate re-executes the whole slave script (``resources/<Model>.py``,
@@ -119,3 +121,18 @@ class _OnceSlaveMeta(type(Fmi2Slave)):
                 cell.cell_contents = existing
             return existing
         return super().__new__(mcls, name, bases, namespace, **kwargs)
+
+
+def register_at(slave, variable, vr: int) -> None:
+    """Register the pythonfmu (or pythonfmu3) ``variable`` of ``slave`` at the value reference
+    ``vr`` (its table's), where ``register_variable`` would number it ``len(slave.vars)``.
+
+    ``variable`` must come with its getter (and, to be settable, its setter): this is the part
+    of ``register_variable`` the glue uses with ``nested=False`` and a getter, the value
+    reference aside.  Raises ValueError when ``vr`` is taken."""
+    if vr in slave.vars:
+        raise ValueError(f"{variable.name}: value reference {vr} is already {slave.vars[vr].name}")
+    if variable.getter is None:
+        raise ValueError(f"{variable.name}: registered without a getter")
+    slave.vars[vr] = variable
+    variable.value_reference = vr

@@ -18,11 +18,11 @@ from xml.etree.ElementTree import Element
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-from .fmustate import _INVALID_STATE, _STATE_TAG, state_from_bytes, state_problem, state_to_bytes
-from .lifecycle import _EXPECTED, _TIME_RTOL, INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED
+from .fmustate import INVALID_STATE, STATE_TAG, state_from_bytes, state_problem, state_to_bytes
+from .lifecycle import EXPECTED, INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED, TIME_RTOL
 from .model_description import complete_model_description
-from .pythonfmu_fixes import _OnceSlaveMeta, guard_library_exit
-from .variables import _BAD_VALUE, _PY_TYPES, FmuInputError, Var
+from .pythonfmu_fixes import OnceSlaveMeta, guard_library_exit, register_at
+from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems
 
 __all__ = ["TableSlave", "STARTS_FILE"]
 
@@ -58,13 +58,16 @@ def _fmi_entry(call: str, on_error: Any):
 STARTS_FILE = "helixcosim_starts.json"
 
 
-class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
+class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
     """A pythonfmu slave whose interface is a table of :class:`Var`.
 
     Subclasses set ``VARIABLES`` and implement :meth:`setup` (called when
     initialisation ends, after the parameter checks) and :meth:`step`
     (``(t, h) -> None``; raise :class:`FmuInputError` for bad input).
-    Variable values live in ``self.v`` (a dict name -> value).
+    Variable values live in ``self.v`` (a dict name -> value).  Each variable is registered at
+    the value reference of its :class:`Var` (``vr``), in the order of the value references
+    (the model description's order); a table with a problem (:func:`~.variables.table_problems`)
+    is refused when the class is created.
 
     Lifecycle (FMI 2.0 co-simulation; :attr:`phase`)::
 
@@ -95,6 +98,12 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     #: attributes (besides ``self.v``) saved by get/set FMU state
     STATE_ATTRIBUTES: ClassVar[tuple[str, ...]] = ()
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        problems = table_problems(cls.VARIABLES)
+        if problems:
+            raise ValueError(f"{cls.__name__}.VARIABLES: " + "; ".join(problems))
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         try:
@@ -116,8 +125,8 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         self._preview: bool | None = None
         self._t_next: float | None = None  # where the next doStep must start (None: not known)
         self._h_last: float | None = None
-        for var in self.VARIABLES:
-            self.v[var.name] = _PY_TYPES[var.type](var.start)
+        for var in sorted(self.VARIABLES, key=lambda var: var.vr):
+            self.v[var.name] = PY_TYPES[var.type](var.start)
             cls = _FMI_CLASSES[var.type]
             kw = dict(
                 causality=getattr(Fmi2Causality, var.causality),
@@ -127,7 +136,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
             )
             if var.causality in ("parameter", "input"):
                 kw["setter"] = self._make_setter(var)
-            self.register_variable(cls(var.name, **kw), nested=False)
+            register_at(self, cls(var.name, **kw), var.vr)
         by_name = {var.name: var for var in self.VARIABLES}
         self._apply_packaged_starts(kwargs.get("resources"), by_name)
         self._spec = {vr: by_name[v.name] for vr, v in self.vars.items()}  # vr -> Var
@@ -152,7 +161,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                 var = by_name[name]
                 if var.causality != "parameter":
                     raise ValueError(f"{name} is a {var.causality}, not a parameter")
-                self.v[name] = _PY_TYPES[var.type](value)
+                self.v[name] = PY_TYPES[var.type](value)
         except Exception as exc:  # noqa: BLE001 - refused, never raised
             self._refuse("fmi2Instantiate", f"cannot apply the packaged start values {path}: "
                          f"{type(exc).__name__}: {exc}")
@@ -173,7 +182,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     def _refuse_phase(self, call: str, hint: str = "") -> None:
         if not hint and self.phase == TERMINATED:
             hint = "fmi2Reset starts again"
-        self._refuse(call, f"expected {_EXPECTED[call]}" + (f"; {hint}" if hint else ""))
+        self._refuse(call, f"expected {EXPECTED[call]}" + (f"; {hint}" if hint else ""))
 
     def _internal_error(self, call: str, exc: BaseException) -> None:
         reason = f"{type(exc).__name__}: {exc}"
@@ -191,7 +200,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         var = self._spec.get(vr) if isinstance(vr, int) else None
         if var is None:
             reason = (f"value reference {vr!r} is not a variable of {type(self).__name__} "
-                      f"(its value references are 0..{len(self._spec) - 1})")
+                      f"(its value references are {min(self._spec)}..{max(self._spec)})")
         else:
             reason = (f"value reference {vr} is {var.name}, {_article(var.type)} {var.type} "
                       f"variable, not {typ} (use fmi2Get{var.type}/fmi2Set{var.type})")
@@ -215,13 +224,13 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     def _get(self, call: str, typ: str, vrs) -> list:
         if self._preview is None and self.phase == INITIALISATION_MODE:
             self._preview_outputs()
-        spec, v, conv = self._spec, self.v, _PY_TYPES[typ]
+        spec, v, conv = self._spec, self.v, PY_TYPES[typ]
         out = []
         for vr in vrs:
             var = spec.get(vr)
             if var is None or var.type != typ:
                 self._bad_reference(call, vr, typ)
-                out.append(_BAD_VALUE[typ])
+                out.append(BAD_VALUE[typ])
             else:
                 out.append(conv(v[var.name]))
         return out
@@ -251,7 +260,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                                f"fmi2ExitInitializationMode (attempted {value!r}; it stays "
                                f"{self.v[var.name]!r})")
         else:
-            self.v[var.name] = _PY_TYPES[var.type](value)
+            self.v[var.name] = PY_TYPES[var.type](value)
             if self.phase == INITIALISATION_MODE:
                 self._preview = None
 
@@ -396,7 +405,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         t_next = self._t_next
         if t_next is None:
             return None
-        tol = _TIME_RTOL * max(abs(t_next), abs(t), h, self._h_last or 0.0)
+        tol = TIME_RTOL * max(abs(t_next), abs(t), h, self._h_last or 0.0)
         if abs(t - t_next) <= tol:
             return None
         where = "before" if t < t_next else "after"
@@ -422,7 +431,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                                   "first",
                     INITIALISATION_MODE: "call fmi2ExitInitializationMode first"}[self.phase]
             self._refuse("fmi2DoStep", f"t={current_time!r} s, h={step_size!r} s: expected "
-                                       f"{_EXPECTED['fmi2DoStep']}; {hint}", mark_failed=False)
+                                       f"{EXPECTED['fmi2DoStep']}; {hint}", mark_failed=False)
             return False
         problem = self._time_problem(current_time, step_size)
         if problem is not None:
@@ -452,9 +461,9 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
             self.phase = TERMINATED
 
     # ------------------------------------------------------------------ state
-    @_fmi_entry("fmi2GetFMUstate", lambda: {_INVALID_STATE: "fmi2GetFMUstate failed"})
+    @_fmi_entry("fmi2GetFMUstate", lambda: {INVALID_STATE: "fmi2GetFMUstate failed"})
     def _get_fmu_state(self) -> dict[str, Any]:
-        return {"tag": _STATE_TAG, "model": type(self).__name__, "v": dict(self.v),
+        return {"tag": STATE_TAG, "model": type(self).__name__, "v": dict(self.v),
                 "failed": self.failed, "initialized": self.initialized, "phase": self.phase,
                 "t_next": self._t_next, "h_last": self._h_last,
                 "attributes": {name: copy.deepcopy(getattr(self, name))

@@ -1,16 +1,26 @@
-"""The variable table: :class:`Var`, one FMU variable declared once, with its units and types.
+"""The variable table: :class:`Var`, one variable of a unit declared once, with its value reference.
 
-Every FMU script declares its interface as a tuple of :class:`Var`; :data:`SI_UNITS` lists the
-units a variable may carry (with their SI base-unit exponents, for the model descriptions),
-``_PY_TYPES`` / ``_BAD_VALUE`` the Python type of each FMI type and the value returned for a
-refused read, and :class:`FmuInputError` is what a model raises for a value it refuses.
+Every unit declares its interface as a tuple of :class:`Var`, the FMUs (their slave scripts) and
+the Python units (the controller units) alike; each :class:`Var` carries its value reference,
+written once: :func:`numbered` gives a block of variables consecutive value references from a
+first one, and :func:`table_problems` checks a table (unique names, unique value references).
+A physics package, which imports nothing of the glue, keeps its variables as plain rows
+``(name, unit, description, start, type)``; :func:`from_rows` makes them :class:`Var`.
+
+:data:`SI_UNITS` lists the units a variable may carry (with their SI base-unit exponents, for
+the model descriptions), :data:`PY_TYPES` / :data:`BAD_VALUE` the Python type of each FMI type
+and the value returned for a refused read, and :class:`FmuInputError` is what a model raises
+for a value it refuses.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
 
-__all__ = ["Var", "FmuInputError", "SI_UNITS"]
+__all__ = ["Var", "FmuInputError", "SI_UNITS", "PY_TYPES", "BAD_VALUE", "numbered", "from_rows",
+           "table_problems"]
 
 # SI base-unit exponents of every unit the project uses (FMI 2.0 BaseUnit attributes).
 SI_UNITS: dict[str, dict[str, int]] = {
@@ -70,6 +80,11 @@ class Var:
         determine the output's value in initialisation mode.  None (default): not declared
         (the ``dependencies`` attribute is left out, meaning it may depend on every known);
         ``()`` declares that it depends on none of them.
+    vr : int or None
+        The value reference, fixed once in the table (:func:`numbered`); None only while a
+        table is being put together (a slave refuses a table with one left).  A new variable
+        takes a value reference no other variable of its unit has (the first after the
+        largest), so that the existing ones never change.
     """
 
     name: str
@@ -81,8 +96,12 @@ class Var:
     variability: str | None = None
     depends: tuple[str, ...] = ()
     init_depends: tuple[str, ...] | None = None
+    vr: int | None = None
 
     def __post_init__(self) -> None:
+        if self.vr is not None and (isinstance(self.vr, bool) or not isinstance(self.vr, int)
+                                    or self.vr < 0):
+            raise ValueError(f"Var {self.name!r}: value reference {self.vr!r} is not an integer >= 0")
         if self.causality not in ("parameter", "input", "output", "local"):
             raise ValueError(f"Var {self.name!r}: unknown causality {self.causality!r}")
         if self.type not in ("Real", "Integer", "Boolean", "String"):
@@ -97,6 +116,7 @@ class Var:
 
     @property
     def fmi_variability(self) -> str:
+        """The FMI variability: the declared one, else the default for the causality and type."""
         if self.variability is not None:
             return self.variability
         if self.causality == "parameter":
@@ -104,5 +124,50 @@ class Var:
         return "continuous" if self.type == "Real" else "discrete"
 
 
-_PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
-_BAD_VALUE = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
+#: the Python type of each FMI type (a value set or read is converted with it)
+PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+#: what a refused read returns, per FMI type
+BAD_VALUE = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
+
+
+def numbered(first_vr: int, variables: Iterable[Var]) -> tuple[Var, ...]:
+    """``variables`` with the value references ``first_vr``, ``first_vr + 1``, ... in order.
+
+    A unit's table is a sequence of such blocks, each with its first value reference written
+    out; :func:`table_problems` reports blocks that overlap."""
+    return tuple(dataclasses.replace(var, vr=first_vr + i) for i, var in enumerate(variables))
+
+
+def from_rows(causality: str, rows: Iterable[Sequence[Any]], **common: Any) -> tuple[Var, ...]:
+    """The :class:`Var` of a physics package's plain rows ``(name, unit, description, start,
+    type)`` (``type`` may be left out: Real), all of ``causality`` and with the other fields
+    in ``common`` (``variability``, ``depends``, ...); no value references yet (:func:`numbered`)."""
+    out = []
+    for row in rows:
+        name, unit, description, start, *typ = row
+        out.append(Var(name, causality, unit, description, start, *typ, **common))
+    return tuple(out)
+
+
+def table_problems(variables: Sequence[Var]) -> list[str]:
+    """What is wrong with a unit's table (empty when nothing): a variable without a value
+    reference, two variables with one name or with one value reference, a dependency on a
+    variable the table does not have."""
+    problems = []
+    names: dict[str, int] = {}
+    vrs: dict[int, str] = {}
+    for var in variables:
+        if var.name in names:
+            problems.append(f"two variables are named {var.name!r}")
+        names[var.name] = 1
+        if var.vr is None:
+            problems.append(f"{var.name} has no value reference")
+        elif var.vr in vrs:
+            problems.append(f"{var.name} and {vrs[var.vr]} have the value reference {var.vr}")
+        else:
+            vrs[var.vr] = var.name
+    for var in variables:
+        missing = [d for d in var.depends + (var.init_depends or ()) if d not in names]
+        if missing:
+            problems.append(f"{var.name} depends on {', '.join(missing)}, not in the table")
+    return problems

@@ -104,17 +104,20 @@ BOOLS = (("magnetic_force", "include the magnetic force (m.grad)B", True),
                                    "first exchange (fmpy's SSP simulator)", False))
 
 
-def _variables() -> tuple[Var, ...]:
+def _parameters() -> list[Var]:
     vs = [Var(n, "parameter", u, d, s) for n, u, d, s in GEOMETRY + REALS + INITIAL]
     vs += [Var(n, "parameter", "1", d, s, type="Integer") for n, d, s in INTS]
     vs += [Var(n, "parameter", "1", d, s, type="Boolean") for n, d, s in BOOLS]
-    vs += [Var(n, "input", u, d, s) for n, u, d, s in MAGNET]
+    return vs
+
+
+def _outputs() -> list[Var]:
     # init_depends: what each output is in initialisation mode (ModelStructure/InitialUnknowns):
     # the state is its initial value, the tangents are zero (Eq. 15) and no right-hand side
     # has been evaluated; the other outputs are left undeclared (they depend on the parameters
     # and the magnet inputs)
-    vs += [Var(n, "output", STATE_UNITS[n], f"state {n} (CoM position / ZYX Euler angle)", 0.0,
-               init_depends=(f"{n}0",)) for n in STATE_NAMES]
+    vs = [Var(n, "output", STATE_UNITS[n], f"state {n} (CoM position / ZYX Euler angle)", 0.0,
+              init_depends=(f"{n}0",)) for n in STATE_NAMES]
     vs += [Var(n, "output", "m/s", f"lab-frame CoM velocity {n[-1]}", 0.0) for n in ("vx", "vy", "vz")]
     vs += [Var(n, "output", "rad/s", f"lab-frame angular velocity {n[-1]}", 0.0) for n in ("wx", "wy", "wz")]
     vs += [Var("spin_rate", "output", "rad/s", "robot rotation rate about its own axis", 0.0)]
@@ -144,22 +147,39 @@ def _variables() -> tuple[Var, ...]:
                type="Integer", init_depends=()),
            Var("error_estimate", "output", "1", "largest scaled local error estimate of the last step's "
                "substeps (<= 1: within rtol, atol, atol_angle)", 0.0, init_depends=())]
+    return vs
+
+
+def _tangent_seeds() -> list[Var]:
     # tangent directions (units/TANGENTS.md): the plant's sensitivities (Eqs. 13-18), each
     # direction seeded by one of its own parameters (tan{k}_param) or by the input tangents
-    vs += [Var(tangents.seed_name(k), "parameter", "",
-               f"name of the HelixPlant's own Real parameter that the study parameter λ_{k} is "
-               f"(one of {', '.join(TANGENT_SEEDS)}), or empty when λ_{k} belongs to another unit "
-               f"and reaches the plant only through the input tangents tan{k}_magnet_*", "",
-               type="String") for k in range(N_TAN)]
-    vs += [Var(tangents.tangent_name(k, n), "input", "",
-               f"d({n})/dλ_{k}, tangent of the input (held over the step like the value and moved "
-               f"with the magnet within it), in {u} per unit of the parameter named by tan{k}_param",
-               0.0) for k in range(N_TAN) for n, u, _, _ in MAGNET]
-    vs += [Var(tangents.tangent_name(k, s), "output", "",
-               f"d({s})/dλ_{k}, the state tangent (the exact derivative of the RK4 map), in "
-               f"{STATE_UNITS[s]} per unit of the parameter named by tan{k}_param", 0.0,
-               init_depends=()) for k in range(N_TAN) for s in STATE_NAMES]
-    return tuple(vs)
+    return [Var(tangents.seed_name(k), "parameter", "",
+                f"name of the HelixPlant's own Real parameter that the study parameter λ_{k} is "
+                f"(one of {', '.join(TANGENT_SEEDS)}), or empty when λ_{k} belongs to another unit "
+                f"and reaches the plant only through the input tangents tan{k}_magnet_*", "",
+                type="String") for k in range(N_TAN)]
+
+
+def _tangent_inputs() -> list[Var]:
+    return [Var(tangents.tangent_name(k, n), "input", "",
+                f"d({n})/dλ_{k}, tangent of the input (held over the step like the value and moved "
+                f"with the magnet within it), in {u} per unit of the parameter named by tan{k}_param",
+                0.0) for k in range(N_TAN) for n, u, _, _ in MAGNET]
+
+
+def _tangent_outputs() -> list[Var]:
+    return [Var(tangents.tangent_name(k, s), "output", "",
+                f"d({s})/dλ_{k}, the state tangent (the exact derivative of the RK4 map), in "
+                f"{STATE_UNITS[s]} per unit of the parameter named by tan{k}_param", 0.0,
+                init_depends=()) for k in range(N_TAN) for s in STATE_NAMES]
+
+
+def _variables() -> tuple[Var, ...]:
+    """The table, block by block from each block's first value reference (the next: 170)."""
+    inputs = (Var(n, "input", u, d, s) for n, u, d, s in MAGNET)
+    return (glue.numbered(0, _parameters()) + glue.numbered(47, inputs) + glue.numbered(59, _outputs())
+            + glue.numbered(94, _tangent_seeds()) + glue.numbered(98, _tangent_inputs())
+            + glue.numbered(146, _tangent_outputs()))
 
 
 class HelixPlant(glue.TableSlave):

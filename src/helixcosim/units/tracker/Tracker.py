@@ -1,8 +1,8 @@
 """Tracker FMU: two orthogonal 60 fps cameras (x–y and y–z views) with fusion.
 
 Thin pythonfmu slave over :class:`camtracker.StereoTracker`; the variable table
-comes from :mod:`camtracker` (one source of truth), its tangent variables from the glue's
-tangent protocol.  See ``README.md`` for the
+is made of :mod:`camtracker`'s rows (one source of truth), its tangent variables from the glue's
+tangent protocol, block by block from each block's first value reference.  See ``README.md`` for the
 models and every variable.
 """
 from __future__ import annotations
@@ -21,11 +21,11 @@ except ModuleNotFoundError as _exc:  # in process (helixcosim's InProcessUnit): 
 
 tangents = glue.tangents
 N_TAN = tangents.N_TAN
-_INPUT_NAMES = tuple(s.name for s in camtracker.INPUTS)
-_PARAM_NAMES = tuple(s.name for s in camtracker.PARAMETERS)
-_PARAM_TYPES = {s.name: s.type for s in camtracker.PARAMETERS}
+_INPUT_NAMES = tuple(name for name, *_ in camtracker.INPUTS)
+_PARAM_NAMES = tuple(name for name, *_ in camtracker.PARAMETERS)
+_PARAM_TYPES = {name: typ for name, _, _, _, typ in camtracker.PARAMETERS}
 _TANGENT_INPUT_NAMES = tangents.tangent_names(camtracker.TANGENT_INPUT_NAMES)  # k-major, as x..gamma
-_UNITS = {s.name: s.unit for s in camtracker.INPUTS + camtracker.OUTPUTS}
+_UNITS = {name: unit for name, unit, *_ in camtracker.INPUTS + camtracker.OUTPUTS}
 _QUANT_NOTE = ("0 with quantisation on (rounding to pixels has derivative 0; set the camera "
                "resolution to inf to turn it off) except along a fov or resolution, where the "
                "pixel centre moves")
@@ -49,36 +49,37 @@ def _tangent_description(name: str, k: int, what: str) -> str:
             f"{tangents.seed_name(k)}")
 
 
+def _seeds() -> list[glue.Var]:
+    """The tangent directions' seeds (units/TANGENTS.md)."""
+    return [glue.Var(tangents.seed_name(k), "parameter", "", "name of the Tracker's own "
+                     f"Real parameter that the study parameter λ_{k} is (e.g. cam1_sigma), "
+                     f"or empty when λ_{k} belongs to another unit and reaches the Tracker "
+                     "only through its input tangents", "", "String") for k in range(N_TAN)]
+
+
+def _tangent_inputs() -> list[glue.Var]:
+    return [glue.Var(tangents.tangent_name(k, u), "input", "",
+                     _tangent_description(u, k, "tangent of the input"), 0.0, "Real")
+            for k in range(N_TAN) for u in camtracker.TANGENT_INPUT_NAMES]
+
+
+def _tangent_outputs() -> list[glue.Var]:
+    # captured, held and shown with the values (no feedthrough)
+    return [glue.Var(tangents.tangent_name(k, y), "output", "",
+                     _tangent_description(y, k, _OUTPUT_WHAT[y]), 0.0, "Real",
+                     variability="discrete", depends=())
+            for k in range(N_TAN) for y in camtracker.TANGENT_OUTPUT_NAMES]
+
+
 def _variables() -> tuple[glue.Var, ...]:
-    table = []
-    for s in camtracker.PARAMETERS:
-        table.append(glue.Var(s.name, "parameter", s.unit, s.description, s.default, s.type))
-    # the tangent directions (units/TANGENTS.md): the seeds, then the input and output tangents
-    for k in range(N_TAN):
-        table.append(glue.Var(tangents.seed_name(k), "parameter", "", "name of the Tracker's own "
-                              f"Real parameter that the study parameter λ_{k} is (e.g. cam1_sigma), "
-                              f"or empty when λ_{k} belongs to another unit and reaches the Tracker "
-                              "only through its input tangents", "", "String"))
-    for s in camtracker.INPUTS:
-        table.append(glue.Var(s.name, "input", s.unit, s.description, s.default, s.type))
-    for k in range(N_TAN):
-        for u in camtracker.TANGENT_INPUT_NAMES:
-            table.append(glue.Var(tangents.tangent_name(k, u), "input", "",
-                                  _tangent_description(u, k, "tangent of the input"), 0.0, "Real"))
-    # sample-and-hold outputs: piecewise constant, changed only in do_step (no feedthrough);
-    # their tangents likewise (captured, held and shown with the values)
-    for s in camtracker.OUTPUTS:
-        table.append(glue.Var(s.name, "output", s.unit, s.description, s.default, s.type,
-                              variability="discrete", depends=()))
-    for k in range(N_TAN):
-        for y in camtracker.TANGENT_OUTPUT_NAMES:
-            table.append(glue.Var(tangents.tangent_name(k, y), "output", "",
-                                  _tangent_description(y, k, _OUTPUT_WHAT[y]), 0.0, "Real",
-                                  variability="discrete", depends=()))
-    for s in camtracker.LOCALS:
-        table.append(glue.Var(s.name, "local", s.unit, s.description, s.default, s.type,
-                              variability="discrete"))
-    return tuple(table)
+    """The table, block by block from each block's first value reference (the next: 110)."""
+    numbered, rows = glue.numbered, glue.from_rows
+    # sample-and-hold outputs: piecewise constant, changed only in do_step (no feedthrough)
+    return (numbered(0, rows("parameter", camtracker.PARAMETERS)) + numbered(19, _seeds())
+            + numbered(23, rows("input", camtracker.INPUTS)) + numbered(29, _tangent_inputs())
+            + numbered(53, rows("output", camtracker.OUTPUTS, variability="discrete", depends=()))
+            + numbered(68, _tangent_outputs())
+            + numbered(108, rows("local", camtracker.LOCALS, variability="discrete")))
 
 
 class Tracker(glue.TableSlave):

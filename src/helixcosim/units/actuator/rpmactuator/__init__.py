@@ -6,14 +6,14 @@
   the motor and the manipulator, solved in closed form with its sensitivities;
 * :mod:`rpmactuator.model` — the actuator (magnet, motor, manipulator, modes
   0–3, presets) and its outputs with exact derivatives;
-* :mod:`rpmactuator.interface` — the variable tables the FMU is built from.
+* :mod:`rpmactuator.interface` — the variables (plain rows) the FMU's table is made of.
 """
 from __future__ import annotations
 
 from .dipole import (MU0, DipoleGeometryError, dipole_field, field_axis_for_spin_axis, h_inverse,
                      h_matrix, rodrigues, spin_axis_for_field_axis)
 from .follower import FollowerLimits, FollowerState, parabola_response, ramp_response
-from .interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS, Signal
+from .interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS
 from .model import (PRESETS, ActuatorInputError, ActuatorInputs, ActuatorParameterError,
                     ActuatorParams, ActuatorState, RpmActuatorModel, WorkspaceError)
 
@@ -21,7 +21,7 @@ __all__ = [
     "MU0", "DipoleGeometryError", "dipole_field", "field_axis_for_spin_axis", "h_inverse",
     "h_matrix", "rodrigues", "spin_axis_for_field_axis",
     "FollowerLimits", "FollowerState", "parabola_response", "ramp_response",
-    "INPUTS", "OUTPUTS", "PARAMETERS", "STATE_OUTPUTS", "Signal",
+    "INPUTS", "OUTPUTS", "PARAMETERS", "STATE_OUTPUTS",
     "PRESETS", "ActuatorInputError", "ActuatorInputs", "ActuatorParameterError", "ActuatorParams",
     "ActuatorState", "RpmActuatorModel", "WorkspaceError",
 ]

@@ -91,7 +91,7 @@ OUTPUT_NAMES: tuple[str, ...] = (
     *_STATE_NAMES,
     *(f"magnet_a{c}" for c in _XYZ), *(f"spin_axis_{c}" for c in _XYZ),
     "magnet_phase", "magnet_rate", "motor_rate", "motor_acc", "b_ref")
-assert OUTPUT_NAMES == tuple(s.name for s in OUTPUTS)
+assert OUTPUT_NAMES == tuple(name for name, *_ in OUTPUTS)
 #: the 12 magnet-state outputs that have tangents, in the order of one direction's block of
 #: :meth:`RpmActuatorModel.tangent_values`
 TANGENT_STATE_NAMES: tuple[str, ...] = _STATE_NAMES
@@ -112,8 +112,8 @@ class WorkspaceError(ActuatorInputError):
     """The magnet would leave its workspace box."""
 
 
-_PARAM_DEFAULTS = {s.name: s.start for s in PARAMETERS}
-_PARAM_TYPES = {s.name: s.type for s in PARAMETERS}
+_PARAM_DEFAULTS = {name: start for name, _, _, start, _ in PARAMETERS}
+_PARAM_TYPES = {name: typ for name, _, _, _, typ in PARAMETERS}
 _CONV: dict[str, Callable[[Any], Any]] = {"Real": float, "Integer": int, "Boolean": bool}
 
 
@@ -232,7 +232,7 @@ class ActuatorParams:
         return out
 
 
-_INPUT_DEFAULTS = {s.name: float(s.start) for s in INPUTS}
+_INPUT_DEFAULTS = {name: float(start) for name, _, _, start, _ in INPUTS}
 
 
 @dataclass(frozen=True)

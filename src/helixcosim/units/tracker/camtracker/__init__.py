@@ -16,7 +16,7 @@ from .camera import REAL_FIELDS, TIME_TOLERANCE, Camera, CameraConfig, Frame
 from .geometry import (CAM1_AXES, CAM2_AXES, axis_from_views, daxis_from_views, dhelix_axis,
                        helix_axis, project, projected_axis, quantise)
 from .tracker import (CAMERA_FIELDS, INPUTS, LOCALS, OUTPUTS, PARAMETERS, TANGENT_INPUT_NAMES,
-                      TANGENT_OUTPUT_NAMES, TANGENT_SEEDS, Signal, StereoTracker, check_parameters,
+                      TANGENT_OUTPUT_NAMES, TANGENT_SEEDS, StereoTracker, check_parameters,
                       default_parameters, dfuse, fuse)
 
 __all__ = [
@@ -24,6 +24,6 @@ __all__ = [
     "CAM1_AXES", "CAM2_AXES", "axis_from_views", "daxis_from_views", "dhelix_axis", "helix_axis",
     "project", "projected_axis", "quantise",
     "CAMERA_FIELDS", "INPUTS", "LOCALS", "OUTPUTS", "PARAMETERS", "TANGENT_INPUT_NAMES",
-    "TANGENT_OUTPUT_NAMES", "TANGENT_SEEDS", "Signal", "StereoTracker", "check_parameters",
+    "TANGENT_OUTPUT_NAMES", "TANGENT_SEEDS", "StereoTracker", "check_parameters",
     "default_parameters", "dfuse", "fuse",
 ]

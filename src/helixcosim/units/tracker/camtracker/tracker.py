@@ -4,8 +4,9 @@
 with its own random stream spawned from one seed, and turns their held
 measurements into the tracker's outputs (named as the FMU's variables).
 
-The parameter, input and output tables below are the single source of truth for
-the FMU's interface (the slave script builds its variable table from them).
+The parameter, input, output and local rows below (plain ``(name, unit, description, start,
+type)``) are the single source of truth for the FMU's interface (the slave script makes them its
+variable table, with the value references).
 
 Tangents (``units/TANGENTS.md``): as many directions as :class:`StereoTracker` is given seeds
 (:data:`TANGENT_SEEDS`); :data:`TANGENT_INPUT_NAMES` and :data:`TANGENT_OUTPUT_NAMES` are the
@@ -16,7 +17,6 @@ a camera's ``sigma``, ``fov``, ``resolution`` or ``axis_sigma`` is the direction
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -26,7 +26,6 @@ from .geometry import (CAM1_AXES, CAM2_AXES, axis_from_views, daxis_from_views, 
                        helix_axis)
 
 __all__ = [
-    "Signal",
     "CAMERA_FIELDS",
     "PARAMETERS",
     "INPUTS",
@@ -43,28 +42,14 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
-class Signal:
-    """One named quantity of the tracker's interface.
-
-    Attributes
-    ----------
-    name : str
-        Variable name.
-    unit : str
-        SI unit ("1" for dimensionless).
-    default : float, int or bool
-        Default (parameters, inputs) or initial value (outputs).
-    description : str
-        One line.
-    type : {"Real", "Integer", "Boolean", "String"}
-    """
-
-    name: str
-    unit: str
-    default: float | int | bool
-    description: str
-    type: str = "Real"
+def _row(name: str, unit: str, description: str, start: float | int | bool,
+         type: str = "Real") -> tuple:
+    """One named quantity of the tracker's interface as a plain row ``(name, unit, description,
+    start, type)``: ``unit`` SI ("1" for dimensionless), ``start`` the default (parameters,
+    inputs) or initial value (outputs), ``type`` one of "Real", "Integer", "Boolean", "String".
+    The slave script makes the rows the glue's ``Var`` (``from_rows``); this package imports
+    nothing of the glue (see ARCHITECTURE.md)."""
+    return (name, unit, description, start, type)
 
 
 #: Per-camera parameter fields: (CameraConfig field, unit, description).
@@ -85,63 +70,57 @@ _CAM_VIEW = {"cam1": "camera 1 (x-y view)", "cam2": "camera 2 (y-z view)"}
 _CAM_AXES = {"cam1": CAM1_AXES, "cam2": CAM2_AXES}
 
 
-def _camera_parameters(cam: str) -> tuple[Signal, ...]:
+def _camera_parameters(cam: str) -> tuple[tuple, ...]:
     base = CameraConfig(axes=_CAM_AXES[cam])
-    return tuple(Signal(f"{cam}_{f}", unit, float(getattr(base, f)), f"{_CAM_VIEW[cam]}: {desc}")
+    return tuple(_row(f"{cam}_{f}", unit, f"{_CAM_VIEW[cam]}: {desc}", float(getattr(base, f)))
                  for f, unit, desc in CAMERA_FIELDS)
 
 
-PARAMETERS: tuple[Signal, ...] = (
+PARAMETERS: tuple[tuple, ...] = (
     _camera_parameters("cam1") + _camera_parameters("cam2")
-    + (Signal("seed", "1", 0, "seed of the PCG64 noise generator (>= 0; 0 is a valid seed)",
-              "Integer"),)
+    + (_row("seed", "1", "seed of the PCG64 noise generator (>= 0; 0 is a valid seed)", 0, "Integer"),)
 )
 
-INPUTS: tuple[Signal, ...] = (
-    Signal("x", "m", 0.0, "true robot centre of mass, lab x"),
-    Signal("y", "m", 0.0, "true robot centre of mass, lab y"),
-    Signal("z", "m", 0.0, "true robot centre of mass, lab z"),
-    Signal("alpha", "rad", 0.0, "true orientation, roll about x (R = Rz(gamma) Ry(beta) Rx(alpha))"),
-    Signal("beta", "rad", 0.0, "true orientation, pitch about y"),
-    Signal("gamma", "rad", 0.0, "true orientation, yaw about z"),
+INPUTS: tuple[tuple, ...] = (
+    _row("x", "m", "true robot centre of mass, lab x", 0.0),
+    _row("y", "m", "true robot centre of mass, lab y", 0.0),
+    _row("z", "m", "true robot centre of mass, lab z", 0.0),
+    _row("alpha", "rad", "true orientation, roll about x (R = Rz(gamma) Ry(beta) Rx(alpha))", 0.0),
+    _row("beta", "rad", "true orientation, pitch about y", 0.0),
+    _row("gamma", "rad", "true orientation, yaw about z", 0.0),
 )
 
-OUTPUTS: tuple[Signal, ...] = (
-    Signal("cam1_x", "m", 0.0, "camera 1 measured x (held; 0 before the first frame)"),
-    Signal("cam1_y", "m", 0.0, "camera 1 measured y (held; 0 before the first frame)"),
-    Signal("cam2_y", "m", 0.0, "camera 2 measured y (held; 0 before the first frame)"),
-    Signal("cam2_z", "m", 0.0, "camera 2 measured z (held; 0 before the first frame)"),
-    Signal("cam1_valid", "1", False, "camera 1 latest visible frame carried a measurement",
-           "Boolean"),
-    Signal("cam2_valid", "1", False, "camera 2 latest visible frame carried a measurement",
-           "Boolean"),
-    Signal("cam1_frame", "1", -1, "camera 1 number k of the frame shown (taken at k/cam1_fps); "
-           "-1 before the first", "Integer"),
-    Signal("cam2_frame", "1", -1, "camera 2 number k of the frame shown (taken at k/cam2_fps); "
-           "-1 before the first", "Integer"),
-    Signal("est_x", "m", 0.0, "fused estimate x (from camera 1)"),
-    Signal("est_y", "m", 0.0, "fused estimate y (inverse-variance weighted from both cameras)"),
-    Signal("est_z", "m", 0.0, "fused estimate z (from camera 2)"),
-    Signal("est_valid", "1", False, "both cameras' latest visible frames carried a measurement",
-           "Boolean"),
-    Signal("axis_x", "1", 1.0, "measured helix axis unit vector, lab x"),
-    Signal("axis_y", "1", 0.0, "measured helix axis unit vector, lab y"),
-    Signal("axis_z", "1", 0.0, "measured helix axis unit vector, lab z"),
+OUTPUTS: tuple[tuple, ...] = (
+    _row("cam1_x", "m", "camera 1 measured x (held; 0 before the first frame)", 0.0),
+    _row("cam1_y", "m", "camera 1 measured y (held; 0 before the first frame)", 0.0),
+    _row("cam2_y", "m", "camera 2 measured y (held; 0 before the first frame)", 0.0),
+    _row("cam2_z", "m", "camera 2 measured z (held; 0 before the first frame)", 0.0),
+    _row("cam1_valid", "1", "camera 1 latest visible frame carried a measurement", False, "Boolean"),
+    _row("cam2_valid", "1", "camera 2 latest visible frame carried a measurement", False, "Boolean"),
+    _row("cam1_frame", "1", "camera 1 number k of the frame shown (taken at k/cam1_fps); "
+         "-1 before the first", -1, "Integer"),
+    _row("cam2_frame", "1", "camera 2 number k of the frame shown (taken at k/cam2_fps); "
+         "-1 before the first", -1, "Integer"),
+    _row("est_x", "m", "fused estimate x (from camera 1)", 0.0),
+    _row("est_y", "m", "fused estimate y (inverse-variance weighted from both cameras)", 0.0),
+    _row("est_z", "m", "fused estimate z (from camera 2)", 0.0),
+    _row("est_valid", "1", "both cameras' latest visible frames carried a measurement", False, "Boolean"),
+    _row("axis_x", "1", "measured helix axis unit vector, lab x", 1.0),
+    _row("axis_y", "1", "measured helix axis unit vector, lab y", 0.0),
+    _row("axis_z", "1", "measured helix axis unit vector, lab z", 0.0),
 )
 
 #: Ground truth about the shown frames, for evaluating estimators (not observable in a lab).
-LOCALS: tuple[Signal, ...] = (
-    Signal("cam1_outlier", "1", False, "camera 1 shown frame is an outlier (ground truth)",
-           "Boolean"),
-    Signal("cam2_outlier", "1", False, "camera 2 shown frame is an outlier (ground truth)",
-           "Boolean"),
+LOCALS: tuple[tuple, ...] = (
+    _row("cam1_outlier", "1", "camera 1 shown frame is an outlier (ground truth)", False, "Boolean"),
+    _row("cam2_outlier", "1", "camera 2 shown frame is an outlier (ground truth)", False, "Boolean"),
 )
 
 
 #: The Real outputs that have tangents, and the inputs that carry them (``units/TANGENTS.md``).
 TANGENT_OUTPUT_NAMES = ("cam1_x", "cam1_y", "cam2_y", "cam2_z", "est_x", "est_y", "est_z",
                         "axis_x", "axis_y", "axis_z")
-TANGENT_INPUT_NAMES = tuple(s.name for s in INPUTS)
+TANGENT_INPUT_NAMES = tuple(name for name, *_ in INPUTS)
 #: The parameters that may seed a tangent direction: every Real camera field of either camera.
 TANGENT_SEEDS = tuple(f"{cam}_{field}" for cam in ("cam1", "cam2") for field in REAL_FIELDS)
 
@@ -156,7 +135,7 @@ def _seed_of(name: str) -> tuple[int, str] | None:
 
 def default_parameters() -> dict[str, Any]:
     """Default parameter values, name -> value."""
-    return {p.name: p.default for p in PARAMETERS}
+    return {name: start for name, _, _, start, _ in PARAMETERS}
 
 
 def _configs(values: Mapping[str, Any]) -> tuple[CameraConfig, CameraConfig]:
@@ -180,7 +159,7 @@ def check_parameters(values: Mapping[str, Any]) -> list[str]:
     list of str
         One message per problem, naming the variable and its value.
     """
-    missing = [p.name for p in PARAMETERS if p.name not in values]
+    missing = [name for name, *_ in PARAMETERS if name not in values]
     if missing:
         return [f"missing parameter {m}" for m in missing]
     c1, c2 = _configs(values)
