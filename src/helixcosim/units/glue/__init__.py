@@ -35,7 +35,7 @@ so that the orchestrator's use of :mod:`.tangents` (a scenario, the master) impo
 """
 from __future__ import annotations
 
-from . import fmustate, lifecycle, markdown, model_description, tangents, variables  # noqa: F401
+from . import fmustate, lifecycle, model_description, tangents, variables  # noqa: F401
 from .lifecycle import INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED  # noqa: F401
 from .model_description import complete_model_description  # noqa: F401
 from .variables import (BAD_VALUE, PY_TYPES, SI_UNITS, FmuInputError, Var, from_rows,  # noqa: F401
