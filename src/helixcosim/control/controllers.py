@@ -55,6 +55,7 @@ model-predictive controller of :mod:`helixcosim.control.mpc`.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import math
 import os
@@ -73,6 +74,7 @@ from helixcosim.cosim.units import VarInfo
 from helixcosim.control import tangents as _tan
 from helixcosim.control import estimator as _est
 from helixcosim.units.glue import tangents
+from helixcosim.units.glue.variables import Var, numbered
 
 __all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
@@ -177,38 +179,51 @@ def _check_io(sys, inputs: Sequence[str], outputs: Sequence[str], name: str) -> 
                               f"{len(outputs)} ({', '.join(outputs)})")
 
 
-_PARAMS: dict[str, tuple[float, str]] = {
-    "closed_loop": (True, "false: hold the core system's outputs at zero (feed-forward only: open loop)"),
-    "dt": (1 / 60, "controller sample time [s] (= 1/fps; must equal every * h)"),
-    "p": (0.082, "magnet height above the robot kept by the arm [m]"),
-    "k_follow": (2.0, "gain of the magnet-carrying loop [1/s]"),
-    "v_ff": (0.00145, "feed-forward magnet speed along the path's tangent at the nearest point [m/s] "
+def _param(name: str, default: Any, type: str, description: str) -> Var:
+    """A parameter of a controller unit (its unit in the description, in brackets)."""
+    return Var(name, "parameter", "", description, default, type)
+
+
+def _typed_by_default(params: Mapping[str, tuple[Any, str]]) -> tuple[Var, ...]:
+    """The parameters the estimator and the MPC still declare as ``name -> (default,
+    description)`` (:data:`helixcosim.control.estimator.PARAMS`, :data:`helixcosim.control.mpc.PARAMS`),
+    typed by their defaults until those modules declare :class:`Var` themselves."""
+    return tuple(_param(k, v, "Boolean" if isinstance(v, bool) else "Integer" if isinstance(v, int)
+                        else "String" if isinstance(v, str) else "Real", d) for k, (v, d) in params.items())
+
+
+#: the parameters of every controller unit, then the state estimator's (kalman, kalman_*)
+_PARAMS: tuple[Var, ...] = (
+    _param("closed_loop", True, "Boolean", "false: hold the core system's outputs at zero (feed-forward only: open loop)"),
+    _param("dt", 1 / 60, "Real", "controller sample time [s] (= 1/fps; must equal every * h)"),
+    _param("p", 0.082, "Real", "magnet height above the robot kept by the arm [m]"),
+    _param("k_follow", 2.0, "Real", "gain of the magnet-carrying loop [1/s]"),
+    _param("v_ff", 0.00145, "Real", "feed-forward magnet speed along the path's tangent at the nearest point [m/s] "
                       "(open loop: the only motion)"),
-    "max_angle": (0.5, "limit of |yaw - plan heading| and (max_pitch = 0) of |pitch| [rad]"),
-    "max_pitch": (0.0, "limit of |pitch| [rad]; 0: max_angle"),
-    "max_turn_rate": (0.2, "largest rate at which the plan's heading (feed-forward yaw, direction of the "
+    _param("max_angle", 0.5, "Real", "limit of |yaw - plan heading| and (max_pitch = 0) of |pitch| [rad]"),
+    _param("max_pitch", 0.0, "Real", "limit of |pitch| [rad]; 0: max_angle"),
+    _param("max_turn_rate", 0.2, "Real", "largest rate at which the plan's heading (feed-forward yaw, direction of the "
                            "magnet's feed-forward travel) turns towards the path's tangent [rad/s]; 0: "
                            "no limit (a 90 deg step makes the robot turn the other way, tail first)"),
-    "arm_v_max": (0.25, "limit of each magnet velocity command [m/s] (the actuator's arm_v_max)"),
-    "ref_kind": (0, "reference path: 0 line, 1 sine, 2 arc (line, arc, line), 3 waypoint polyline"),
-    "y_ref": (0.0, "reference y (line), sine centre, arc's start y, or the waypoints' shift in y [m]"),
-    "z_ref": (0.0, "reference depth [m]"),
-    "amplitude": (0.0, "sine amplitude [m]"),
-    "wavelength": (0.05, "sine wavelength [m]"),
-    "x_start": (0.0, "sine phase origin, or the x where the arc starts [m]"),
-    "radius": (0.02, "arc radius, > 0 turning left (towards +y) [m] (ref_kind 2)"),
-    "sweep": (math.pi / 2, "arc angle [rad] (ref_kind 2), in (0, pi)"),
-    "waypoints": ("", "waypoint polyline 'x0 y0, x1 y1, ...' [m] (ref_kind 3)"),
-    "bias_yaw": (0.0, "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
+    _param("arm_v_max", 0.25, "Real", "limit of each magnet velocity command [m/s] (the actuator's arm_v_max)"),
+    _param("ref_kind", 0, "Integer", "reference path: 0 line, 1 sine, 2 arc (line, arc, line), 3 waypoint polyline"),
+    _param("y_ref", 0.0, "Real", "reference y (line), sine centre, arc's start y, or the waypoints' shift in y [m]"),
+    _param("z_ref", 0.0, "Real", "reference depth [m]"),
+    _param("amplitude", 0.0, "Real", "sine amplitude [m]"),
+    _param("wavelength", 0.05, "Real", "sine wavelength [m]"),
+    _param("x_start", 0.0, "Real", "sine phase origin, or the x where the arc starts [m]"),
+    _param("radius", 0.02, "Real", "arc radius, > 0 turning left (towards +y) [m] (ref_kind 2)"),
+    _param("sweep", math.pi / 2, "Real", "arc angle [rad] (ref_kind 2), in (0, pi)"),
+    _param("waypoints", "", "String", "waypoint polyline 'x0 y0, x1 y1, ...' [m] (ref_kind 3)"),
+    _param("bias_yaw", 0.0, "Real", "misalignment of the produced field axis in yaw [rad] (an actuation-plan or "
                       "calibration error, present in closed and open loop alike)"),
-    "bias_pitch": (0.0, "misalignment of the produced field axis in elevation [rad]"),
-    "anti_windup": (False, "hold the core system's state in a step whose angle command is clipped "
+    _param("bias_pitch", 0.0, "Real", "misalignment of the produced field axis in elevation [rad]"),
+    _param("anti_windup", False, "Boolean", "hold the core system's state in a step whose angle command is clipped "
                            "(conditional integration: no integrator wind-up while saturated)"),
-    "schedule": (False, "gain scheduling: step the gel's design once the tracked x passes interface_x "
+    _param("schedule", False, "Boolean", "gain scheduling: step the gel's design once the tracked x passes interface_x "
                         "(the built-in units; a user's unit steps its one system)"),
-    "interface_x": (0.048, "x of the oil/gel interface plane the schedule switches at [m]"),
-}
-_PARAMS.update(_est.PARAMS)  # the state estimator's (helixcosim.control.estimator): kalman, kalman_*
+    _param("interface_x", 0.048, "Real", "x of the oil/gel interface plane the schedule switches at [m]"),
+) + _typed_by_default(_est.PARAMS)
 _INPUTS = {"est_x": "tracked x [m]", "est_y": "tracked y [m]", "est_z": "tracked z [m]",
            "est_valid": "tracker estimate valid", "axis_x": "tracked axis x", "axis_y": "tracked axis y",
            "axis_z": "tracked axis z", "magnet_x": "magnet x [m]", "magnet_y": "magnet y [m]",
@@ -228,6 +243,10 @@ _OUTPUTS = {"vel_cmd_x": "magnet velocity command x [m/s]", "vel_cmd_y": "magnet
             "sat_angle": "number of clipped angle commands so far", "sat_vel": "number of clipped velocity commands so far",
             "n_steps": "controller steps so far"}
 _OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or raw), the raw angles
+#: the inputs and outputs of every controller unit (sampled: discrete)
+_INPUT_VARS = tuple(Var(k, "input", "", d, *((False, "Boolean") if k == "est_valid" else (0.0, "Real")),
+                        variability="discrete") for k, d in _INPUTS.items())
+_OUTPUT_VARS = tuple(Var(k, "output", "", d, 0.0, variability="discrete") for k, d in _OUTPUTS.items())
 
 
 class ControllerUnit:
@@ -268,30 +287,25 @@ class ControllerUnit:
         self._system = system if system is not None else type(self).system
         self._in = tuple(inputs if inputs is not None else type(self).inputs)
         self._out = tuple(outputs if outputs is not None else type(self).outputs_)
-        vr = 0
         self.variables: dict[str, VarInfo] = {}
-        params = {**_PARAMS, **{k: (v, d) for k, (v, d) in self._extra_params().items()}}
+        params = {var.name: var for var in _PARAMS + tuple(self._extra_params())}
         for k, v in self.defaults.items():
-            params[k] = (v, params[k][1])
-        for k, (v, d) in params.items():
-            t = ("Boolean" if isinstance(v, bool) else "Integer" if isinstance(v, int) else
-                 "String" if isinstance(v, str) else "Real")
-            self.variables[k] = VarInfo(k, vr, t, "parameter", "fixed", d, v)
-            vr += 1
-        for k, d in _INPUTS.items():
-            self.variables[k] = VarInfo(k, vr, "Boolean" if k == "est_valid" else "Real", "input",
-                                        "discrete", d, False if k == "est_valid" else 0.0)
-            vr += 1
-        for k, d in _OUTPUTS.items():
-            self.variables[k] = VarInfo(k, vr, "Real", "output", "discrete", d, 0.0)
-            vr += 1
-        for var in _tan.tangent_variables(vr, _INPUTS, _OUTPUTS):
+            params[k] = dataclasses.replace(params[k], start=v)
+        # value references: the parameters from 0, then the inputs, the outputs and the tangents
+        table = numbered(0, params.values())
+        table += numbered(len(table), _INPUT_VARS)
+        table += numbered(len(table), _OUTPUT_VARS)
+        for var in table:
+            self.variables[var.name] = VarInfo(var.name, var.vr, var.type, var.causality,
+                                               var.fmi_variability, var.description, var.start)
+        for var in _tan.tangent_variables(len(table), _INPUTS, _OUTPUTS):
             self.variables[var.name] = var
         self._defaults = {k: v.start for k, v in self.variables.items()}
         self.reset()
 
-    def _extra_params(self) -> dict[str, tuple[Any, str]]:
-        return {}
+    def _extra_params(self) -> tuple[Var, ...]:
+        """The parameters of this kind of unit besides :data:`_PARAMS` (one of those by name: replaces it)."""
+        return ()
 
     # -- Unit interface
     def outputs(self) -> list[str]:
@@ -707,10 +721,10 @@ def _cached_model(eta1: float, f: float, p: float, eta_gel: float | None = None,
     return linearise(eta1=eta1, actuator=ActuatorSettings(f=f, p=p), **kw)
 
 
-def _schedule_params() -> dict[str, tuple[Any, str]]:
+def _schedule_params() -> tuple[Var, ...]:
     from helixcosim.units.plant.helixplant.model import E_GEL_CALIBRATED
-    return {"design_eta_gel": (4.39, "gel viscosity the gel's design is made for [Pa s]"),
-            "design_E_gel": (float(E_GEL_CALIBRATED), "gel modulus the gel's design is made for [Pa]")}
+    return (_param("design_eta_gel", 4.39, "Real", "gel viscosity the gel's design is made for [Pa s]"),
+            _param("design_E_gel", float(E_GEL_CALIBRATED), "Real", "gel modulus the gel's design is made for [Pa]"))
 
 
 def speed_ratio(oil, gel) -> float:
@@ -728,14 +742,14 @@ class PidUnit(ControllerUnit):
     inputs = ("e_y", "e_z", "beta", "gamma_err")
 
     def _extra_params(self):
-        return {"kp": (150.0, "outer proportional gain [rad/m]"), "ki": (5.0, "outer integral gain [rad/(m s)]"),
-                "kd": (0.0, "outer derivative gain [rad s/m]"), "tf": (1.0, "derivative filter [s]"),
-                "kh": (2.0, "inner heading gain [1]"),
-                "decouple": (True, "map the wanted headings through the linearised model's static "
+        return (_param("kp", 150.0, "Real", "outer proportional gain [rad/m]"), _param("ki", 5.0, "Real", "outer integral gain [rad/(m s)]"),
+                _param("kd", 0.0, "Real", "outer derivative gain [rad s/m]"), _param("tf", 1.0, "Real", "derivative filter [s]"),
+                _param("kh", 2.0, "Real", "inner heading gain [1]"),
+                _param("decouple", True, "Boolean", "map the wanted headings through the linearised model's static "
                                    "inverse (heading_decoupler)"),
-                "design_eta1": (5.0, "viscosity the decoupler is designed for [Pa s]"),
-                "design_f": (2.0, "field frequency the decoupler is designed for [Hz]"),
-                **_schedule_params()}
+                _param("design_eta1", 5.0, "Real", "viscosity the decoupler is designed for [Pa s]"),
+                _param("design_f", 2.0, "Real", "field frequency the decoupler is designed for [Hz]"),
+                *_schedule_params())
 
     @staticmethod
     def system(dt, values):
@@ -764,9 +778,9 @@ class LqrUnit(ControllerUnit):
     inputs = ("e_y", "e_z", "beta", "gamma_err")
 
     def _extra_params(self):
-        return {"design_eta1": (5.0, "viscosity the LQR is designed for [Pa s]"),
-                "design_f": (2.0, "field frequency the LQR is designed for [Hz]"),
-                **_schedule_params()}
+        return (_param("design_eta1", 5.0, "Real", "viscosity the LQR is designed for [Pa s]"),
+                _param("design_f", 2.0, "Real", "field frequency the LQR is designed for [Hz]"),
+                *_schedule_params())
 
     @staticmethod
     def system(dt, values):
@@ -814,7 +828,7 @@ class MpcUnit(ControllerUnit):
 
     def _extra_params(self):
         from helixcosim.control.mpc import PARAMS
-        return dict(PARAMS)
+        return _typed_by_default(PARAMS)
 
     def outputs(self) -> list[str]:
         return super().outputs() + ["mpc_solve_time", "mpc_failures"]
