@@ -17,8 +17,8 @@ from fmpy.fmi1 import FMICallException
 
 from helixcosim.units.actuator.rpmactuator.interface import INPUTS, STATE_OUTPUTS
 from helixcosim.units.glue.tangents import N_TAN, tangent_name, tangent_names
-from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, TANGENT_STATE_NAMES, ActuatorInputs,
-                                          ActuatorParams, RpmActuatorModel)
+from helixcosim.units.actuator.rpmactuator.model import OUTPUT_NAMES, TANGENT_STATE_NAMES, RpmActuatorModel
+from helixcosim.units.actuator.rpmactuator.params import ActuatorInputs, ActuatorParams
 from fmuinstance import FmuInstance, unzip_fixture
 from test_actuator_tangents import _inputs
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from helixcosim.units.actuator.rpmactuator.interface import INPUTS, STATE_OUTPUTS
-from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, ActuatorInputs, ActuatorParams,
-                                          ActuatorParameterError, RpmActuatorModel)
+from helixcosim.units.actuator.rpmactuator.model import OUTPUT_NAMES, RpmActuatorModel
+from helixcosim.units.actuator.rpmactuator.params import ActuatorInputs, ActuatorParameterError, ActuatorParams
 
 H = 0.01
 N_STEPS = 50

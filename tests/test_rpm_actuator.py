@@ -26,7 +26,8 @@ from helixcosim.units.actuator.rpmactuator import (MU0, ActuatorInputs, Actuator
                          FollowerLimits, FollowerState, RpmActuatorModel, dipole_field,
                          field_axis_for_spin_axis, h_matrix, parabola_response, ramp_response,
                          spin_axis_for_field_axis)
-from helixcosim.units.actuator.rpmactuator.follower import advance, position_profile
+from helixcosim.units.actuator.rpmactuator.follower import advance
+from helixcosim.units.actuator.rpmactuator.profiles import position_profile
 from helixcosim.units.actuator.rpmactuator.interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS
 from helixcosim.units.glue.tangents import SEED_NAMES, tangent_names
 

@@ -30,9 +30,9 @@ N_TAN = tangents.N_TAN
 (OUTPUT_NAMES, TANGENT_STATE_NAMES, ActuatorInputError, ActuatorInputs, ActuatorParameterError,
  ActuatorParams, RpmActuatorModel, mode_seed_problems) = (
     physics.model.OUTPUT_NAMES, physics.model.TANGENT_STATE_NAMES,
-    physics.model.ActuatorInputError, physics.model.ActuatorInputs,
-    physics.model.ActuatorParameterError, physics.model.ActuatorParams,
-    physics.model.RpmActuatorModel, physics.model.mode_seed_problems)
+    physics.params.ActuatorInputError, physics.params.ActuatorInputs,
+    physics.params.ActuatorParameterError, physics.params.ActuatorParams,
+    physics.model.RpmActuatorModel, physics.params.mode_seed_problems)
 
 _INPUT_NAMES = tuple(name for name, *_ in INPUTS)
 #: per input, its tangent variables of the directions 0 .. N_TAN-1

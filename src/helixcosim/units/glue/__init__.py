@@ -15,6 +15,7 @@ The modules (everything the FMU scripts and the orchestrator use is re-exported 
 * :mod:`.variables` -- the variable table: :class:`Var` (with its value reference), :func:`numbered`,
   :func:`from_rows`, :func:`table_problems`, :data:`SI_UNITS`, :class:`FmuInputError`;
 * :mod:`.markdown` -- a table rendered as the Markdown of a unit's README (generated, not copied);
+* :mod:`.reporting` -- failures as logged FMI statuses (:func:`~.reporting.fmi_entry`), safe message text;
 * :mod:`.lifecycle` -- the lifecycle phases (:data:`INSTANTIATED`, ...) and what each call expects;
 * :mod:`.slave` -- :class:`TableSlave`, the slave and its state machine (and :data:`STARTS_FILE`);
 * :mod:`.fmustate` -- a saved FMU state's checks and byte form;
@@ -35,7 +36,7 @@ so that the orchestrator's use of :mod:`.tangents` (a scenario, the master) impo
 """
 from __future__ import annotations
 
-from . import fmustate, lifecycle, model_description, tangents, variables  # noqa: F401
+from . import fmustate, lifecycle, model_description, reporting, tangents, variables  # noqa: F401
 from .lifecycle import INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED  # noqa: F401
 from .model_description import complete_model_description  # noqa: F401
 from .variables import (BAD_VALUE, PY_TYPES, SI_UNITS, FmuInputError, Var, from_rows,  # noqa: F401

@@ -9,7 +9,6 @@ instance state (:mod:`.fmustate`); its model description is completed by
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import traceback
 from typing import Any, Callable, ClassVar, Sequence
@@ -22,36 +21,12 @@ from .fmustate import INVALID_STATE, STATE_TAG, state_from_bytes, state_problem,
 from .lifecycle import EXPECTED, INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED, TIME_RTOL
 from .model_description import complete_model_description
 from .pythonfmu_fixes import OnceSlaveMeta, guard_library_exit, register_at
+from .reporting import article, fmi_entry, safe_text
 from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems
 
 __all__ = ["TableSlave", "STARTS_FILE"]
 
 _FMI_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
-
-
-def _article(word: str) -> str:
-    return "an" if word[:1].lower() in "aeiou" else "a"
-
-
-def _safe_text(msg: Any) -> str:
-    """``msg`` as text the FMU's C++ logger can always encode (no lone surrogates)."""
-    return str(msg).encode("utf-8", "backslashreplace").decode("utf-8")
-
-
-def _fmi_entry(call: str, on_error: Any):
-    """Decorate a method pythonfmu calls from C++: an exception never escapes (pythonfmu 0.7
-    would turn it into fmi2Fatal); it is logged as an fmi2Error naming ``call``, the instance is
-    marked failed, and ``on_error(*args)`` (or ``on_error``) is returned instead."""
-    def decorate(fn):
-        @functools.wraps(fn)
-        def wrapper(self, *args, **kwargs):
-            try:
-                return fn(self, *args, **kwargs)
-            except Exception as exc:  # noqa: BLE001 - reported as a logged error, never raised
-                self._internal_error(call, exc)
-                return on_error(*args) if callable(on_error) else on_error
-        return wrapper
-    return decorate
 
 
 #: the file in an FMU's resources with packaged parameter start values (name -> value)
@@ -169,7 +144,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
     # --------------------------------------------------------------- reporting
     def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None,
             debug: Any = None) -> None:
-        super().log(_safe_text(msg), status, category, debug)
+        super().log(safe_text(msg), status, category, debug)
 
     def _refuse(self, call: str, reason: str, *, mark_failed: bool = True) -> None:
         """Log that ``call`` was refused (status fmi2Error) and, unless ``mark_failed`` is False,
@@ -202,7 +177,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
             reason = (f"value reference {vr!r} is not a variable of {type(self).__name__} "
                       f"(its value references are {min(self._spec)}..{max(self._spec)})")
         else:
-            reason = (f"value reference {vr} is {var.name}, {_article(var.type)} {var.type} "
+            reason = (f"value reference {vr} is {var.name}, {article(var.type)} {var.type} "
                       f"variable, not {typ} (use fmi2Get{var.type}/fmi2Set{var.type})")
         self._refuse(call, reason)
 
@@ -247,7 +222,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
     def _assign(self, call: str, var: Var, value: Any) -> None:
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
         if var.causality not in ("parameter", "input"):
-            self._refuse(call, f"{var.name} is {_article(var.causality)} {var.causality} and cannot "
+            self._refuse(call, f"{var.name} is {article(var.causality)} {var.causality} and cannot "
                                f"be set (attempted {value!r})")
         elif self.phase == TERMINATED:
             self._refuse(call, f"{var.name} = {value!r} cannot be set after fmi2Terminate; expected "
@@ -266,7 +241,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
 
     # Faster than pythonfmu's per-variable getters (the host calls these with lists of value
     # references at every communication step); never raise (see _fmi_entry).
-    @_fmi_entry("fmi2GetReal", lambda vrs: [math.nan] * len(vrs))
+    @fmi_entry("fmi2GetReal", lambda vrs: [math.nan] * len(vrs))
     def get_real(self, vrs):
         if self._preview is None and self.phase == INITIALISATION_MODE:
             self._preview_outputs()
@@ -276,31 +251,31 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
                 return self._get("fmi2GetReal", "Real", vrs)
         return [float(v[names[vr]]) for vr in vrs]
 
-    @_fmi_entry("fmi2GetInteger", lambda vrs: [0] * len(vrs))
+    @fmi_entry("fmi2GetInteger", lambda vrs: [0] * len(vrs))
     def get_integer(self, vrs):
         return self._get("fmi2GetInteger", "Integer", vrs)
 
-    @_fmi_entry("fmi2GetBoolean", lambda vrs: [False] * len(vrs))
+    @fmi_entry("fmi2GetBoolean", lambda vrs: [False] * len(vrs))
     def get_boolean(self, vrs):
         return self._get("fmi2GetBoolean", "Boolean", vrs)
 
-    @_fmi_entry("fmi2GetString", lambda vrs: [""] * len(vrs))
+    @fmi_entry("fmi2GetString", lambda vrs: [""] * len(vrs))
     def get_string(self, vrs):
         return self._get("fmi2GetString", "String", vrs)
 
-    @_fmi_entry("fmi2SetReal", None)
+    @fmi_entry("fmi2SetReal", None)
     def set_real(self, vrs, values):
         self._set("fmi2SetReal", "Real", vrs, values)
 
-    @_fmi_entry("fmi2SetInteger", None)
+    @fmi_entry("fmi2SetInteger", None)
     def set_integer(self, vrs, values):
         self._set("fmi2SetInteger", "Integer", vrs, values)
 
-    @_fmi_entry("fmi2SetBoolean", None)
+    @fmi_entry("fmi2SetBoolean", None)
     def set_boolean(self, vrs, values):
         self._set("fmi2SetBoolean", "Boolean", vrs, values)
 
-    @_fmi_entry("fmi2SetString", None)
+    @fmi_entry("fmi2SetString", None)
     def set_string(self, vrs, values):
         self._set("fmi2SetString", "String", vrs, values)
 
@@ -337,7 +312,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
     def step(self, t: float, h: float) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
 
-    @_fmi_entry("fmi2SetupExperiment", None)
+    @fmi_entry("fmi2SetupExperiment", None)
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
                          tolerance: float | None = None) -> None:
         call = "fmi2SetupExperiment"
@@ -352,7 +327,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         else:
             self._t_next = float(start_time)
 
-    @_fmi_entry("fmi2EnterInitializationMode", None)
+    @fmi_entry("fmi2EnterInitializationMode", None)
     def enter_initialization_mode(self) -> None:
         call = "fmi2EnterInitializationMode"
         if self.failed is not None:
@@ -365,7 +340,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
             self.phase = INITIALISATION_MODE
             self._preview = None
 
-    @_fmi_entry("fmi2ExitInitializationMode", False)
+    @fmi_entry("fmi2ExitInitializationMode", False)
     def exit_initialization_mode(self) -> bool:
         """Check the parameters and build the physics.
 
@@ -449,7 +424,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         self._h_last = step_size
         return True
 
-    @_fmi_entry("fmi2Terminate", None)
+    @fmi_entry("fmi2Terminate", None)
     def terminate(self) -> None:
         call = "fmi2Terminate"
         if self.phase == TERMINATED:
@@ -461,7 +436,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
             self.phase = TERMINATED
 
     # ------------------------------------------------------------------ state
-    @_fmi_entry("fmi2GetFMUstate", lambda: {INVALID_STATE: "fmi2GetFMUstate failed"})
+    @fmi_entry("fmi2GetFMUstate", lambda: {INVALID_STATE: "fmi2GetFMUstate failed"})
     def _get_fmu_state(self) -> dict[str, Any]:
         return {"tag": STATE_TAG, "model": type(self).__name__, "v": dict(self.v),
                 "failed": self.failed, "initialized": self.initialized, "phase": self.phase,
@@ -473,7 +448,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         """Why ``state`` is not a state of this FMU (or None)."""
         return state_problem(state, type(self).__name__, self.v, self.STATE_ATTRIBUTES)
 
-    @_fmi_entry("fmi2SetFMUstate", None)
+    @fmi_entry("fmi2SetFMUstate", None)
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         problem = self._state_problem(state)
         if problem is not None:

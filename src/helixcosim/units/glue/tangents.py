@@ -6,11 +6,13 @@ output its derivatives along :data:`N_TAN` directions λ_0 .. λ_{N_TAN-1}: the 
 ``tan{k}_<name>`` is d(name)/dλ_k.  The String parameter ``tan{k}_param`` (:func:`seed_name`)
 names the unit's own Real parameter that λ_k is, or is empty when λ_k belongs to another unit
 and reaches this one only through its input tangents.  This module imports only the standard
-library: it is bundled into every FMU with the rest of the glue.
+library (and :mod:`.reporting`): it is bundled into every FMU with the rest of the glue.
 """
 from __future__ import annotations
 
 from typing import Iterable, Mapping, Sequence
+
+from .reporting import article
 
 __all__ = ["N_TAN", "tangent_name", "seed_name", "SEED_NAMES", "tangent_names", "seed_problems"]
 
@@ -38,10 +40,6 @@ def tangent_names(names: Iterable[str]) -> tuple[str, ...]:
     return tuple(tangent_name(k, n) for k in range(N_TAN) for n in names)
 
 
-def _article(word: str) -> str:
-    return "an" if word[:1].lower() in "aeiou" else "a"
-
-
 def seed_problems(values: Sequence, unit: str, seeds: Sequence[str],
                   parameters: Mapping[str, str] = {}, why_not: Mapping[str, str] = {}) -> list[str]:
     """What is wrong with the seeds ``values`` (one ``tan{k}_param`` per direction) of the unit
@@ -63,7 +61,7 @@ def seed_problems(values: Sequence, unit: str, seeds: Sequence[str],
             continue
         elif parameters.get(name) != "Real":
             kind = parameters.get(name)
-            it = f" (it is {_article(kind)} {kind} parameter)" if kind else ""
+            it = f" (it is {article(kind)} {kind} parameter)" if kind else ""
             out.append(f"{head} is not a Real parameter of the {unit}{it}: expected empty or one "
                        f"of {allowed}")
         elif name in why_not:

@@ -4,8 +4,11 @@
   rotation-axis map of Eq. 3;
 * :mod:`rpmactuator.follower` — the profiled, critically damped follower used by
   the motor and the manipulator, solved in closed form with its sensitivities;
+* :mod:`rpmactuator.profiles` — the follower's reference profiles (velocity and position
+  commands);
+* :mod:`rpmactuator.params` — its parameters (presets) and inputs, and their checks;
 * :mod:`rpmactuator.model` — the actuator (magnet, motor, manipulator, modes
-  0–3, presets) and its outputs with exact derivatives;
+  0–3) and its outputs with exact derivatives;
 * :mod:`rpmactuator.interface` — the variables (plain rows) the FMU's table is made of.
 """
 from __future__ import annotations
@@ -14,8 +17,9 @@ from .dipole import (MU0, DipoleGeometryError, dipole_field, field_axis_for_spin
                      h_matrix, rodrigues, spin_axis_for_field_axis)
 from .follower import FollowerLimits, FollowerState, parabola_response, ramp_response
 from .interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS
-from .model import (PRESETS, ActuatorInputError, ActuatorInputs, ActuatorParameterError,
-                    ActuatorParams, ActuatorState, RpmActuatorModel, WorkspaceError)
+from .model import ActuatorState, RpmActuatorModel
+from .params import (PRESETS, ActuatorInputError, ActuatorInputs, ActuatorParameterError, ActuatorParams,
+                     WorkspaceError)
 
 __all__ = [
     "MU0", "DipoleGeometryError", "dipole_field", "field_axis_for_spin_axis", "h_inverse",

@@ -5,7 +5,7 @@ phase) and for each Cartesian axis of the manipulator.  It has two parts, in
 the way an industrial drive (EPOS4 "profile" modes, a robot controller's path
 planner) is built:
 
-1. A **profile generator** turns the command into a reference ``r(t)`` whose
+1. A **profile generator** (:mod:`rpmactuator.profiles`) turns the command into a reference ``r(t)`` whose
    velocity ``v(t) = ṙ`` never exceeds ``v_max`` in magnitude and whose
    acceleration ``a(t) = v̇`` is piecewise constant in ``{−a_max, 0, +a_max}``:
 
@@ -36,7 +36,7 @@ are propagated by the same (affine → linear) map.  When a velocity ramp ends,
 its end time depends on ``q`` and the sensitivity of ``v`` jumps to that of the
 target while those of ``y``, ``ẏ`` and ``r`` stay continuous (the hybrid-system
 jump condition ``S⁺ = S⁻ + (f⁻ − f⁺) ∂t*/∂q``).  The same holds at every switch of
-a position profile built with sensitivities (:func:`position_profile` ``sens``):
+a position profile built with sensitivities (:func:`rpmactuator.profiles.position_profile` ``sens``):
 its segments carry the sensitivities of their switching conditions, and
 :func:`advance` applies the jump there; one built without them refuses non-zero
 sensitivities rather than silently dropping switching terms.  The limits
@@ -48,18 +48,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from operator import add, sub
-from typing import NamedTuple, Sequence
+from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # the profiles (rpmactuator.profiles) import this module's limits
+    from .profiles import Segment
 
 __all__ = [
     "FollowerLimits",
     "LimitSensitivities",
     "FollowerState",
-    "Segment",
-    "velocity_profile",
-    "position_profile",
     "advance",
     "ramp_response",
     "parabola_response",
@@ -182,187 +182,6 @@ class FollowerState(NamedTuple):
         return tuple(map(add, self.s_v, self.s_ed))
 
 
-class Segment(NamedTuple):
-    """A piece of reference profile with constant acceleration.
-
-    Attributes
-    ----------
-    duration : float
-        Length [s]; ``math.inf`` for the final hold.
-    accel : float
-        Reference acceleration on the segment.
-    v_end : float or None
-        Reference velocity at the end (set exactly, removing rounding).
-    r_end : float or None
-        Reference position at the end (set exactly; position profile only).
-    s_v_end : tuple of float, length nq, or None
-        Sensitivity of the velocity at which the segment ends (velocity ramps: that of
-        the target); ``None`` keeps it.  The segment's end time moves with the
-        parameters so that ``v`` reaches it: the jump condition is applied there.
-    r_end : see above; s_r_end : tuple of float, length nq, or None
-        Sensitivity of ``r_end``: when the segment completes, the code sets ``r = r_end``
-        (keeping ``y``), and so do the sensitivities (``s_e += s_r − s_r_end``).
-    s_accel : tuple of float, length nq, or None
-        Sensitivity of ``accel`` (``±a_max`` when ``a_max`` is a parameter).
-    s_r_switch : tuple of float, length nq, or None
-        The segment ends when ``r`` reaches a switching point with this sensitivity
-        (the coast of a position profile: ``target − braking distance``).
-    """
-
-    duration: float
-    accel: float
-    v_end: float | None = None
-    r_end: float | None = None
-    s_v_end: Sequence[float] | None = None
-    s_r_end: Sequence[float] | None = None
-    s_accel: Sequence[float] | None = None
-    s_r_switch: Sequence[float] | None = None
-
-
-#: the final, infinite hold of every profile
-_HOLD = Segment(math.inf, 0.0)
-
-
-def velocity_profile(v: float, target: float, lim: FollowerLimits,
-                     s_target: Sequence[float] | None = None,
-                     s_lim: "LimitSensitivities | None" = None) -> tuple[Segment, ...]:
-    """Ramp the reference velocity from ``v`` to ``clip(target, ±v_max)`` at ``a_max``.
-
-    Parameters
-    ----------
-    v : float
-        Current reference velocity.
-    target : float
-        Commanded velocity; clipped here to ``±v_max`` (its sensitivity then
-        becomes zero).
-    lim : FollowerLimits
-    s_target : sequence of float, length nq, optional
-        Sensitivity of the (clipped) target to the parameters.
-    s_lim : LimitSensitivities, optional
-        Sensitivities of the limits (when they are parameters): a clipped target
-        then has that of ``±v_max``, the ramp's acceleration that of ``±a_max``.
-
-    Returns
-    -------
-    tuple of Segment
-        A ramp (if needed) and the final hold.
-    """
-    tgt = min(max(target, -lim.v_max), lim.v_max)
-    if s_target is not None and tgt != target:
-        # clipped: the target is ±v_max (the derivative of the branch taken)
-        s_target = ((0.0,) * len(s_target) if s_lim is None
-                    else tuple(math.copysign(1.0, tgt) * x for x in s_lim.v_max))
-    dv = tgt - v
-    if dv == 0.0:
-        if s_target is None:
-            return (_HOLD,)
-        # a ramp of zero length: its end time still moves with q, so the jump applies now
-        return (Segment(0.0, 0.0, v_end=tgt, s_v_end=s_target), _HOLD)
-    s_acc = None if s_lim is None else tuple(math.copysign(1.0, dv) * x for x in s_lim.a_max)
-    return (Segment(abs(dv) / lim.a_max, math.copysign(lim.a_max, dv), v_end=tgt, s_v_end=s_target,
-                    s_accel=s_acc), _HOLD)
-
-
-def position_profile(r: float, v: float, target: float, lim: FollowerLimits,
-                     sens: "tuple[Sequence[float], Sequence[float], Sequence[float], LimitSensitivities | None] | None" = None
-                     ) -> tuple[Segment, ...]:
-    """Time-optimal reference profile from ``(r, v)`` to rest at ``target``.
-
-    Accelerate at ``s a_max`` towards the target, coast at ``s v_max`` if the
-    speed limit is reached, brake at ``−s a_max`` to stop exactly on the target.
-
-    Parameters
-    ----------
-    r, v : float
-        Current reference position and velocity (``|v| ≤ v_max``).
-    target : float
-        Wanted position.
-    lim : FollowerLimits
-    sens : (s_r, s_v, s_target, s_lim), optional
-        Sensitivities of ``r``, ``v``, ``target`` (tuples of length nq) and of the
-        limits (or None): the segments then carry the sensitivities of their
-        switching conditions (peak velocity, braking point, end position) and of their
-        accelerations, so that :func:`advance` applies the jump conditions.  On the
-        braking curve (``|gap|`` within the rounding tolerance) the branch taken is
-        differentiated; at rest the reference's jump to a moved target is applied at
-        once (the limit of a vanishing bang-bang profile).
-
-    Returns
-    -------
-    tuple of Segment
-    """
-    A, V = lim.a_max, lim.v_max
-    e = target - r
-    stop = v * abs(v) / (2.0 * A)  # signed stopping distance at full braking
-    gap = e - stop
-    tol = 1e-12 * (abs(e) + abs(stop)) + 1e-18
-    if sens is not None:
-        s_r, s_v, s_t, s_lim = sens
-        nq = len(s_t)
-        zero = (0.0,) * nq
-        s_A = zero if s_lim is None else tuple(s_lim.a_max)
-        s_V = zero if s_lim is None else tuple(s_lim.v_max)
-        s_e = tuple(map(sub, s_t, s_r))
-    if abs(gap) <= tol:
-        if v == 0.0:
-            if sens is None:
-                return (Segment(math.inf, 0.0, v_end=0.0, r_end=target),) if e != 0.0 else (
-                    _HOLD,)
-            # at rest on the target: a moved target is reached by a vanishing bang-bang
-            # profile, the reference jumps to it (applied at once, values unchanged)
-            snap = Segment(0.0, 0.0, v_end=0.0, r_end=target, s_v_end=zero, s_r_end=tuple(s_t))
-            return (snap, Segment(math.inf, 0.0, v_end=0.0, r_end=target)) if e != 0.0 else (
-                snap, _HOLD)
-        # already on the braking curve: brake to the target
-        if sens is None:
-            return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target), _HOLD)
-        return (Segment(abs(v) / A, -math.copysign(A, v), v_end=0.0, r_end=target,
-                        s_v_end=zero, s_r_end=tuple(s_t),
-                        s_accel=tuple(-math.copysign(1.0, v) * x for x in s_A)), _HOLD)
-    s = 1.0 if gap > 0.0 else -1.0
-    X = (2.0 * s * A * e + v * v) / 2.0
-    vp = s * math.sqrt(max(X, 0.0))
-    coast = 0.0
-    coasting = abs(vp) > V
-    if coasting:
-        vp = s * V
-        d_acc = (vp * vp - v * v) / (2.0 * s * A)
-        d_brake = vp * vp / (2.0 * s * A)
-        coast = max((e - d_acc - d_brake) / vp, 0.0)
-    t1 = max((vp - v) / (s * A), 0.0)
-    t3 = abs(vp) / A
-    if sens is None:
-        segs = []
-        if t1 > 0.0:
-            segs.append(Segment(t1, s * A, v_end=vp))
-        if coast > 0.0:
-            segs.append(Segment(coast, 0.0, v_end=vp))
-        segs.append(Segment(t3, -s * A, v_end=0.0, r_end=target))
-        segs.append(_HOLD)
-        return tuple(segs)
-    # sensitivities of the peak velocity and of the braking point
-    if coasting:
-        s_vp = tuple(s * x for x in s_V)
-    elif X > 0.0:  # vp = s sqrt(X): s_vp = s_X / (2 vp)
-        s_vp = tuple((s * (a_ * e + A * e_) + v * v_) / (2.0 * vp)
-                     for a_, e_, v_ in zip(s_A, s_e, s_v))
-    else:
-        s_vp = zero
-    s_acc = tuple(s * x for x in s_A)
-    segs = []
-    if t1 > 0.0:
-        segs.append(Segment(t1, s * A, v_end=vp, s_v_end=s_vp, s_accel=s_acc))
-    if coast > 0.0:
-        # d_brake = vp² / (2 s A); the coast ends where r = target − d_brake
-        s_sw = tuple(t_ - (vp * w / (s * A) - vp * vp * a_ / (2.0 * s * A * A))
-                     for t_, w, a_ in zip(s_t, s_vp, s_A))
-        segs.append(Segment(coast, 0.0, v_end=vp, s_r_switch=s_sw))
-    segs.append(Segment(t3, -s * A, v_end=0.0, r_end=target, s_v_end=zero, s_r_end=tuple(s_t),
-                        s_accel=tuple(-x for x in s_acc)))
-    segs.append(_HOLD)
-    return tuple(segs)
-
-
 def _error_step(e0: float, ed0: float, v0: float, a: float, tau: float, wn: float):
     """Exact solution of ``ë + 2 wn ė + wn² e = −2 wn (v0 + a τ) − a`` after ``tau``."""
     beta = -2.0 * a / wn
@@ -431,6 +250,45 @@ def _sensitivity_step(s_r: Sequence[float], s_v: Sequence[float], s_e: Sequence[
     return tuple(new_r), tuple(new_e), tuple(new_ed)
 
 
+def _check_sensitivities_carried(state: FollowerState, segments: tuple[Segment, ...]) -> None:
+    """Refuse (ValueError) a position profile built without sensitivities (a segment with
+    ``r_end`` and no ``s_r_end``) for a state that carries non-zero ones: its switching terms
+    would be missing."""
+    for sg in segments:
+        if sg.r_end is not None and sg.s_r_end is None:  # a position profile without sensitivities
+            if any(state.s_r) or any(state.s_v) or any(state.s_e) or any(state.s_ed):
+                raise ValueError("position profiles built without sensitivities carry none; "
+                                 "the follower state has non-zero ones")
+            break
+
+
+def _segment_end_sensitivities(sens: tuple, sg: Segment, v: float, a_next: float) -> tuple:
+    """The sensitivities ``(s_r, s_v, s_e, s_ed)`` at the end of the completed segment ``sg``
+    (``v`` its end velocity, ``a_next`` the next segment's acceleration): the jump condition
+    where its end time moves with the parameters, and ``r = r_end`` kept with ``y``."""
+    s_r, s_v, s_e, s_ed = sens
+    a, s_v_end, s_r_end, s_r_switch = sg.accel, sg.s_v_end, sg.s_r_end, sg.s_r_switch
+    dt = None  # ∂t*/∂q of this segment's end
+    if s_r_switch is not None:
+        if v != 0.0:
+            dt = tuple((x - y) / v for x, y in zip(s_r_switch, s_r))
+    elif s_v_end is not None:
+        if a_next == 0.0 or a == 0.0:
+            # jump condition with a_next = 0 (or a ramp of zero length): s_ẏ continuous
+            s_ed = tuple(map(add, s_ed, map(sub, s_v, s_v_end)))
+            s_v = tuple(map(float, s_v_end))
+        else:
+            dt = tuple((x - y) / a for x, y in zip(s_v_end, s_v))
+    if dt is not None:
+        da = a - a_next
+        s_v = tuple(x + da * t for x, t in zip(s_v, dt))
+        s_ed = tuple(x - da * t for x, t in zip(s_ed, dt))
+    if s_r_end is not None:  # r = r_end with y kept: so for the sensitivities
+        s_e = tuple(x + (y - z) for x, y, z in zip(s_e, s_r, s_r_end))
+        s_r = tuple(map(float, s_r_end))
+    return s_r, s_v, s_e, s_ed
+
+
 def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
             wn: float, s_wn: Sequence[float] | None = None
             ) -> tuple[FollowerState, float, float]:
@@ -475,12 +333,7 @@ def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
     ``s_r_end`` changes only the sensitivities (the reference's jump to a moved target).
     """
     r, v, e, ed, s_r, s_v, s_e, s_ed = state
-    for sg in segments:
-        if sg.r_end is not None and sg.s_r_end is None:  # a position profile without sensitivities
-            if any(s_r) or any(s_v) or any(s_e) or any(s_ed):
-                raise ValueError("position profiles built without sensitivities carry none; "
-                                 "the follower state has non-zero ones")
-            break
+    _check_sensitivities_carried(state, segments)
     r_min = r_max = r
     left = h
     n_seg = len(segments)
@@ -517,24 +370,7 @@ def advance(state: FollowerState, segments: tuple[Segment, ...], h: float,
                 ed = ed + (v - v_end)  # keep ẏ = v + ed continuous
                 v = v_end
             a_next = segments[i_seg + 1].accel if i_seg + 1 < n_seg else 0.0
-            dt = None  # ∂t*/∂q of this segment's end
-            if s_r_switch is not None:
-                if v != 0.0:
-                    dt = tuple((x - y) / v for x, y in zip(s_r_switch, s_r))
-            elif s_v_end is not None:
-                if a_next == 0.0 or a == 0.0:
-                    # jump condition with a_next = 0 (or a ramp of zero length): s_ẏ continuous
-                    s_ed = tuple(map(add, s_ed, map(sub, s_v, s_v_end)))
-                    s_v = tuple(map(float, s_v_end))
-                else:
-                    dt = tuple((x - y) / a for x, y in zip(s_v_end, s_v))
-            if dt is not None:
-                da = a - a_next
-                s_v = tuple(x + da * t for x, t in zip(s_v, dt))
-                s_ed = tuple(x - da * t for x, t in zip(s_ed, dt))
-            if s_r_end is not None:  # r = r_end with y kept: so for the sensitivities
-                s_e = tuple(x + (y - z) for x, y, z in zip(s_e, s_r, s_r_end))
-                s_r = tuple(map(float, s_r_end))
+            s_r, s_v, s_e, s_ed = _segment_end_sensitivities((s_r, s_v, s_e, s_ed), sg, v, a_next)
         r_min, r_max = min(r_min, r), max(r_max, r)
         left -= tau
     return FollowerState(r, v, e, ed, s_r, s_v, s_e, s_ed), r_min, r_max
