@@ -20,7 +20,7 @@ Two measurements, each reported as a short table:
    the FMU's ``resources`` folder at every fmi2Instantiate; FmuUnit takes it off again), of the
    process's mapped files (a library never unmapped would show there), of the live copies of
    the slave class and of the references to its module's globals (pythonfmu re-executes the
-   slave script at every fmi2Instantiate; see ``helixcosim.units.glue._OnceSlaveMeta``).
+   slave script at every fmi2Instantiate; see ``helixcosim.units.glue.pythonfmu_fixes.OnceSlaveMeta``).
 
 2. **Long run.**  ``--hours`` of simulated time of an open-loop scenario (default ``fig2``, see
    :func:`long_run_scenario`: stop time and step overridden, the robot, est_x and the tracker's

@@ -8,7 +8,7 @@ bounds that a real leak breaks:
 - before the fixes of issue 8 every fmi2Instantiate kept a new copy of the slave class alive
   (pythonfmu 0.7 re-executes the slave script and leaks its MRO list: 16, 32 and 70 KiB per
   instance for Tracker, RpmActuator and HelixPlant, i.e. 16-70 MiB per 1000 cycles; see
-  ``helixcosim.units.glue._OnceSlaveMeta``).  The copies and the references to the slave module's
+  ``helixcosim.units.glue.pythonfmu_fixes.OnceSlaveMeta``).  The copies and the references to the slave module's
   globals are counted exactly; RSS growth over 1000 cycles must stay below :data:`RSS_BOUND_MIB`
   (what pythonfmu still leaks per instance, about 1-5 KiB of repr strings and a ``sys.path``
   entry, is about 1-5 MiB per 1000);
