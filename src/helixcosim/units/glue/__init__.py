@@ -2,7 +2,8 @@
 
 Every FMU of the project declares its variables once, as a tuple of :class:`Var`
 (name, causality, unit, description, start, type, variability, direct-feedthrough
-inputs).  :class:`TableSlave` registers them with pythonfmu, writes what
+inputs, value reference).  :class:`TableSlave` registers them with pythonfmu at their value
+references, writes what
 pythonfmu 0.7 leaves out of ``modelDescription.xml`` (units, a complete
 ``ModelStructure`` with output dependencies and initial unknowns), checks the
 parameters when initialisation ends, refuses calls out of the FMI 2.0 call order
@@ -29,7 +30,8 @@ The package is vendored into every FMU under a name unique to that FMU
 (``<package>_fmuglue``) by :mod:`helixcosim.cosim.build`, so that FMUs built at
 different times never collide in one interpreter's ``sys.modules``.  Its modules import each
 other relatively, and this file imports them all, so a process that holds the package from an
-extraction whose folder is gone still has every module but :mod:`.fmi3` (see :func:`load_fmi3`).
+extraction whose folder is gone still has every module but :mod:`.fmi3` (see :func:`load_fmi3`) and
+:mod:`.markdown` (the READMEs', never used in an FMU).
 The source package itself (``helixcosim.units.glue``, whose folder stays) imports the two modules
 that need pythonfmu (:mod:`.slave`, :mod:`.pythonfmu_fixes`) on first use of one of their names,
 so that the orchestrator's use of :mod:`.tangents` (a scenario, the master) imports no pythonfmu.
