@@ -17,8 +17,8 @@ from fmpy.fmi1 import FMICallException
 
 from helixcosim.units.actuator.rpmactuator.interface import INPUTS, STATE_OUTPUTS
 from helixcosim.units.glue.tangents import N_TAN, tangent_name, tangent_names
-from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, TANGENT_STATE_NAMES, ActuatorInputs,
-                                          ActuatorParams, RpmActuatorModel)
+from helixcosim.units.actuator.rpmactuator.model import OUTPUT_NAMES, TANGENT_STATE_NAMES, RpmActuatorModel
+from helixcosim.units.actuator.rpmactuator.params import ActuatorInputs, ActuatorParams
 from fmuinstance import FmuInstance, unzip_fixture
 from test_actuator_tangents import actuator_inputs
 
@@ -26,8 +26,8 @@ TANGENT_OUTPUT_NAMES = tangent_names(TANGENT_STATE_NAMES)
 
 H = 0.01
 N_STEPS = 50
-INPUT_NAMES = [s.name for s in INPUTS]
-VALUE_NAMES = [s.name for s in STATE_OUTPUTS]
+INPUT_NAMES = [name for name, *_ in INPUTS]
+VALUE_NAMES = [name for name, *_ in STATE_OUTPUTS]
 
 
 def inputs(t: float) -> dict[str, float]:

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 from helixcosim.units.actuator.rpmactuator.interface import INPUTS, STATE_OUTPUTS
-from helixcosim.units.actuator.rpmactuator.model import (OUTPUT_NAMES, ActuatorInputs, ActuatorParams,
-                                          ActuatorParameterError, RpmActuatorModel)
+from helixcosim.units.actuator.rpmactuator.model import OUTPUT_NAMES, RpmActuatorModel
+from helixcosim.units.actuator.rpmactuator.params import ActuatorInputs, ActuatorParameterError, ActuatorParams
 
 H = 0.01
 N_STEPS = 50
-NAMES = [s.name for s in STATE_OUTPUTS]
-INPUT_NAMES = [s.name for s in INPUTS]
+NAMES = [name for name, *_ in STATE_OUTPUTS]
+INPUT_NAMES = [name for name, *_ in INPUTS]
 RTOL = 1e-6
 
 

@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import test_controller_tangents as tct  # noqa: E402  (the tangent harness of issue 17)
 
 H = 1 / 60
-NOMINAL = {k: v for k, (v, _) in est.PARAMS.items()} | {"p": 0.082, "dt": H}
+NOMINAL = {k: v for k, (v, _, _) in est.PARAMS.items()} | {"p": 0.082, "dt": H}
 
 
 def test_gain_solves_the_discrete_riccati_equation():

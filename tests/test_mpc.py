@@ -13,7 +13,7 @@ from helixcosim.control.controllers import ControllerError, MpcUnit
 from helixcosim.control.mpc import PARAMS, MpcCore
 
 H = 1 / 60
-NOMINAL = {k: v for k, (v, _) in PARAMS.items()} | {"max_angle": 0.5, "p": 0.082}
+NOMINAL = {k: v for k, (v, _, _) in PARAMS.items()} | {"max_angle": 0.5, "p": 0.082}
 X_FAR = np.array([2e-3, -1e-3, 0.03, 0.1])   # 2 mm off, 1 mm below, headed away: a large move
 
 

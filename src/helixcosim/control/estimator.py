@@ -52,24 +52,24 @@ __all__ = ["PARAMS", "OUTPUTS", "FILTERED", "NOT_SEEDS", "delay_frames", "augmen
 #: the signals the filter replaces (in this order: its measurement and output vector)
 FILTERED = ("e_y", "e_z", "beta", "gamma_err")
 
-#: parameters the base controller unit gains (default, description)
-PARAMS: dict[str, tuple[Any, str]] = {
-    "kalman": (False, "true: feed the core system the steady-state Kalman filter's estimates of e_y, "
+#: parameters the base controller unit gains (default, FMI type, description)
+PARAMS: dict[str, tuple[Any, str, str]] = {
+    "kalman": (False, "Boolean", "true: feed the core system the steady-state Kalman filter's estimates of e_y, "
                       "e_z, beta, gamma_err (helixcosim.control.estimator) instead of the raw camera signals"),
-    "kalman_sigma_pos": (2.0e-4, "tracker position noise per camera coordinate the filter assumes [m] "
+    "kalman_sigma_pos": (2.0e-4, "Real", "tracker position noise per camera coordinate the filter assumes [m] "
                                  "(y is fused from two cameras: variance sigma^2/2)"),
-    "kalman_sigma_angle": (0.025, "tracker axis-angle noise the filter assumes [rad]"),
-    "kalman_q_pos": (4.0e-6, "process noise of y and z per camera period [m]"),
-    "kalman_q_angle": (2.0e-3, "process noise of beta and gamma per camera period [rad]"),
-    "kalman_q_bias": (4.0e-3, "random walk of the field-axis disturbance states per camera period "
+    "kalman_sigma_angle": (0.025, "Real", "tracker axis-angle noise the filter assumes [rad]"),
+    "kalman_q_pos": (4.0e-6, "Real", "process noise of y and z per camera period [m]"),
+    "kalman_q_angle": (2.0e-3, "Real", "process noise of beta and gamma per camera period [rad]"),
+    "kalman_q_bias": (4.0e-3, "Real", "random walk of the field-axis disturbance states per camera period "
                               "[rad] (0: no disturbance states)"),
-    "kalman_harmonics": (2, "wobble harmonics of the field frequency the filter tracks per signal [1] "
+    "kalman_harmonics": (2, "Integer", "wobble harmonics of the field frequency the filter tracks per signal [1] "
                             "(0: the period-averaged model only)"),
-    "kalman_q_wobble": (1.0, "process noise of the wobble oscillators per camera period, as a fraction "
+    "kalman_q_wobble": (1.0, "Real", "process noise of the wobble oscillators per camera period, as a fraction "
                              "of kalman_q_pos / kalman_q_angle [1]"),
-    "kalman_latency": (1 / 60, "tracker latency the filter predicts across [s] (a whole number of dt)"),
-    "kalman_eta1": (5.0, "viscosity the filter's model is linearised at [Pa s]"),
-    "kalman_f": (2.0, "field frequency the filter's model is linearised at [Hz]"),
+    "kalman_latency": (1 / 60, "Real", "tracker latency the filter predicts across [s] (a whole number of dt)"),
+    "kalman_eta1": (5.0, "Real", "viscosity the filter's model is linearised at [Pa s]"),
+    "kalman_f": (2.0, "Real", "field frequency the filter's model is linearised at [Hz]"),
 }
 #: outputs the base unit gains
 OUTPUTS = {"sig_e_y": "cross-track error fed to the core system (filtered with kalman) [m]",
@@ -246,7 +246,7 @@ def _check(values: Mapping[str, Any]) -> None:
               "kalman_f"):
         v = values[k]
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-            raise ControllerError(f"{k} = {v!r} must be a finite number > 0 (SI units: {PARAMS[k][1]})")
+            raise ControllerError(f"{k} = {v!r} must be a finite number > 0 (SI units: {PARAMS[k][2]})")
     v = values["kalman_harmonics"]
     if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 0 <= v <= 8):
         raise ControllerError(f"kalman_harmonics = {v!r} must be an integer from 0 to 8 [1]")

@@ -60,18 +60,18 @@ from helixcosim.control.refpath import ControllerError
 
 __all__ = ["PARAMS", "mpc_model", "condensed", "MpcCore", "one_blas_thread"]
 
-#: the MPC unit's own parameters (default, description)
-PARAMS: dict[str, tuple[Any, str]] = {
-    "mpc_horizon": (8, "prediction horizon [camera periods] (1 .. 200)"),
-    "max_rate": (2.0, "limit of the commanded angles' rate of change |du/dt| [rad/s]"),
-    "mpc_fast": (True, "exact cost gradient and linear constraints for the optimiser (false: "
+#: the MPC unit's own parameters (default, FMI type, description)
+PARAMS: dict[str, tuple[Any, str, str]] = {
+    "mpc_horizon": (8, "Integer", "prediction horizon [camera periods] (1 .. 200)"),
+    "max_rate": (2.0, "Real", "limit of the commanded angles' rate of change |du/dt| [rad/s]"),
+    "mpc_fast": (True, "Boolean", "exact cost gradient and linear constraints for the optimiser (false: "
                        "python-control's problem as built, finite differences through simulations)"),
-    "design_eta1": (5.0, "viscosity the MPC's model is linearised at [Pa s]"),
-    "design_f": (2.0, "field frequency the MPC's model is linearised at [Hz]"),
-    "q_pos": (1.0 / 0.0005 ** 2, "weight of y, z in the cost [1/m^2]"),
-    "q_int": (0.02 / 0.0005 ** 2, "weight of the integrals of y, z [1/(m^2 s^2)]"),
-    "q_ang": (1.0 / 0.2 ** 2, "weight of beta, gamma [1/rad^2]"),
-    "r_u": (1.0 / 0.1 ** 2, "weight of the commanded angles [1/rad^2]"),
+    "design_eta1": (5.0, "Real", "viscosity the MPC's model is linearised at [Pa s]"),
+    "design_f": (2.0, "Real", "field frequency the MPC's model is linearised at [Hz]"),
+    "q_pos": (1.0 / 0.0005 ** 2, "Real", "weight of y, z in the cost [1/m^2]"),
+    "q_int": (0.02 / 0.0005 ** 2, "Real", "weight of the integrals of y, z [1/(m^2 s^2)]"),
+    "q_ang": (1.0 / 0.2 ** 2, "Real", "weight of beta, gamma [1/rad^2]"),
+    "r_u": (1.0 / 0.1 ** 2, "Real", "weight of the commanded angles [1/rad^2]"),
 }
 
 

@@ -2,7 +2,8 @@
 
 Every FMU of the project declares its variables once, as a tuple of :class:`Var`
 (name, causality, unit, description, start, type, variability, direct-feedthrough
-inputs).  :class:`TableSlave` registers them with pythonfmu, writes what
+inputs, value reference).  :class:`TableSlave` registers them with pythonfmu at their value
+references, writes what
 pythonfmu 0.7 leaves out of ``modelDescription.xml`` (units, a complete
 ``ModelStructure`` with output dependencies and initial unknowns), checks the
 parameters when initialisation ends, refuses calls out of the FMI 2.0 call order
@@ -12,13 +13,16 @@ with pickle.
 
 The modules (everything the FMU scripts and the orchestrator use is re-exported here):
 
-* :mod:`.variables` -- the variable table: :class:`Var`, :data:`SI_UNITS`, :class:`FmuInputError`;
+* :mod:`.variables` -- the variable table: :class:`Var` (with its value reference), :func:`numbered`,
+  :func:`from_rows`, :func:`table_problems`, :data:`SI_UNITS`, :class:`FmuInputError`;
+* :mod:`.markdown` -- a table rendered as the Markdown of a unit's README (generated, not copied);
+* :mod:`.reporting` -- failures as logged FMI statuses (:func:`~.reporting.fmi_entry`), safe message text;
 * :mod:`.lifecycle` -- the lifecycle phases (:data:`INSTANTIATED`, ...) and what each call expects;
 * :mod:`.slave` -- :class:`TableSlave`, the slave and its state machine (and :data:`STARTS_FILE`);
 * :mod:`.fmustate` -- a saved FMU state's checks and byte form;
 * :mod:`.model_description` -- the ``modelDescription.xml`` completed from the table;
-* :mod:`.pythonfmu_fixes` -- work-arounds for pythonfmu's C++ wrapper
-  (:func:`guard_library_exit`, the slave's metaclass);
+* :mod:`.pythonfmu_fixes` -- work-arounds for pythonfmu (:func:`guard_library_exit`, the slave's
+  metaclass, :func:`register_at`: a variable at its table's value reference);
 * :mod:`.tangents` -- the tangent protocol: :data:`~.tangents.N_TAN`, the names, the seeds' check;
 * :mod:`.fmi3` -- the FMI 3.0 adapter, loaded on demand by :func:`load_fmi3`.
 
@@ -26,27 +30,28 @@ The package is vendored into every FMU under a name unique to that FMU
 (``<package>_fmuglue``) by :mod:`helixcosim.cosim.build`, so that FMUs built at
 different times never collide in one interpreter's ``sys.modules``.  Its modules import each
 other relatively, and this file imports them all, so a process that holds the package from an
-extraction whose folder is gone still has every module but :mod:`.fmi3` (see :func:`load_fmi3`).
+extraction whose folder is gone still has every module but :mod:`.fmi3` (see :func:`load_fmi3`) and
+:mod:`.markdown` (the READMEs', never used in an FMU).
 The source package itself (``helixcosim.units.glue``, whose folder stays) imports the two modules
 that need pythonfmu (:mod:`.slave`, :mod:`.pythonfmu_fixes`) on first use of one of their names,
 so that the orchestrator's use of :mod:`.tangents` (a scenario, the master) imports no pythonfmu.
 """
 from __future__ import annotations
 
-from .fmustate import _INVALID_STATE, _STATE_MAGIC, _STATE_TAG  # noqa: F401
-from .lifecycle import (_EXPECTED, _TIME_RTOL, INITIALISATION_MODE, INITIALISED,  # noqa: F401
-                        INSTANTIATED, TERMINATED)
+from . import fmustate, lifecycle, model_description, reporting, tangents, variables  # noqa: F401
+from .lifecycle import INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED  # noqa: F401
 from .model_description import complete_model_description  # noqa: F401
-from . import tangents  # noqa: F401
-from .variables import _BAD_VALUE, _PY_TYPES, SI_UNITS, FmuInputError, Var  # noqa: F401
+from .variables import (BAD_VALUE, PY_TYPES, SI_UNITS, FmuInputError, Var, from_rows,  # noqa: F401
+                        numbered, table_problems)
 
-__all__ = ["Var", "TableSlave", "FmuInputError", "SI_UNITS", "INSTANTIATED", "INITIALISATION_MODE",
-           "INITIALISED", "TERMINATED"]
+__all__ = ["Var", "TableSlave", "FmuInputError", "SI_UNITS", "PY_TYPES", "BAD_VALUE", "numbered",
+           "from_rows", "table_problems", "INSTANTIATED", "INITIALISATION_MODE", "INITIALISED",
+           "TERMINATED"]
 
 #: the names of the modules that import pythonfmu, re-exported here (on first use in the source package)
 _PYTHONFMU_NAMES = {
-    "pythonfmu_fixes": ("_GUARDED", "_REEXECUTED_GLOBALS", "_OnceSlaveMeta", "guard_library_exit"),
-    "slave": ("_FMI_CLASSES", "STARTS_FILE", "TableSlave", "_article", "_fmi_entry", "_safe_text"),
+    "pythonfmu_fixes": ("guard_library_exit", "register_at"),
+    "slave": ("STARTS_FILE", "TableSlave"),
 }
 
 

@@ -9,7 +9,6 @@ instance state (:mod:`.fmustate`); its model description is completed by
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import traceback
 from typing import Any, Callable, ClassVar, Sequence
@@ -18,53 +17,32 @@ from xml.etree.ElementTree import Element
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-from .fmustate import _INVALID_STATE, _STATE_TAG, state_from_bytes, state_problem, state_to_bytes
-from .lifecycle import _EXPECTED, _TIME_RTOL, INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED
+from .fmustate import INVALID_STATE, STATE_TAG, state_from_bytes, state_problem, state_to_bytes
+from .lifecycle import EXPECTED, INITIALISATION_MODE, INITIALISED, INSTANTIATED, TERMINATED, TIME_RTOL
 from .model_description import complete_model_description
-from .pythonfmu_fixes import _OnceSlaveMeta, guard_library_exit
-from .variables import _BAD_VALUE, _PY_TYPES, FmuInputError, Var
+from .pythonfmu_fixes import OnceSlaveMeta, guard_library_exit, register_at
+from .reporting import article, fmi_entry, safe_text
+from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems
 
 __all__ = ["TableSlave", "STARTS_FILE"]
 
 _FMI_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 
 
-def _article(word: str) -> str:
-    return "an" if word[:1].lower() in "aeiou" else "a"
-
-
-def _safe_text(msg: Any) -> str:
-    """``msg`` as text the FMU's C++ logger can always encode (no lone surrogates)."""
-    return str(msg).encode("utf-8", "backslashreplace").decode("utf-8")
-
-
-def _fmi_entry(call: str, on_error: Any):
-    """Decorate a method pythonfmu calls from C++: an exception never escapes (pythonfmu 0.7
-    would turn it into fmi2Fatal); it is logged as an fmi2Error naming ``call``, the instance is
-    marked failed, and ``on_error(*args)`` (or ``on_error``) is returned instead."""
-    def decorate(fn):
-        @functools.wraps(fn)
-        def wrapper(self, *args, **kwargs):
-            try:
-                return fn(self, *args, **kwargs)
-            except Exception as exc:  # noqa: BLE001 - reported as a logged error, never raised
-                self._internal_error(call, exc)
-                return on_error(*args) if callable(on_error) else on_error
-        return wrapper
-    return decorate
-
-
 #: the file in an FMU's resources with packaged parameter start values (name -> value)
 STARTS_FILE = "helixcosim_starts.json"
 
 
-class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
+class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
     """A pythonfmu slave whose interface is a table of :class:`Var`.
 
     Subclasses set ``VARIABLES`` and implement :meth:`setup` (called when
     initialisation ends, after the parameter checks) and :meth:`step`
     (``(t, h) -> None``; raise :class:`FmuInputError` for bad input).
-    Variable values live in ``self.v`` (a dict name -> value).
+    Variable values live in ``self.v`` (a dict name -> value).  Each variable is registered at
+    the value reference of its :class:`Var` (``vr``), in the order of the value references
+    (the model description's order); a table with a problem (:func:`~.variables.table_problems`)
+    is refused when the class is created.
 
     Lifecycle (FMI 2.0 co-simulation; :attr:`phase`)::
 
@@ -95,6 +73,12 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     #: attributes (besides ``self.v``) saved by get/set FMU state
     STATE_ATTRIBUTES: ClassVar[tuple[str, ...]] = ()
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        problems = table_problems(cls.VARIABLES)
+        if problems:
+            raise ValueError(f"{cls.__name__}.VARIABLES: " + "; ".join(problems))
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         try:
@@ -116,8 +100,8 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         self._preview: bool | None = None
         self._t_next: float | None = None  # where the next doStep must start (None: not known)
         self._h_last: float | None = None
-        for var in self.VARIABLES:
-            self.v[var.name] = _PY_TYPES[var.type](var.start)
+        for var in sorted(self.VARIABLES, key=lambda var: var.vr):
+            self.v[var.name] = PY_TYPES[var.type](var.start)
             cls = _FMI_CLASSES[var.type]
             kw = dict(
                 causality=getattr(Fmi2Causality, var.causality),
@@ -127,7 +111,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
             )
             if var.causality in ("parameter", "input"):
                 kw["setter"] = self._make_setter(var)
-            self.register_variable(cls(var.name, **kw), nested=False)
+            register_at(self, cls(var.name, **kw), var.vr)
         by_name = {var.name: var for var in self.VARIABLES}
         self._apply_packaged_starts(kwargs.get("resources"), by_name)
         self._spec = {vr: by_name[v.name] for vr, v in self.vars.items()}  # vr -> Var
@@ -152,7 +136,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                 var = by_name[name]
                 if var.causality != "parameter":
                     raise ValueError(f"{name} is a {var.causality}, not a parameter")
-                self.v[name] = _PY_TYPES[var.type](value)
+                self.v[name] = PY_TYPES[var.type](value)
         except Exception as exc:  # noqa: BLE001 - refused, never raised
             self._refuse("fmi2Instantiate", f"cannot apply the packaged start values {path}: "
                          f"{type(exc).__name__}: {exc}")
@@ -160,7 +144,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     # --------------------------------------------------------------- reporting
     def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None,
             debug: Any = None) -> None:
-        super().log(_safe_text(msg), status, category, debug)
+        super().log(safe_text(msg), status, category, debug)
 
     def _refuse(self, call: str, reason: str, *, mark_failed: bool = True) -> None:
         """Log that ``call`` was refused (status fmi2Error) and, unless ``mark_failed`` is False,
@@ -173,7 +157,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     def _refuse_phase(self, call: str, hint: str = "") -> None:
         if not hint and self.phase == TERMINATED:
             hint = "fmi2Reset starts again"
-        self._refuse(call, f"expected {_EXPECTED[call]}" + (f"; {hint}" if hint else ""))
+        self._refuse(call, f"expected {EXPECTED[call]}" + (f"; {hint}" if hint else ""))
 
     def _internal_error(self, call: str, exc: BaseException) -> None:
         reason = f"{type(exc).__name__}: {exc}"
@@ -191,9 +175,9 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         var = self._spec.get(vr) if isinstance(vr, int) else None
         if var is None:
             reason = (f"value reference {vr!r} is not a variable of {type(self).__name__} "
-                      f"(its value references are 0..{len(self._spec) - 1})")
+                      f"(its value references are {min(self._spec)}..{max(self._spec)})")
         else:
-            reason = (f"value reference {vr} is {var.name}, {_article(var.type)} {var.type} "
+            reason = (f"value reference {vr} is {var.name}, {article(var.type)} {var.type} "
                       f"variable, not {typ} (use fmi2Get{var.type}/fmi2Set{var.type})")
         self._refuse(call, reason)
 
@@ -215,13 +199,13 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     def _get(self, call: str, typ: str, vrs) -> list:
         if self._preview is None and self.phase == INITIALISATION_MODE:
             self._preview_outputs()
-        spec, v, conv = self._spec, self.v, _PY_TYPES[typ]
+        spec, v, conv = self._spec, self.v, PY_TYPES[typ]
         out = []
         for vr in vrs:
             var = spec.get(vr)
             if var is None or var.type != typ:
                 self._bad_reference(call, vr, typ)
-                out.append(_BAD_VALUE[typ])
+                out.append(BAD_VALUE[typ])
             else:
                 out.append(conv(v[var.name]))
         return out
@@ -238,7 +222,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     def _assign(self, call: str, var: Var, value: Any) -> None:
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
         if var.causality not in ("parameter", "input"):
-            self._refuse(call, f"{var.name} is {_article(var.causality)} {var.causality} and cannot "
+            self._refuse(call, f"{var.name} is {article(var.causality)} {var.causality} and cannot "
                                f"be set (attempted {value!r})")
         elif self.phase == TERMINATED:
             self._refuse(call, f"{var.name} = {value!r} cannot be set after fmi2Terminate; expected "
@@ -251,13 +235,13 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                                f"fmi2ExitInitializationMode (attempted {value!r}; it stays "
                                f"{self.v[var.name]!r})")
         else:
-            self.v[var.name] = _PY_TYPES[var.type](value)
+            self.v[var.name] = PY_TYPES[var.type](value)
             if self.phase == INITIALISATION_MODE:
                 self._preview = None
 
     # Faster than pythonfmu's per-variable getters (the host calls these with lists of value
     # references at every communication step); never raise (see _fmi_entry).
-    @_fmi_entry("fmi2GetReal", lambda vrs: [math.nan] * len(vrs))
+    @fmi_entry("fmi2GetReal", lambda vrs: [math.nan] * len(vrs))
     def get_real(self, vrs):
         if self._preview is None and self.phase == INITIALISATION_MODE:
             self._preview_outputs()
@@ -267,31 +251,31 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                 return self._get("fmi2GetReal", "Real", vrs)
         return [float(v[names[vr]]) for vr in vrs]
 
-    @_fmi_entry("fmi2GetInteger", lambda vrs: [0] * len(vrs))
+    @fmi_entry("fmi2GetInteger", lambda vrs: [0] * len(vrs))
     def get_integer(self, vrs):
         return self._get("fmi2GetInteger", "Integer", vrs)
 
-    @_fmi_entry("fmi2GetBoolean", lambda vrs: [False] * len(vrs))
+    @fmi_entry("fmi2GetBoolean", lambda vrs: [False] * len(vrs))
     def get_boolean(self, vrs):
         return self._get("fmi2GetBoolean", "Boolean", vrs)
 
-    @_fmi_entry("fmi2GetString", lambda vrs: [""] * len(vrs))
+    @fmi_entry("fmi2GetString", lambda vrs: [""] * len(vrs))
     def get_string(self, vrs):
         return self._get("fmi2GetString", "String", vrs)
 
-    @_fmi_entry("fmi2SetReal", None)
+    @fmi_entry("fmi2SetReal", None)
     def set_real(self, vrs, values):
         self._set("fmi2SetReal", "Real", vrs, values)
 
-    @_fmi_entry("fmi2SetInteger", None)
+    @fmi_entry("fmi2SetInteger", None)
     def set_integer(self, vrs, values):
         self._set("fmi2SetInteger", "Integer", vrs, values)
 
-    @_fmi_entry("fmi2SetBoolean", None)
+    @fmi_entry("fmi2SetBoolean", None)
     def set_boolean(self, vrs, values):
         self._set("fmi2SetBoolean", "Boolean", vrs, values)
 
-    @_fmi_entry("fmi2SetString", None)
+    @fmi_entry("fmi2SetString", None)
     def set_string(self, vrs, values):
         self._set("fmi2SetString", "String", vrs, values)
 
@@ -328,7 +312,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
     def step(self, t: float, h: float) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
 
-    @_fmi_entry("fmi2SetupExperiment", None)
+    @fmi_entry("fmi2SetupExperiment", None)
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
                          tolerance: float | None = None) -> None:
         call = "fmi2SetupExperiment"
@@ -343,7 +327,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         else:
             self._t_next = float(start_time)
 
-    @_fmi_entry("fmi2EnterInitializationMode", None)
+    @fmi_entry("fmi2EnterInitializationMode", None)
     def enter_initialization_mode(self) -> None:
         call = "fmi2EnterInitializationMode"
         if self.failed is not None:
@@ -356,7 +340,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
             self.phase = INITIALISATION_MODE
             self._preview = None
 
-    @_fmi_entry("fmi2ExitInitializationMode", False)
+    @fmi_entry("fmi2ExitInitializationMode", False)
     def exit_initialization_mode(self) -> bool:
         """Check the parameters and build the physics.
 
@@ -396,7 +380,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         t_next = self._t_next
         if t_next is None:
             return None
-        tol = _TIME_RTOL * max(abs(t_next), abs(t), h, self._h_last or 0.0)
+        tol = TIME_RTOL * max(abs(t_next), abs(t), h, self._h_last or 0.0)
         if abs(t - t_next) <= tol:
             return None
         where = "before" if t < t_next else "after"
@@ -422,7 +406,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
                                   "first",
                     INITIALISATION_MODE: "call fmi2ExitInitializationMode first"}[self.phase]
             self._refuse("fmi2DoStep", f"t={current_time!r} s, h={step_size!r} s: expected "
-                                       f"{_EXPECTED['fmi2DoStep']}; {hint}", mark_failed=False)
+                                       f"{EXPECTED['fmi2DoStep']}; {hint}", mark_failed=False)
             return False
         problem = self._time_problem(current_time, step_size)
         if problem is not None:
@@ -440,7 +424,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         self._h_last = step_size
         return True
 
-    @_fmi_entry("fmi2Terminate", None)
+    @fmi_entry("fmi2Terminate", None)
     def terminate(self) -> None:
         call = "fmi2Terminate"
         if self.phase == TERMINATED:
@@ -452,9 +436,9 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
             self.phase = TERMINATED
 
     # ------------------------------------------------------------------ state
-    @_fmi_entry("fmi2GetFMUstate", lambda: {_INVALID_STATE: "fmi2GetFMUstate failed"})
+    @fmi_entry("fmi2GetFMUstate", lambda: {INVALID_STATE: "fmi2GetFMUstate failed"})
     def _get_fmu_state(self) -> dict[str, Any]:
-        return {"tag": _STATE_TAG, "model": type(self).__name__, "v": dict(self.v),
+        return {"tag": STATE_TAG, "model": type(self).__name__, "v": dict(self.v),
                 "failed": self.failed, "initialized": self.initialized, "phase": self.phase,
                 "t_next": self._t_next, "h_last": self._h_last,
                 "attributes": {name: copy.deepcopy(getattr(self, name))
@@ -464,7 +448,7 @@ class TableSlave(Fmi2Slave, metaclass=_OnceSlaveMeta):
         """Why ``state`` is not a state of this FMU (or None)."""
         return state_problem(state, type(self).__name__, self.v, self.STATE_ATTRIBUTES)
 
-    @_fmi_entry("fmi2SetFMUstate", None)
+    @fmi_entry("fmi2SetFMUstate", None)
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         problem = self._state_problem(state)
         if problem is not None:
