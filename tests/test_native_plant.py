@@ -423,3 +423,19 @@ def test_packaged_start_values_are_applied_at_instantiation(fmu_path, tmp_path):
         fmu.freeInstance()
     assert any("cannot apply the packaged start values" in t and "x is an output, not a parameter" in t
                for t in texts), texts
+
+
+def test_the_native_header_takes_the_tables_value_references():
+    """VR_<name> is each variable's own value reference (Var.vr), and a table whose references
+    have a gap is refused: the C plant indexes its arrays by them."""
+    import dataclasses
+    import re as _re
+    from helixcosim.cosim.native_build import variables_header
+    from helixcosim.units import slave_class
+    table = slave_class("HelixPlant").VARIABLES
+    header = variables_header("guid")
+    got = dict(_re.findall(r"#define VR_(\w+) (\d+)", header))
+    assert got == {var.name: str(var.vr) for var in table}
+    gapped = tuple(dataclasses.replace(v, vr=v.vr + 1) if v.vr >= 3 else v for v in table)
+    with pytest.raises(ValueError, match="without gap"):
+        variables_header("guid", gapped)
