@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from helixcosim.cosim.contract import UNIT_MEMBERS, Unit, missing_members
-from helixcosim.cosim.contract import VarInfo
+from helixcosim.cosim.contract import UNIT_MEMBERS, Unit, VarInfo, missing_members
 from helixcosim.cosim.units import FmuUnit, InProcessUnit, load_python_unit
 
 EXTENDING = Path(__file__).parent / "data" / "extending"
@@ -108,3 +107,41 @@ def test_an_fmu_unit_keeps_the_contract(fmu_path, private_tmp):
         assert isinstance(unit, Unit) and missing_members(unit) == []
     finally:
         unit.free()
+
+
+def test_python_unit_base_keeps_the_contract():
+    """cosim.contract.PythonUnit: a subclass with VARIABLES and do_step is a Unit; its values
+    start at the declared starts and go back to them on reset; a table with a repeated value
+    reference is refused; a subclass without do_step says so when stepped."""
+    from helixcosim.cosim.contract import PythonUnit
+
+    class Ramp(PythonUnit):
+        model = "Ramp"
+        VARIABLES = (VarInfo("k", 0, "Real", "parameter", "fixed", "slope [1/s]", 2.0),
+                     VarInfo("u", 1, "Real", "input", "continuous", "offset [1]", 0.0),
+                     VarInfo("y", 2, "Real", "output", "discrete", "k t + u [1]", 0.0))
+
+        def do_step(self, t, h):
+            self.values["y"] = self.values["k"] * (t + h) + self.values["u"]
+
+    r = Ramp("r")
+    assert isinstance(r, Unit) and missing_members(r) == []
+    assert r.outputs() == ["y"]
+    r.initialize({"k": 3.0}, 0.0, 1.0)
+    r.setter(["u"])([0.5])
+    r.do_step(0.0, 0.25)
+    assert r.getter(["y", "k"])() == [3.0 * 0.25 + 0.5, 3.0]
+    r.messages.append((1, "a warning"))
+    r.reset()
+    assert r.get(["k", "u", "y"]) == [2.0, 0.0, 0.0] and r.messages == []
+
+    class Twice(PythonUnit):
+        VARIABLES = (VarInfo("a", 0, "Real", "output", "discrete", "a [1]", 0.0),
+                     VarInfo("b", 0, "Real", "output", "discrete", "b [1]", 0.0))
+    with pytest.raises(ValueError, match="Twice.VARIABLES"):
+        Twice("t")
+
+    class NoStep(PythonUnit):
+        VARIABLES = Ramp.VARIABLES
+    with pytest.raises(NotImplementedError, match="NoStep does not define do_step"):
+        NoStep("n").do_step(0.0, 0.1)

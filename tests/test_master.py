@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from helixcosim.cosim.contract import PythonUnit, VarInfo
 from helixcosim.cosim.master import run_scenario
 from helixcosim.cosim.scenario import Event, ScenarioError, load_scenario, parse_scenario
 
@@ -233,42 +234,15 @@ def test_unit_pool_reuses_instances_and_reproduces_runs(fmus):
     assert not np.array_equal(other.columns["plant.x"], fresh.columns["plant.x"])
 
 
-class ConstantSpin:
+class ConstantSpin(PythonUnit):
     """A minimal Python unit (the interface controllers use): outputs f_cmd = its parameter."""
 
-    def __init__(self, name):
-        from helixcosim.cosim.contract import VarInfo
-        self.name, self.model, self.messages = name, "ConstantSpin", []
-        self.variables = {"f": VarInfo("f", 0, "Real", "parameter", "fixed", "frequency [Hz]", 3.0),
-                          "f_cmd": VarInfo("f_cmd", 1, "Real", "output", "discrete", "command [Hz]")}
-        self.values = {"f": 3.0, "f_cmd": 0.0}
-
-    def outputs(self):
-        return ["f_cmd"]
-
-    def initialize(self, start_values, t0, stop=None):
-        self.values.update(start_values)
-
-    def setter(self, names):
-        return lambda values, time=None: self.values.update(zip(names, values))
-
-    def getter(self, names):
-        return lambda time=None: [self.values[n] for n in names]
-
-    def set(self, names, values, time=None):
-        self.setter(names)(values)
-
-    def get(self, names, time=None):
-        return self.getter(names)()
+    model = "ConstantSpin"
+    VARIABLES = (VarInfo("f", 0, "Real", "parameter", "fixed", "frequency [Hz]", 3.0),
+                 VarInfo("f_cmd", 1, "Real", "output", "discrete", "command [Hz]", 0.0))
 
     def do_step(self, t, h):
         self.values["f_cmd"] = self.values["f"]
-
-    def reset(self):
-        pass
-
-    def free(self):
-        pass
 
 
 def test_python_unit_in_the_loop(fmus):

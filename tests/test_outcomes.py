@@ -17,58 +17,34 @@ import pytest
 from helixcosim.cosim.master import INCOMPLETE_MARKER, RunResult, run_scenario
 from helixcosim.cosim.scenario import ScenarioError, parse_scenario
 from helixcosim.studies.study import read_run, run_sweep, write_sweep
-from helixcosim.cosim.contract import VarInfo
+from helixcosim.cosim.contract import PythonUnit, VarInfo
 
 NONE, TERMINATE, INVALID, BOTH, AT_START = range(5)
 H = 0.01
 
 
-class Outcomer:
+class Outcomer(PythonUnit):
     """A Python unit that follows the outcome contract; ``y`` = simulated time [s]."""
 
-    def __init__(self, name):
-        self.name, self.model, self.messages = name, "Outcomer", []
-        v = VarInfo
-        self.variables = {
-            "mode": v("mode", 0, "Integer", "parameter", "fixed", "event kind [1]", NONE),
-            "event_time": v("event_time", 1, "Real", "parameter", "fixed", "time of the event [s]", 1e9),
-            "event_time2": v("event_time2", 2, "Real", "parameter", "fixed", "time of the end (mode 3) [s]", 1e9),
-            "u": v("u", 3, "Real", "input", "continuous", "an input [1]", 0.0),
-            "y": v("y", 4, "Real", "output", "continuous", "time [s]"),
-            "valid": v("valid", 5, "Boolean", "output", "discrete", "inside the model [1]"),
-            "terminated": v("terminated", 6, "Boolean", "output", "discrete", "run ended [1]"),
-            "outcome": v("outcome", 7, "Integer", "output", "discrete", "first event code [1]"),
-            "outcome_time": v("outcome_time", 8, "Real", "output", "discrete", "first event time [s]"),
-        }
-        self.values = {}
-        self.reset()
-
-    def reset(self):
-        self.messages.clear()
-        self.values = {"mode": NONE, "event_time": 1e9, "event_time2": 1e9, "u": 0.0, "y": 0.0,
-                       "valid": True, "terminated": False, "outcome": 0, "outcome_time": 0.0}
-
-    def outputs(self):
-        return [n for n, i in self.variables.items() if i.causality == "output"]
+    model = "Outcomer"
+    VARIABLES = (
+        VarInfo("mode", 0, "Integer", "parameter", "fixed", "event kind [1]", NONE),
+        VarInfo("event_time", 1, "Real", "parameter", "fixed", "time of the event [s]", 1e9),
+        VarInfo("event_time2", 2, "Real", "parameter", "fixed", "time of the end (mode 3) [s]", 1e9),
+        VarInfo("u", 3, "Real", "input", "continuous", "an input [1]", 0.0),
+        VarInfo("y", 4, "Real", "output", "continuous", "time [s]", 0.0),
+        VarInfo("valid", 5, "Boolean", "output", "discrete", "inside the model [1]", True),
+        VarInfo("terminated", 6, "Boolean", "output", "discrete", "run ended [1]", False),
+        VarInfo("outcome", 7, "Integer", "output", "discrete", "first event code [1]", 0),
+        VarInfo("outcome_time", 8, "Real", "output", "discrete", "first event time [s]", 0.0),
+    )
 
     def initialize(self, start_values, t0, stop=None):
-        self.values.update(start_values)
+        super().initialize(start_values, t0, stop)
         self.values["y"] = t0
         if self.values["mode"] == AT_START:
             self.values["terminated"] = True
             self._event(1, t0, "the robot starts inside the magnet")
-
-    def setter(self, names):
-        return lambda values, time=None: self.values.update(zip(names, values))
-
-    def getter(self, names):
-        return lambda time=None: [self.values[n] for n in names]
-
-    def set(self, names, values, time=None):
-        self.setter(names)(values)
-
-    def get(self, names, time=None):
-        return self.getter(names)(time)
 
     def _event(self, code, t, what):
         if not self.values["outcome"]:
@@ -92,9 +68,6 @@ class Outcomer:
             val["terminated"] = True
             self.messages.append((1, f"the robot reached the magnet at t = {t1:.6g} s"))
         val["y"] = t1
-
-    def free(self):
-        pass
 
 
 class Half(Outcomer):

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
 
-__all__ = ["Unit", "VarInfo", "UNIT_MEMBERS", "missing_members"]
+__all__ = ["Unit", "VarInfo", "PythonUnit", "UNIT_MEMBERS", "missing_members"]
 
 
 @dataclass(frozen=True)
@@ -99,3 +99,55 @@ def missing_members(unit: Any) -> list[str]:
         elif m not in Unit.__annotations__ and not callable(getattr(unit, m)):
             missing.append(m)
     return missing
+
+
+class PythonUnit:
+    """A base that keeps :class:`Unit` for a Python unit whose values live in a dict.
+
+    A subclass declares ``model`` and ``VARIABLES`` (a tuple of :class:`VarInfo`, value
+    references written out) and writes :meth:`do_step`; it may extend :meth:`initialize` (check
+    its parameters, set its first outputs) and :meth:`reset` (call ``super()`` first).  The
+    values are ``self.values`` {name: value}, the starts after :meth:`reset`; ``self.messages``
+    is the log the master reads (status 1: a warning, the reason of an outcome event).
+    """
+
+    model: str = "PythonUnit"
+    VARIABLES: tuple[VarInfo, ...] = ()
+
+    def __init__(self, name: str):
+        self.name = name
+        self.messages: list[tuple[int, str]] = []
+        self.variables: dict[str, VarInfo] = {v.name: v for v in self.VARIABLES}
+        if len(self.variables) != len(self.VARIABLES) or len({v.vr for v in self.VARIABLES}) != len(self.VARIABLES):
+            raise ValueError(f"{type(self).__name__}.VARIABLES: two variables share a name or a value reference")
+        self.reset()
+
+    def reset(self) -> None:
+        self.messages.clear()
+        self.values: dict[str, Any] = {k: v.start for k, v in self.variables.items()}
+
+    def outputs(self) -> list[str]:
+        return [k for k, v in self.variables.items() if v.causality == "output"]
+
+    def initialize(self, start_values: Mapping[str, Any], t0: float, stop: float | None = None) -> None:
+        self.values.update(start_values)
+
+    def setter(self, names: Sequence[str]) -> Callable[..., None]:
+        names = tuple(names)
+        return lambda values, time=None: self.values.update(zip(names, values))
+
+    def getter(self, names: Sequence[str]) -> Callable[..., list]:
+        names = tuple(names)
+        return lambda time=None: [self.values[n] for n in names]
+
+    def set(self, names: Sequence[str], values: Sequence[Any], time: float | None = None) -> None:
+        self.setter(names)(values)
+
+    def get(self, names: Sequence[str], time: float | None = None) -> list:
+        return self.getter(names)()
+
+    def do_step(self, t: float, h: float) -> None:
+        raise NotImplementedError(f"{type(self).__name__} does not define do_step")
+
+    def free(self) -> None:
+        pass
