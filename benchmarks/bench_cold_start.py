@@ -1,4 +1,4 @@
-"""Benchmark (issue 12): what a new user waits for, side by side in one run.
+"""Benchmark: what a new user waits for, side by side in one run.
 
 - cold load: a fresh process extracts HelixPlant.fmu into a new folder, instantiates it,
   initialises it and takes one step (the process's wall time, interpreter start included, and
@@ -7,7 +7,7 @@
 - the first ``helixcosim run`` of a 2 s Fig. 2 scenario with an empty FMU folder (as after a fresh
   install: the three FMUs are built first) against the same run again (warm), each as a command.
 
-Targets (issue 12): cold load <= 1 s, fmpy simulate <= 3 s, first run / warm run <= 1.3.
+Targets: cold load <= 1 s, fmpy simulate <= 3 s, first run / warm run <= 1.3.
 
 Usage: python benchmarks/bench_cold_start.py [--repeat 3] [--json FILE]
 """

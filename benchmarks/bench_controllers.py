@@ -1,4 +1,4 @@
-"""Benchmark (issue 18): wall time per closed-loop step of each controller (PID, LQR, LQR with the
+"""Benchmark: wall time per closed-loop step of each controller (PID, LQR, LQR with the
 Kalman filter, MPC) beside the plant FMU's step, side by side in one run (the controllers'
 runs interleaved, best of ``--repeat`` per controller by mean controller step).
 

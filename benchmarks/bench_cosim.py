@@ -1,5 +1,5 @@
 """Benchmark: the Fig. 2 scenario through the three FMUs against the in-process run of the
-same physics (the same slave classes called directly, no FMI layer), side by side (issue 4).
+same physics (the same slave classes called directly, no FMI layer), side by side.
 
 Reports wall time, real-time factor and the ratio co-simulation / in-process (best of
 ``--repeat``, interleaved).  Targets: ratio <= 1.25 and >= 50x faster than real time on one core.

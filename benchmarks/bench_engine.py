@@ -1,4 +1,4 @@
-"""Benchmark: the study engine, side by side in one run (issue 15).
+"""Benchmark: the study engine, side by side in one run.
 
 1. The same sweep, the same sensitivity study and the same Sobol' study on a local cluster of one
    worker process and of two (target: two workers >= 1.8x one, each).  Each cluster is started and

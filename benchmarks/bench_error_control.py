@@ -1,4 +1,4 @@
-"""Benchmark (issue 24): the plant's error-controlled RK4 vs the former fixed policy, side by side.
+"""Benchmark: the plant's error-controlled RK4 vs the former fixed policy, side by side.
 
 Each built-in scenario is run in process twice, interleaved (best of ``--repeat``): with the default
 tolerances, and with ``rtol = atol = atol_angle = 1e30`` (no step is ever refined: the fixed

@@ -1,5 +1,5 @@
 """Benchmark: one global sensitivity study on a local Dask cluster of one worker process
-against two, side by side (issue 5).
+against two, side by side.
 
 The same Sobol' study (default: fig2 cut to 2 s, actuator.f and plant.eta1 varied, N = 32,
 so 128 scenario runs through the three FMUs) runs on each cluster.  Each worker is warmed

@@ -1,4 +1,4 @@
-"""Benchmark (issue 12): the plant's compiled C kernels, µs per right-hand side (with and without
+"""Benchmark: the plant's compiled C kernels, µs per right-hand side (with and without
 the Jacobian) and per RK4 substep of [x, S] with 4 sensitivities, and the real-time factor of
 20 s of Fig. 2 swimming; optionally side by side with the numba kernels they replaced.
 

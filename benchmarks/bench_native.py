@@ -1,4 +1,4 @@
-"""Benchmark (issue 25): the native C plant FMU (HelixPlantNative) against the pythonfmu
+"""Benchmark: the native C plant FMU (HelixPlantNative) against the pythonfmu
 HelixPlant, side by side in one run.
 
 - cold load: in a fresh process, the time from a fresh extraction of the FMU to the end of its
@@ -9,7 +9,7 @@ HelixPlant, side by side in one run.
 - fig2, 30 s, through the three FMUs (the master, Jacobi, h = 0.01 s) with each plant: wall time
   and real-time factor (simulated / wall).
 
-Targets (issue 25): native cold load <= 10 ms (pythonfmu: ~0.2 s); native step >= 20x faster.
+Targets: native cold load <= 10 ms (pythonfmu: ~0.2 s); native step >= 20x faster.
 
 Usage: python benchmarks/bench_native.py [--repeat 3] [--steps 2000] [--stop 30] [--json FILE]
 """

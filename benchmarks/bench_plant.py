@@ -1,4 +1,4 @@
-"""Benchmark: in-process plant integration at the paper's Fig. 2 conditions (issue 2).
+"""Benchmark: in-process plant integration at the paper's Fig. 2 conditions.
 
 20 s of swimming at 5 Hz in 5 Pa s (ideal radial control, p = 7.5 cm), with and
 without the analytic sensitivities for f, p, eta1, eta2, measured side by side

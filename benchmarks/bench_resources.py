@@ -1,4 +1,4 @@
-"""Benchmark: resource use of the FMUs and the orchestrator over many runs (issue 8).
+"""Benchmark: resource use of the FMUs and the orchestrator over many runs.
 
 Two measurements, each reported as a short table:
 

@@ -1,4 +1,4 @@
-"""The build stamp decides what `helixcosim build` and the runs rebuild (issue 12)."""
+"""The build stamp decides what `helixcosim build` and the runs rebuild."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""The FMUs in a C host, the way a non-Python FMI tool loads them (issue 13).
+"""The FMUs in a C host, the way a non-Python FMI tool loads them.
 
 ``tests/chost/fmi2host.c`` is compiled with the system C compiler against the FMI 2 headers fmpy
 ships (``fmpy/c-code``).  For each FMI 2 FMU: a fresh extraction, instantiate, initialise,

@@ -1,4 +1,4 @@
-"""Sensitivities through the closed loop (issue 17): the tangents carried along every connection
+"""Sensitivities through the closed loop: the tangents carried along every connection
 (tracker -> controller -> actuator -> plant -> tracker, units/TANGENTS.md) against central
 differences of whole closed-loop FMU co-simulations (tracker noise on, the same seed in every
 run, pixel rounding off), with the LQR and with the PID."""
@@ -42,7 +42,7 @@ def test_closed_loop_tangents_match_differences_of_whole_runs(fmu_dir, tmp_path,
     # the loop matters: each parameter moves the robot
     for j, q in enumerate(params):
         assert abs(st.analytic[:, :, j]).max() > 0, q
-    # the path metrics (issue 17): d(RMS)/dλ and d(max)/dλ from the tangents against central
+    # the path metrics: d(RMS)/dλ and d(max)/dλ from the tangents against central
     # differences of the metric over the same perturbed runs, beside the open-loop twin's
     assert [r["param"] for r in st.path] == params
     for r in st.path:

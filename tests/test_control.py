@@ -1,4 +1,4 @@
-"""Tests of helixcosim.control.controllers / helixcosim.control.closedloop (issue 6)."""
+"""Tests of helixcosim.control.controllers / helixcosim.control.closedloop."""
 import json
 
 import control as ct

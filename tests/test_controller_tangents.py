@@ -34,7 +34,7 @@ def direction_at(i: int, rng_seed: int = 0) -> dict[str, float]:
     return {n: float(w[j, 0] + w[j, 1] * np.sin(2.0 * t + j)) for j, n in enumerate(TAN_INPUTS)}
 
 
-#: paths the trajectory of inputs_at crosses a piece boundary of (issue 18): an arc entered from its
+#: paths the trajectory of inputs_at crosses a piece boundary of: an arc entered from its
 #: line, a left corner passed on its inside and a right corner passed round its outside (the
 #: waypoint's zero-radius arc), and both with the gain schedule switching to the gel's design
 PATHS = {

@@ -1,4 +1,4 @@
-"""Determinism (issue 8): the same scenario and seed give bit-identical result files run twice in
+"""Determinism: the same scenario and seed give bit-identical result files run twice in
 one process, in a fresh process (the ``helixcosim run`` command) and on Dask worker processes;
 and saving the state of all three FMUs mid-run and restoring it (also serialised to bytes and
 restored into new instances) continues bit-identically.

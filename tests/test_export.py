@@ -1,4 +1,4 @@
-"""The whole system in standard forms (issue 7): one FMU (fmpy's container) and an SSP package.
+"""The whole system in standard forms: one FMU (fmpy's container) and an SSP package.
 
 * ``export_fmu``: valid by ``fmpy validate`` with the container's three traps repaired, and its
   results in fmpy and in libcosim equal the orchestrator's Jacobi run of the same scenario (the
@@ -379,7 +379,7 @@ def test_ssp_round_trip_keeps_what_is_recorded(tmp_path, fmu_path, fmu_dir):
 
 
 def test_an_ssp_that_would_extract_too_much_is_refused(system_ssp, tmp_path, monkeypatch):
-    """Bounded work (issue 16): a package whose entries add up to more than the allowed bytes is
+    """Bounded work: a package whose entries add up to more than the allowed bytes is
     refused with the number and the variable that raises it, before anything is extracted."""
     with zipfile.ZipFile(system_ssp) as z:
         size = sum(i.file_size for i in z.infolist())

@@ -1,6 +1,6 @@
 """Long file: the answers of every model to FMI misuse, one section per kind of misuse.
 
-FMI call-order misuse (issue 8): a host that calls the FMUs out of order, with bad arguments
+FMI call-order misuse: a host that calls the FMUs out of order, with bad arguments
 or with a state that is not theirs gets a refusal, not a crash.
 
 What pythonfmu 0.7 lets an FMU report (found with a probe FMU, see the glue's TableSlave):

@@ -1,4 +1,4 @@
-"""The package as a user gets it (issue 12): a wheel installed non-editable in a fresh virtual
+"""The package as a user gets it: a wheel installed non-editable in a fresh virtual
 environment, used from a folder that is not the checkout.
 
 Every subcommand runs there, the FMUs it builds go to the user's cache folder, ``fmpy simulate``

@@ -1,4 +1,4 @@
-"""The compiled C kernels against the numba kernels they replaced (issue 12).
+"""The compiled C kernels against the numba kernels they replaced.
 
 ``tests/data/kernel_reference.npz`` holds, for six configurations (both drag-coefficient
 models, an interface the robot straddles, a left-handed helix, the absolute magnet position

@@ -1,4 +1,4 @@
-"""The FMUs in a second, independent FMI importer (issue 7): libcosim (Open Simulation Platform,
+"""The FMUs in a second, independent FMI importer: libcosim (Open Simulation Platform,
 C++ on the FMI Library, through libcosimpy) loads each FMU and the three wired together, and the
 results are compared with fmpy's (the orchestrator's) for the same inputs and steps.
 

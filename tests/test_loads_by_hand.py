@@ -1,4 +1,4 @@
-"""The plant's loads against hand calculations (issue 16): gravity, buoyancy and the magnetic
+"""The plant's loads against hand calculations: gravity, buoyancy and the magnetic
 pull and torque, each from the paper's geometry and a textbook formula written out here, never
 from the model's own arrays.
 

@@ -1,4 +1,4 @@
-"""The robot driven into the magnet (issue 24), as the `curve` scenario's open loop does: the
+"""The robot driven into the magnet, as the `curve` scenario's open loop does: the
 magnet travels along the plan without following the robot, the robot climbs towards it and, in
 the oil at 5 Pa s, reaches its 35 mm x 20 mm body after 46.7 s.
 

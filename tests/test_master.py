@@ -1,4 +1,4 @@
-"""The co-simulation master (issue 4): wiring by name, multi-rate stepping, events,
+"""The co-simulation master: wiring by name, multi-rate stepping, events,
 convergence to the in-process run, failures mid-run, scenario validation."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The native (C only) plant FMU, HelixPlantNative (issue 25), against the pythonfmu HelixPlant.
+"""The native (C only) plant FMU, HelixPlantNative, against the pythonfmu HelixPlant.
 
 Both FMUs run through fmpy with the same parameters and inputs; the native plant must equal the
 pythonfmu plant to 1e-12 relative (each array against its largest entry) on the states and the

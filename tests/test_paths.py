@@ -1,4 +1,4 @@
-"""Path following on curves and the medium change (issue 18): the nearest-point geometry of
+"""Path following on curves and the medium change: the nearest-point geometry of
 helixcosim.control.refpath against closed forms, monotone progress, refused waypoints, and the built-in
 controllers' targets in the loop (tracker noise and latency on, tracker seeds 1, 2 and 7)."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The plant's error-controlled step (issue 24): hp_step's embedded estimate, its refinement,
+"""The plant's error-controlled step: hp_step's embedded estimate, its refinement,
 the magnet as a body (contact ends the run), the admissibility checks (Reynolds, stall) and the
 HelixPlant FMU's outcome outputs (units/OUTCOMES.md)."""
 from __future__ import annotations

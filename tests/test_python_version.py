@@ -1,4 +1,4 @@
-"""The Python-version trap of the pythonfmu FMUs (issue 25).
+"""The Python-version trap of the pythonfmu FMUs.
 
 HelixPlant.fmu used to bundle its kernels as ``_libhelixplant.cpython-311-x86_64-linux-gnu.so``,
 which only Python 3.11 looks for; under 3.12 a host failed with ``No module named 'helixcosim'``

@@ -1,4 +1,4 @@
-"""Resource use (issue 8): many instantiate/run/free cycles of each FMU in one process with flat
+"""Resource use: many instantiate/run/free cycles of each FMU in one process with flat
 memory and no temporary folder left behind, and a 1-hour simulated run without drift in time or
 growth in memory.
 

@@ -1,4 +1,4 @@
-"""The robustness table (issue 17): d(RMS cross-track error)/dλ from the closed loop's tangents,
+"""The robustness table: d(RMS cross-track error)/dλ from the closed loop's tangents,
 checked against central differences of the RMS of whole closed-loop runs, open loop beside it."""
 from __future__ import annotations
 

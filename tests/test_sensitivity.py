@@ -1,4 +1,4 @@
-"""Local sensitivity studies (issue 5): the plant's analytic sensitivities against central
+"""Local sensitivity studies: the plant's analytic sensitivities against central
 differences of whole co-simulations, through the three FMUs."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""SSP parameter values that other tools apply (issue 25).
+"""SSP parameter values that other tools apply.
 
 libcosim's SSP loader applies the ParameterBindings inside each ``<ssd:Component>`` (names without
 the component's name) and ignores system-level dotted names; ``export_ssp`` writes the values

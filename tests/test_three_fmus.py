@@ -1,4 +1,4 @@
-"""The three FMUs in one fmpy process, wired by name (issue 3): the actuator drives the plant,
+"""The three FMUs in one fmpy process, wired by name: the actuator drives the plant,
 the tracker watches it, and the tangents (units/TANGENTS.md) carry the plant's sensitivities to
 f, p and the moment: the actuator seeds a direction, its magnet tangents feed the plant's input
 tangents (checked against central differences of whole runs)."""

@@ -55,7 +55,7 @@ chosen by the unit class; the waypoints are a string ``"x0 y0, x1 y1, ..."`` [m]
 ``controller = "module:attr"`` (an ``InputOutputSystem`` or a callable ``attr(dt) -> system``).
 ``helixcosim closed-loop --controller module:attr`` sets that parameter in the scenario.
 
-Issue 18: every unit's Boolean ``kalman`` puts the steady-state Kalman filter of
+Every unit's Boolean ``kalman`` puts the steady-state Kalman filter of
 :mod:`helixcosim.control.estimator` between the tracker's signals and the core system (hooked in
 :meth:`ControllerUnit._estimate`, one place); ``...:MpcUnit`` (``--controller mpc``) is the
 model-predictive controller of :mod:`helixcosim.control.mpc`.

@@ -1,4 +1,4 @@
-"""A steady-state Kalman filter between the tracker and any controller unit's core system (issue 18).
+"""A steady-state Kalman filter between the tracker and any controller unit's core system.
 
 The filter runs on the linearised plant + actuator (:func:`helixcosim.control.linearise.linearise`,
 states y [m], z [m], beta [rad], gamma [rad], psi_a [rad], theta_a [rad]; inputs the field-axis

@@ -1,4 +1,4 @@
-"""Model-predictive steering with python-control's optimal-control module (issue 18).
+"""Model-predictive steering with python-control's optimal-control module.
 
 :class:`MpcCore` is a receding-horizon controller on the linearised DISCRETE model at the
 camera period ``dt`` [s] (:func:`helixcosim.control.linearise.linearise`, sampled with ZOH), run by the

@@ -1,4 +1,4 @@
-"""The path metrics' derivatives along tangent directions (issue 17).
+"""The path metrics' derivatives along tangent directions.
 
 The distance of :func:`helixcosim.control.pathmetrics.path_metrics` to the path's nearest point, d =
 |(e_n, z − z_ref)|, is differentiated along the tangents of the plant's x, y, z (∂e_n/∂(x, y) =

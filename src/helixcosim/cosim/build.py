@@ -159,7 +159,7 @@ FMUS: dict[str, FmuSpec] = {
     "HelixPlant": FmuSpec("HelixPlant", "helixplant", "plant", compiled=True),
     "RpmActuator": FmuSpec("RpmActuator", "rpmactuator", "actuator"),
     "Tracker": FmuSpec("Tracker", "camtracker", "tracker"),
-    # the plant in C only (no Python in the FMU): units/plant/native, issue 25
+    # the plant in C only (no Python in the FMU): units/plant/native
     "HelixPlantNative": FmuSpec("HelixPlantNative", "helixplant", "plant", compiled=True,
                                 native=True, table_model="HelixPlant"),
 }

@@ -1,4 +1,4 @@
-"""How much a controller reduces the path error's sensitivity to each parameter (issue 17):
+"""How much a controller reduces the path error's sensitivity to each parameter:
 the RMS cross-track error's derivative d(RMS)/dλ from the closed loop's tangents, beside the
 open-loop twin's, and their ratio (the robustness figure).
 

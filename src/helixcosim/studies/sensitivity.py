@@ -1,6 +1,6 @@
 """Local sensitivities: the plant's analytic S = ∂x/∂λ (Eqs. 13–18, integrated with the state)
 checked against central differences of whole co-simulations, with the normalised sensitivities
-of Eq. 19 and a ranking of the parameters per state (issue 5, the paper's Fig. 5).
+of Eq. 19 and a ranking of the parameters per state (the paper's Fig. 5).
 
 The analytic run carries one tangent direction per parameter (``units/TANGENTS.md``): the unit that
 owns the parameter seeds it, and every connection carries its tangent, so the plant's state
@@ -376,7 +376,7 @@ def _controller_reference(scenario: Scenario) -> dict[str, Any] | None:
 
 
 def path_sensitivities(params, groups, refs, steps, ref, closed, opens, fd_runs) -> list[dict[str, Any]]:
-    """Per parameter: the RMS and maximum cross-track errors' derivatives (issue 17) from the
+    """Per parameter: the RMS and maximum cross-track errors' derivatives from the
     closed loop's tangents, checked against central differences of the same metric over the
     perturbed whole runs, beside the open-loop twin's (its tangents), and the reduction
     |open| / |closed| (the robustness figure, as in :mod:`helixcosim.studies.robustness`)."""
