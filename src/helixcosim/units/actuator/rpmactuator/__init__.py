@@ -15,7 +15,8 @@ from __future__ import annotations
 
 from .dipole import (MU0, DipoleGeometryError, dipole_field, field_axis_for_spin_axis, h_inverse,
                      h_matrix, rodrigues, spin_axis_for_field_axis)
-from .follower import FollowerLimits, FollowerState, parabola_response, ramp_response
+from .follower import FollowerState, parabola_response, ramp_response
+from .limits import FollowerLimits
 from .interface import INPUTS, OUTPUTS, PARAMETERS, STATE_OUTPUTS
 from .model import ActuatorState, RpmActuatorModel
 from .params import (PRESETS, ActuatorInputError, ActuatorInputs, ActuatorParameterError, ActuatorParams,

@@ -48,7 +48,8 @@ from numpy.typing import NDArray
 
 from .dipole import (MU0, DipoleGeometryError, cross3, norm3, perpendicular_unit, rodrigues,
                      spin_axis_for_field_axis, unit)
-from .follower import FollowerLimits, FollowerState, LimitSensitivities, advance
+from .follower import FollowerState, advance
+from .limits import FollowerLimits, LimitSensitivities
 from .interface import OUTPUTS, TANGENT_SEEDS
 from .params import (ActuatorInputError, ActuatorInputs, ActuatorParameterError, ActuatorParams,
                      WorkspaceError, mode_seed_problems)

@@ -11,7 +11,7 @@ import math
 from operator import sub
 from typing import NamedTuple, Sequence
 
-from .follower import FollowerLimits, LimitSensitivities
+from .limits import FollowerLimits, LimitSensitivities
 
 __all__ = ["Segment", "velocity_profile", "position_profile"]
 
