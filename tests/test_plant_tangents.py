@@ -279,3 +279,20 @@ def test_internal_magnet_tangents(unzip):
             np.testing.assert_array_equal(np.array(r.get(tan_names)).reshape(N_TAN, 6).T, T[i])
     finally:
         r.close()
+
+
+def test_active_directions_are_the_seeded_and_the_non_zero_ones():
+    """active_directions tests all directions at once: it must give exactly the directions that
+    are seeded, or whose state tangent or any magnet-derivative column is non-zero (a NaN
+    counts as non-zero: it must reach the kernel and be reported, never be skipped)."""
+    integ = PlantIntegrator(PlantModel(params("pm1_one_medium")), np.zeros(6), ("", "eta2", "", "", ""))
+    mag = MagnetState(np.array([0.0, 0.0, 0.07]), np.zeros(3), np.array([0.0, 18.89, 0.0]),
+                      np.array([-10.0, 0.0, 0.0]))
+    assert integ.active_directions(mag) == (1,)  # no magnet columns: only the seeded one
+    d = np.zeros((5, 12))
+    d[3, 7] = 1e-300  # a moment tangent of direction 3
+    assert integ.active_directions(tangent_magnet(mag, d)) == (1, 3)
+    integ.T[4, 0] = 2.0  # a state tangent of direction 0
+    assert integ.active_directions(tangent_magnet(mag, d)) == (0, 1, 3)
+    d[4, 11] = np.nan
+    assert integ.active_directions(tangent_magnet(mag, d)) == (0, 1, 3, 4)

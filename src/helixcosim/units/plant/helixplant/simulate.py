@@ -174,7 +174,13 @@ class PlantIntegrator:
         #: per direction, the z column of its seed (None: no seed)
         self._tan_seed = tuple(ITH + PLANT_PARAMS.index(p) if p else None
                                for p in self.tangent_params)
+        #: per direction, whether it is seeded (always integrated)
+        self._seeded = np.array([s is not None for s in self._tan_seed], dtype=bool)
         self.T = np.zeros((6, len(self.tangent_params)))
+        #: the magnet-derivative columns of a magnet without any: zero, made once (read only)
+        self._no_columns = tuple(np.zeros((3, len(self.tangent_params))) for _ in range(4))
+        for a in self._no_columns:
+            a.flags.writeable = False
         self._tan_sens: dict[tuple[int, ...], K.SensIndex] = {}
 
     def _tangent_sens(self, dirs: tuple[int, ...]) -> K.SensIndex:
@@ -196,7 +202,7 @@ class PlantIntegrator:
         n = len(self.tangent_params)
         D = (mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin)
         if n == 0 or all(np.shape(a) == (3, 0) for a in D):
-            return tuple(np.zeros((3, n)) for _ in D)
+            return self._no_columns
         for name, a in zip(("d_pos", "d_vel", "d_moment", "d_spin"), D):
             if np.shape(a) != (3, n):
                 raise ValueError(f"the magnet's {name} has shape {np.shape(a)}: the integrator has "
@@ -206,10 +212,17 @@ class PlantIntegrator:
     def active_directions(self, mag: MagnetState) -> tuple[int, ...]:
         """The directions whose columns must be integrated: seeded, with a non-zero magnet
         tangent or a non-zero state tangent (the others stay exactly zero)."""
-        D = self._magnet_columns(mag)
-        return tuple(d for d in range(len(self.tangent_params))
-                     if self._tan_seed[d] is not None or np.any(self.T[:, d] != 0.0)
-                     or any(np.any(a[:, d] != 0.0) for a in D))
+        return self._active(self._magnet_columns(mag))
+
+    def _active(self, D: tuple) -> tuple[int, ...]:
+        """:meth:`active_directions` of the magnet-derivative columns ``D`` (one test per array
+        over all directions at once, not per direction: this runs at every step)."""
+        if not self.tangent_params:
+            return ()
+        active = self._seeded | np.any(self.T != 0.0, axis=0)
+        for a in D:
+            active |= np.any(a != 0.0, axis=0)
+        return tuple(np.flatnonzero(active).tolist())
 
     def advance(self, h: float, mag: MagnetState, n: int | None = None) -> None:
         """Advance by ``h`` seconds with the magnet at ``mag`` at the step start (its tangent
@@ -261,10 +274,11 @@ class PlantIntegrator:
     def _columns(self, mag: MagnetState):
         """The kernel's columns for this step: (directions, x, T, the magnet-derivative columns
         D, the SensIndex), x and T copies of the directions integrated."""
-        dirs = self.active_directions(mag)
+        D = self._magnet_columns(mag)
+        dirs = self._active(D)
         c = np.ascontiguousarray
         cols = list(dirs)
-        D = tuple(c(a[:, cols]) for a in self._magnet_columns(mag))
+        D = tuple(c(a[:, cols]) for a in D)
         return dirs, self.x.copy(), c(self.T[:, cols]), D, self._tangent_sens(dirs)
 
     def _store(self, dirs, x: np.ndarray, T: np.ndarray) -> None:
