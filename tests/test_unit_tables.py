@@ -226,3 +226,15 @@ def test_fmi3_keeps_the_value_references():
     root = fromstring(tostring(slave.to_xml({})))
     got = {node.get("name"): int(node.get("valueReference")) for node in root.find("ModelVariables")}
     assert got == {**table, "time": max(table.values()) + 1}
+
+
+@pytest.mark.parametrize("names", [(), ("eta1",), ("eta1", "magnet_x", "eta1"), ["rho1", "eta2"]])
+def test_values_and_check_finite_read_the_names_in_order(names):
+    slave = slave_class("HelixPlant")(instance_name="p", resources=None)
+    slave.v.update(eta1=3.0, magnet_x=-1.5, rho1=900.0, eta2=7.0)
+    assert slave.values(names) == [slave.v[n] for n in names]
+    slave.check_finite(names)  # all finite: no error
+    if names:
+        slave.v[names[-1]] = float("nan")
+        with pytest.raises(glue.FmuInputError, match=f"^{names[-1]} = nan is not finite"):
+            slave.check_finite(names)

@@ -128,7 +128,7 @@ class RpmActuator(glue.TableSlave):
     def _input_tangents(self) -> dict[str, list[float]] | None:
         """The held input tangents, input -> [d u/dλ_k for k], or None when all are 0."""
         v = self.v
-        if not any(v[n] for n in _TANGENT_INPUT_NAMES):
+        if not any(self.values(_TANGENT_INPUT_NAMES)):
             return None
         return {u: [v[n] for n in names] for u, names in _TANGENT_INPUTS}
 

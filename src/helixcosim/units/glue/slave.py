@@ -9,7 +9,9 @@ instance state (:mod:`.fmustate`); its model description is completed by
 from __future__ import annotations
 
 import copy
+import functools
 import math
+import operator
 import traceback
 from typing import Any, Callable, ClassVar, Sequence
 from xml.etree.ElementTree import Element
@@ -31,6 +33,18 @@ _FMI_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": 
 
 #: the file in an FMU's resources with packaged parameter start values (name -> value)
 STARTS_FILE = "helixcosim_starts.json"
+
+
+@functools.lru_cache(maxsize=256)
+def _picker(names: tuple[str, ...]) -> Callable[[dict], tuple]:
+    """A function taking the values of ``names`` from a dict as a tuple (an ``itemgetter``, made
+    once per tuple of names: the slaves read the same inputs at every step)."""
+    if len(names) == 1:  # itemgetter of one name gives the value, not a tuple
+        name = names[0]
+        return lambda v: (v[name],)
+    if not names:
+        return lambda v: ()
+    return operator.itemgetter(*names)
 
 
 class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
@@ -288,13 +302,13 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         return setter
 
     def values(self, names: Sequence[str]) -> list[Any]:
-        return [self.v[n] for n in names]
+        """The values of the variables ``names``, in that order."""
+        return list(_picker(tuple(names))(self.v))
 
     # ---------------------------------------------------------------- checks
     def check_finite(self, names: Sequence[str]) -> None:
         """Raise :class:`FmuInputError` naming the first non-finite variable."""
-        v = self.v
-        values = [v[n] for n in names]
+        values = _picker(tuple(names))(self.v)
         if math.isfinite(sum(values)):  # the usual case in one pass (a NaN or inf propagates;
             return                      # an overflowing sum of finite values falls through)
         for n, x in zip(names, values):

@@ -219,6 +219,8 @@ class PlantIntegrator:
         over all directions at once, not per direction: this runs at every step)."""
         if not self.tangent_params:
             return ()
+        if D is self._no_columns and not self._seeded.any() and not self.T.any():
+            return ()  # the open-loop case: nothing seeded, no columns, T zero (a NaN is truthy)
         active = self._seeded | np.any(self.T != 0.0, axis=0)
         for a in D:
             active |= np.any(a != 0.0, axis=0)
