@@ -39,6 +39,8 @@ _INPUT_NAMES = tuple(name for name, *_ in INPUTS)
 _TANGENT_INPUTS = tuple((u, tuple(tangents.tangent_name(k, u) for k in range(N_TAN)))
                         for u in _INPUT_NAMES)
 _TANGENT_INPUT_NAMES = tangents.tangent_names(_INPUT_NAMES)
+#: every input, checked finite at each step
+_CHECKED_INPUTS = _INPUT_NAMES + _TANGENT_INPUT_NAMES
 #: the tangent outputs tan{k}_magnet_*, direction by direction
 TANGENT_OUTPUT_NAMES = tangents.tangent_names(TANGENT_STATE_NAMES)
 _UNITS = {name: unit for name, unit, *_ in INPUTS + OUTPUTS}
@@ -133,7 +135,7 @@ class RpmActuator(glue.TableSlave):
         return {u: [v[n] for n in names] for u, names in _TANGENT_INPUTS}
 
     def step(self, t: float, h: float) -> None:
-        self.check_finite(_INPUT_NAMES + _TANGENT_INPUT_NAMES)
+        self.check_finite(_CHECKED_INPUTS)
         try:
             # the table holds every input as a float, checked finite just above
             state, warnings = self.model.step(self.state, ActuatorInputs(self.v), h,

@@ -25,6 +25,8 @@ _INPUT_NAMES = tuple(name for name, *_ in camtracker.INPUTS)
 _PARAM_NAMES = tuple(name for name, *_ in camtracker.PARAMETERS)
 _PARAM_TYPES = {name: typ for name, _, _, _, typ in camtracker.PARAMETERS}
 _TANGENT_INPUT_NAMES = tangents.tangent_names(camtracker.TANGENT_INPUT_NAMES)  # k-major, as x..gamma
+#: every input, checked finite at each step
+_CHECKED_INPUTS = _INPUT_NAMES + _TANGENT_INPUT_NAMES
 _UNITS = {name: unit for name, unit, *_ in camtracker.INPUTS + camtracker.OUTPUTS}
 _QUANT_NOTE = ("0 with quantisation on (rounding to pixels has derivative 0; set the camera "
                "resolution to inf to turn it off) except along a fov or resolution, where the "
@@ -118,7 +120,7 @@ class Tracker(glue.TableSlave):
         self.v.update(self._tangent_outputs())
 
     def step(self, t: float, h: float) -> None:
-        self.check_finite(_INPUT_NAMES + _TANGENT_INPUT_NAMES)
+        self.check_finite(_CHECKED_INPUTS)
         x, y, z, alpha, beta, gamma = self.values(_INPUT_NAMES)
         tan = np.array(self.values(_TANGENT_INPUT_NAMES), dtype=float).reshape(N_TAN, 6)
         try:

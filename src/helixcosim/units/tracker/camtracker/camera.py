@@ -272,6 +272,12 @@ class Camera:
         self.shown: Frame | None = None
         self.valid = False
         self._tol = TIME_TOLERANCE * config.period
+        #: made once for :meth:`capture`: the lab coordinates seen, d(pixel)/d(seed) per
+        #: direction, and the directions whose seed is a noise amplitude (direction, field)
+        self._axes = list(config.axes)
+        self._dpixel = np.array([config.dpixel(f) for f in self.seeds], dtype=float)
+        self._noise_seeds = tuple((j, f) for j, f in enumerate(self.seeds)
+                                  if f in ("sigma", "outlier_sigma", "axis_sigma"))
 
     # ------------------------------------------------------------ scheduling
     def frame_time(self, k: int) -> float:
@@ -330,22 +336,25 @@ class Camera:
             meas = meas + c.outlier_sigma * n[2:4]
         ax = projected_axis(axis, c.axes, c.axis_sigma * n[4:6])
         n_dir = len(self.seeds)
-        axes = list(c.axes)
-        dmeas = (np.zeros((n_dir, 2)) if dposition is None
-                 else np.array(dposition, dtype=float).reshape(n_dir, 3)[:, axes])
+        axes = self._axes
         dax = (np.zeros((n_dir, 2)) if daxis is None
                else np.array(daxis, dtype=float).reshape(n_dir, 3)[:, axes])
-        for j, field in enumerate(self.seeds):
-            if field == "sigma":
+        if dposition is not None:  # (its shape checked even when the rounding replaces it)
+            dmeas = np.array(dposition, dtype=float).reshape(n_dir, 3)[:, axes]
+        if c.pixel > 0.0:  # rounding: derivative 0 w.r.t. the value; the pixel centre moves
+            index = np.rint(meas / c.pixel)
+            dmeas = np.multiply.outer(self._dpixel, index)  # row j: index * d(pixel)/d(seed j)
+            meas = quantise(meas, c.pixel)
+        elif dposition is None:
+            dmeas = np.zeros((n_dir, 2))
+        # the noise amplitudes' tangents: the position's replaced by the rounding's above
+        for j, field in self._noise_seeds:
+            if field == "sigma" and c.pixel == 0.0:
                 dmeas[j] += n[0:2]
-            elif field == "outlier_sigma" and outlier:
+            elif field == "outlier_sigma" and outlier and c.pixel == 0.0:
                 dmeas[j] += n[2:4]
             elif field == "axis_sigma":
                 dax[j] += n[4:6]
-        if c.pixel > 0.0:  # rounding: derivative 0 w.r.t. the value; the pixel centre moves
-            index = np.rint(meas / c.pixel)
-            dmeas = np.array([index * c.dpixel(field) for field in self.seeds]).reshape(n_dir, 2)
-            meas = quantise(meas, c.pixel)
         t_k = self.frame_time(k)
         return Frame(index=k, t_capture=t_k, t_visible=t_k + c.latency, dropped=dropped,
                      outlier=outlier, position=meas, axis=ax, dposition=dmeas, daxis=dax)
