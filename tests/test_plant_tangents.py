@@ -296,3 +296,10 @@ def test_active_directions_are_the_seeded_and_the_non_zero_ones():
     assert integ.active_directions(tangent_magnet(mag, d)) == (0, 1, 3)
     d[4, 11] = np.nan
     assert integ.active_directions(tangent_magnet(mag, d)) == (0, 1, 3, 4)
+
+
+def test_step_opts_made_once_per_max_substeps():
+    model = PlantModel(params("pm1_one_medium", max_step=2e-3))
+    a, b = model.step_opts(50), model.step_opts(7)
+    assert model.step_opts(50) is a and a is not b
+    assert (a.max_substeps, b.max_substeps, a.max_step, a.rtol) == (50, 7, 2e-3, model.params.rtol)

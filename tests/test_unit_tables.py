@@ -236,5 +236,7 @@ def test_values_and_check_finite_read_the_names_in_order(names):
     slave.check_finite(names)  # all finite: no error
     if names:
         slave.v[names[-1]] = float("nan")
-        with pytest.raises(glue.FmuInputError, match=f"^{names[-1]} = nan is not finite"):
+        # (the FMU's own copy of the glue: its FmuInputError, a ValueError)
+        with pytest.raises(ValueError, match=f"^{names[-1]} = nan is not finite") as err:
             slave.check_finite(names)
+        assert type(err.value).__name__ == "FmuInputError"

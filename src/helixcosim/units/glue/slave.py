@@ -235,6 +235,9 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
 
     def _assign(self, call: str, var: Var, value: Any) -> None:
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
+        if var.causality == "input" and self.phase == INITIALISED and self.failed is None:
+            self.v[var.name] = PY_TYPES[var.type](value)  # the usual case (every step's inputs)
+            return
         if var.causality not in ("parameter", "input"):
             self._refuse(call, f"{var.name} is {article(var.causality)} {var.causality} and cannot "
                                f"be set (attempted {value!r})")

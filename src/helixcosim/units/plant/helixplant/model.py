@@ -218,6 +218,7 @@ class PlantModel:
         if problems:
             raise ValueError("; ".join(problems))
         self.params = params
+        self._step_opts: dict[int, K.StepOpts] = {}
         geom = params.geometry
         self.disc = disc = discretise(geom, int(params.n_segments))
         ct, cn = local_coefficients(geom, params.drag_model, 1.0)
@@ -343,7 +344,14 @@ class PlantModel:
         return g, (J if jac else None), info
 
     def step_opts(self, max_substeps: int) -> K.StepOpts:
-        """The options of the error-controlled step (``hp_step``) for these parameters."""
+        """The options of the error-controlled step (``hp_step``) for these parameters, made
+        once per ``max_substeps`` (the kernel only reads them; do not change the one returned)."""
+        opts = self._step_opts.get(max_substeps)
+        if opts is None:
+            opts = self._step_opts[max_substeps] = self._new_step_opts(max_substeps)
+        return opts
+
+    def _new_step_opts(self, max_substeps: int) -> K.StepOpts:
         p, geom = self.params, self.params.geometry
         return K.StepOpts(float(p.rtol), float(p.atol), float(p.atol_angle), float(p.max_step),
                           int(max_substeps), float(p.magnet_radius), float(p.magnet_height),

@@ -201,7 +201,8 @@ class PlantIntegrator:
         (none given: zero; an integrator without directions ignores any)."""
         n = len(self.tangent_params)
         D = (mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin)
-        if n == 0 or all(np.shape(a) == (3, 0) for a in D):
+        if n == 0 or (np.shape(mag.d_pos) == (3, 0) and np.shape(mag.d_vel) == (3, 0)
+                      and np.shape(mag.d_moment) == (3, 0) and np.shape(mag.d_spin) == (3, 0)):
             return self._no_columns
         for name, a in zip(("d_pos", "d_vel", "d_moment", "d_spin"), D):
             if np.shape(a) != (3, n):
