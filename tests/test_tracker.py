@@ -545,3 +545,21 @@ def test_two_instances_independent(tracker):
     for name in ALL_OUTPUTS:
         np.testing.assert_array_equal([r[name] for r in rows_a], solo_a[name], err_msg=name)
         np.testing.assert_array_equal([r[name] for r in rows_b], solo_b[name], err_msg=name)
+
+
+def test_advance_says_when_the_outputs_may_have_changed():
+    """StereoTracker.advance returns False only when no frame became visible (and the tangents
+    did not turn on): the slave then keeps its published outputs, so they must be unchanged."""
+    values = dict(camtracker.default_parameters(), cam1_p_drop=0.3, cam2_latency=0.05)
+    tr = camtracker.StereoTracker.from_parameters(values, ("", "cam1_sigma"))
+    h, seen = 1.0 / 250.0, set()
+    before = (tr.outputs(), {k: v.tolist() for k, v in tr.output_tangents().items()})
+    for k in range(300):
+        dpos = np.full((2, 3), 1e-3 * k) if k > 150 else None
+        changed = tr.advance(k * h, h, (1e-3 * k, 0.0, 2e-4 * k), (0.0, 0.01 * k, 0.0), dpos)
+        after = (tr.outputs(), {n: v.tolist() for n, v in tr.output_tangents().items()})
+        seen.add(changed)
+        if not changed:
+            assert after == before, k
+        before = after
+    assert seen == {True, False}

@@ -124,9 +124,12 @@ class Tracker(glue.TableSlave):
         x, y, z, alpha, beta, gamma = self.values(_INPUT_NAMES)
         tan = np.array(self.values(_TANGENT_INPUT_NAMES), dtype=float).reshape(N_TAN, 6)
         try:
-            self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), tan[:, :3], tan[:, 3:])
+            changed = self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), tan[:, :3],
+                                         tan[:, 3:])
         except ValueError as exc:  # a refused input or step (the message names it)
             raise glue.FmuInputError(str(exc)) from None
+        if not changed:  # no frame became visible: the outputs hold (sample and hold)
+            return
         self.v.update(self.model.outputs())
         if self.model.tangents_active:  # else every tangent output is still the 0 of setup()
             self.v.update(self._tangent_outputs())

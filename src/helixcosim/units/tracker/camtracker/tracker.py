@@ -302,7 +302,7 @@ class StereoTracker:
 
     def advance(self, t: float, h: float, position: Sequence[float],
                 angles: Sequence[float], dposition: np.ndarray | None = None,
-                dangles: np.ndarray | None = None) -> None:
+                dangles: np.ndarray | None = None) -> bool:
         """Run both cameras over the communication step ``[t, t + h)``.
 
         Parameters
@@ -318,6 +318,12 @@ class StereoTracker:
         dposition, dangles : array, shape (n_tan, 3), optional
             Their tangents held over the step (row k: direction k; default 0) [m, rad per unit
             of λ_k].  Frames taken in the step capture them with the pose.
+
+        Returns
+        -------
+        bool
+            Whether :meth:`outputs` or :meth:`output_tangents` may have changed: a camera made a
+            frame visible, or the tangents became active (False: both are as before the step).
 
         Raises
         ------
@@ -347,15 +353,18 @@ class StereoTracker:
                    if not math.isfinite(val)]
             raise ValueError(f"{bad[0]} is not finite")
         axis = helix_axis(*ang)
+        changed = False
         if not self.tangents_active and (dpos.any() or dang.any()):
-            self.tangents_active = True
+            self.tangents_active = changed = True
         if self.tangents_active:
             daxis = dhelix_axis(*ang, dang)
         else:  # all zero: the frames get zero tangents without the work
             dpos = daxis = None
         t_end = t + h
         for cam in self.cams:
-            cam.advance(t, t_end, pos, axis, dpos, daxis)
+            if cam.advance(t, t_end, pos, axis, dpos, daxis):
+                changed = True
+        return changed
 
     def outputs(self) -> dict[str, float | int | bool]:
         """The tracker's outputs and locals, named as in :data:`OUTPUTS` and :data:`LOCALS`."""
