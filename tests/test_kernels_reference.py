@@ -49,3 +49,23 @@ def test_compiled_kernels_equal_the_numba_reference(name):
         assert scale > 0, key
         err = float(np.abs(got - ref).max()) / scale
         assert err <= 1e-12, f"{key}: relative difference {err:.3e}"
+
+
+def test_small_kernels_return_their_own_arrays_and_name_a_bad_argument():
+    """rodrigues, rotation, stalled and reynolds pass their arguments through per-thread scratch
+    buffers: a result must never be the scratch itself (a later call would overwrite it), any
+    shape of the right number of values is accepted, and a wrong size is named."""
+    from helixcosim.units.plant.helixplant import kernels as K
+    R1 = K.rodrigues([0.1, 0.2, 0.3])
+    keep = R1.copy()
+    R2 = K.rodrigues(np.array([[1.0], [0.0], [0.0]]))
+    assert np.array_equal(R1, keep) and not np.array_equal(R1, R2)
+    (Ra, dRa), (Rb, _) = K.rotation(0.1, 0.2, 0.3, True), K.rotation(0.0, 0.0, 0.0, False)
+    assert np.array_equal(Rb, np.eye(3)) and not np.array_equal(Ra, Rb) and dRa.any()
+    x = np.arange(6.0)
+    assert K.stalled(x, x.copy(), [0.0, 1.0, 0.0]) and not K.stalled(x, x + 1e-300, [0.0, 1.0, 0.0])
+    assert not K.stalled(x, x, np.zeros(3))
+    with pytest.raises(ValueError, match="x_after must have 6 elements"):
+        K.stalled(x, x[:5], [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match="phi must have 3 elements"):
+        K.rodrigues([1.0, 2.0])

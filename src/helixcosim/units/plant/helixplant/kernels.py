@@ -229,6 +229,11 @@ class _Scratch(threading.local):
         self.pS = self.S.ctypes.data
         self.done = ctypes.c_int64(0)
         self.pdone = ctypes.addressof(self.done)
+        # the small kernels' arguments: three 6-vectors in, a 3x3 and a 3x3x3 out
+        self.a, self.b, self.c = np.zeros(6), np.zeros(6), np.zeros(6)
+        self.R, self.dR = np.zeros((3, 3)), np.zeros((3, 3, 3))
+        self.pa, self.pb, self.pc = self.a.ctypes.data, self.b.ctypes.data, self.c.ctypes.data
+        self.pR, self.pdR = self.R.ctypes.data, self.dR.ctypes.data
 
 
 _SCR = _Scratch()
@@ -373,18 +378,32 @@ def body_distance(p, c, axis, radius: float, height: float) -> float:
                                  float(height))
 
 
+def _scratch_in(buf: np.ndarray, v, n: int, name: str) -> None:
+    """Copy ``v`` (``n`` numbers) into the start of the scratch buffer ``buf``, or raise the
+    error :func:`_vec` raises (the small kernels read their inputs from the thread's scratch:
+    a copy costs less than asking numpy for the address of a new array)."""
+    try:
+        buf[:n] = v
+    except (ValueError, TypeError):  # another shape of n numbers, or the error naming the argument
+        buf[:n] = _vec(v, n, name).ravel()
+
+
 def reynolds(U, head_sigma: float, length: float, ma) -> float:
     """The robot's Reynolds number |U| length rho / eta (``hp_reynolds``), rho and eta of the
     medium the head is in (mixed linearly by its medium-2 weight ``head_sigma``)."""
     ma = _model(ma)
-    U = _vec(U, 3, "U")
-    return _LIB.hp_reynolds(ma.ref, _ptr(U), float(head_sigma), float(length))
+    s = _SCR
+    _scratch_in(s.a, U, 3, "U")
+    return _LIB.hp_reynolds(ma.ref, s.pa, float(head_sigma), float(length))
 
 
 def stalled(x_before, x_after, M) -> bool:
     """True when the six states are bit-identical over a step while the moment ``M`` is non-zero."""
-    a, b, M = _vec(x_before, 6, "x_before"), _vec(x_after, 6, "x_after"), _vec(M, 3, "M")
-    return bool(_LIB.hp_stalled(_ptr(a), _ptr(b), _ptr(M)))
+    s = _SCR
+    _scratch_in(s.a, x_before, 6, "x_before")
+    _scratch_in(s.b, x_after, 6, "x_after")
+    _scratch_in(s.c, M, 3, "M")
+    return bool(_LIB.hp_stalled(s.pa, s.pb, s.pc))
 
 
 def resistance_body(x, spin, ma) -> np.ndarray:
@@ -401,9 +420,9 @@ def resistance_body(x, spin, ma) -> np.ndarray:
 
 def rotation(a, b, c, want_d):
     """R = Rz(c) Ry(b) Rx(a) and dR/d(a, b, c) (zeros unless ``want_d``), shapes (3, 3), (3, 3, 3)."""
-    R, dR = np.empty((3, 3)), np.empty((3, 3, 3))
-    _LIB.hp_rotation(float(a), float(b), float(c), bool(want_d), _ptr(R), _ptr(dR))
-    return R, dR
+    s = _SCR
+    _LIB.hp_rotation(float(a), float(b), float(c), bool(want_d), s.pR, s.pdR)
+    return s.R.copy(), s.dR.copy()
 
 
 def dipole_field(d, M, want_jac):
@@ -426,10 +445,10 @@ def dipole_force(d, M, m, want_jac):
 
 def rodrigues(phi) -> np.ndarray:
     """exp([φ]x), the rotation by |φ| about φ/|φ|."""
-    out = np.empty((3, 3))
-    phi = _vec(phi, 3, "phi")  # held until the call returns
-    _LIB.hp_rodrigues(_ptr(phi), _ptr(out))
-    return out
+    s = _SCR
+    _scratch_in(s.a, phi, 3, "phi")
+    _LIB.hp_rodrigues(s.pa, s.pR)
+    return s.R.copy()
 
 
 def left_jacobian(phi) -> np.ndarray:

@@ -179,7 +179,8 @@ class PlantIntegrator:
         self.T = np.zeros((6, len(self.tangent_params)))
         #: the magnet-derivative columns of a magnet without any: zero, made once (read only)
         self._no_columns = tuple(np.zeros((3, len(self.tangent_params))) for _ in range(4))
-        for a in self._no_columns:
+        self._empty_columns = tuple(np.zeros((3, 0)) for _ in range(4))
+        for a in self._no_columns + self._empty_columns:
             a.flags.writeable = False
         self._tan_sens: dict[tuple[int, ...], K.SensIndex] = {}
 
@@ -279,6 +280,8 @@ class PlantIntegrator:
         D, the SensIndex), x and T copies of the directions integrated."""
         D = self._magnet_columns(mag)
         dirs = self._active(D)
+        if not dirs:  # no column to integrate: the kernel gets empty ones
+            return dirs, self.x.copy(), np.zeros((6, 0)), self._empty_columns, self._tangent_sens(dirs)
         c = np.ascontiguousarray
         cols = list(dirs)
         D = tuple(c(a[:, cols]) for a in D)
