@@ -240,3 +240,18 @@ def test_values_and_check_finite_read_the_names_in_order(names):
         with pytest.raises(ValueError, match=f"^{names[-1]} = nan is not finite") as err:
             slave.check_finite(names)
         assert type(err.value).__name__ == "FmuInputError"
+
+
+def test_set_real_of_inputs_stops_assigning_after_a_refusal():
+    """fmi2SetReal assigns a healthy initialised instance's inputs at once; a refused reference
+    in the same call marks the instance failed, and the inputs after it are refused, not set."""
+    slave = slave_class("HelixPlant")(instance_name="p", resources=None)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    assert slave.exit_initialization_mode()
+    vr = {v.name: v.vr for v in slave.VARIABLES}
+    slave.set_real([vr["magnet_x"], vr["magnet_y"]], [0.01, 0.02])
+    assert (slave.v["magnet_x"], slave.v["magnet_y"], slave.failed) == (0.01, 0.02, None)
+    slave.set_real([vr["magnet_x"], vr["vx"], vr["magnet_y"]], [0.03, 1.0, 0.04])  # vx: an output
+    assert slave.v["magnet_x"] == 0.03 and slave.v["magnet_y"] == 0.02 and slave.v["vx"] != 1.0
+    assert slave.failed is not None and "vx is an output" in slave.failed

@@ -225,13 +225,20 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         return out
 
     def _set(self, call: str, typ: str, vrs, values) -> None:
-        spec = self._spec
+        spec, v, conv = self._spec, self.v, PY_TYPES[typ]
+        # the usual case, inputs of a healthy initialised instance, assigned here at once (what
+        # _assign would do); anything else, and everything after a refusal, through _assign
+        inputs_ok = self.phase == INITIALISED and self.failed is None
         for vr, value in zip(vrs, values):
             var = spec.get(vr)
             if var is None or var.type != typ:
                 self._bad_reference(call, vr, typ)
+                inputs_ok = False
+            elif inputs_ok and var.causality == "input":
+                v[var.name] = conv(value)
             else:
                 self._assign(call, var, value)
+                inputs_ok = inputs_ok and self.failed is None
 
     def _assign(self, call: str, var: Var, value: Any) -> None:
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
