@@ -9,9 +9,7 @@ instance state (:mod:`.fmustate`); its model description is completed by
 from __future__ import annotations
 
 import copy
-import functools
 import math
-import operator
 import traceback
 from typing import Any, Callable, ClassVar, Sequence
 from xml.etree.ElementTree import Element
@@ -24,7 +22,7 @@ from .lifecycle import EXPECTED, INITIALISATION_MODE, INITIALISED, INSTANTIATED,
 from .model_description import complete_model_description
 from .pythonfmu_fixes import OnceSlaveMeta, guard_library_exit, register_at
 from .reporting import article, fmi_entry, safe_text
-from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems
+from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems, value_picker
 
 __all__ = ["TableSlave", "STARTS_FILE"]
 
@@ -33,18 +31,6 @@ _FMI_CLASSES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": 
 
 #: the file in an FMU's resources with packaged parameter start values (name -> value)
 STARTS_FILE = "helixcosim_starts.json"
-
-
-@functools.lru_cache(maxsize=256)
-def _picker(names: tuple[str, ...]) -> Callable[[dict], tuple]:
-    """A function taking the values of ``names`` from a dict as a tuple (an ``itemgetter``, made
-    once per tuple of names: the slaves read the same inputs at every step)."""
-    if len(names) == 1:  # itemgetter of one name gives the value, not a tuple
-        name = names[0]
-        return lambda v: (v[name],)
-    if not names:
-        return lambda v: ()
-    return operator.itemgetter(*names)
 
 
 class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
@@ -226,8 +212,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
 
     def _set(self, call: str, typ: str, vrs, values) -> None:
         spec, v, conv = self._spec, self.v, PY_TYPES[typ]
-        # the usual case, inputs of a healthy initialised instance, assigned here at once (what
-        # _assign would do); anything else, and everything after a refusal, through _assign
+        # inputs of a healthy initialised instance at once (as _assign would); the rest through it
         inputs_ok = self.phase == INITIALISED and self.failed is None
         for vr, value in zip(vrs, values):
             var = spec.get(vr)
@@ -244,8 +229,7 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
         if var.causality == "input" and self.phase == INITIALISED and self.failed is None:
             self.v[var.name] = PY_TYPES[var.type](value)  # the usual case (every step's inputs)
-            return
-        if var.causality not in ("parameter", "input"):
+        elif var.causality not in ("parameter", "input"):
             self._refuse(call, f"{var.name} is {article(var.causality)} {var.causality} and cannot "
                                f"be set (attempted {value!r})")
         elif self.phase == TERMINATED:
@@ -311,14 +295,13 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
 
         return setter
 
-    def values(self, names: Sequence[str]) -> list[Any]:
-        """The values of the variables ``names``, in that order."""
-        return list(_picker(tuple(names))(self.v))
+    def values(self, names: Sequence[str]) -> list[Any]:  # the values of ``names``, in order
+        return list(value_picker(tuple(names))(self.v))
 
     # ---------------------------------------------------------------- checks
     def check_finite(self, names: Sequence[str]) -> None:
         """Raise :class:`FmuInputError` naming the first non-finite variable."""
-        values = _picker(tuple(names))(self.v)
+        values = value_picker(tuple(names))(self.v)
         if math.isfinite(sum(values)):  # the usual case in one pass (a NaN or inf propagates;
             return                      # an overflowing sum of finite values falls through)
         for n, x in zip(names, values):

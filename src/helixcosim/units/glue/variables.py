@@ -15,11 +15,13 @@ for a value it refuses.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import operator
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
-__all__ = ["Var", "FmuInputError", "SI_UNITS", "PY_TYPES", "BAD_VALUE", "numbered", "from_rows",
+__all__ = ["value_picker", "Var", "FmuInputError", "SI_UNITS", "PY_TYPES", "BAD_VALUE", "numbered", "from_rows",
            "table_problems"]
 
 # SI base-unit exponents of every unit the project uses (FMI 2.0 BaseUnit attributes).
@@ -171,3 +173,15 @@ def table_problems(variables: Sequence[Var]) -> list[str]:
         if missing:
             problems.append(f"{var.name} depends on {', '.join(missing)}, not in the table")
     return problems
+
+
+@functools.lru_cache(maxsize=256)
+def value_picker(names: tuple[str, ...]) -> Callable[[dict], tuple]:
+    """A function taking the values of ``names`` from a dict as a tuple (an ``itemgetter``, made
+    once per tuple of names: the slaves read the same inputs at every step)."""
+    if len(names) == 1:  # itemgetter of one name gives the value, not a tuple
+        name = names[0]
+        return lambda v: (v[name],)
+    if not names:
+        return lambda v: ()
+    return operator.itemgetter(*names)
