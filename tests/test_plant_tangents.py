@@ -303,3 +303,19 @@ def test_step_opts_made_once_per_max_substeps():
     a, b = model.step_opts(50), model.step_opts(7)
     assert model.step_opts(50) is a and a is not b
     assert (a.max_substeps, b.max_substeps, a.max_step, a.rtol) == (50, 7, 2e-3, model.params.rtol)
+
+
+def test_magnets_without_tangents_share_one_empty_column_array():
+    """A MagnetState made without derivative columns has the shared (3, 0) NO_COLUMNS (the
+    integrator recognises it without a shape test); a copy of it (a restored state) is
+    recognised by its shape."""
+    import copy
+    from helixcosim.units.plant.helixplant.simulate import NO_COLUMNS
+    mag = MagnetState(np.array([0.0, 0.0, 0.07]), np.zeros(3), np.array([0.0, 18.89, 0.0]),
+                      np.array([-10.0, 0.0, 0.0]))
+    assert mag.d_pos is NO_COLUMNS and mag.d_spin is NO_COLUMNS and NO_COLUMNS.shape == (3, 0)
+    assert not NO_COLUMNS.flags.writeable
+    integ = PlantIntegrator(PlantModel(params("pm1_one_medium")), np.zeros(6), ("",) * 3)
+    for m in (mag, copy.deepcopy(mag)):
+        assert integ.active_directions(m) == ()
+        assert all(a.shape == (3, 3) and not a.any() for a in integ._magnet_columns(m))

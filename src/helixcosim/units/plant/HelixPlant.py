@@ -268,9 +268,8 @@ class HelixPlant(glue.TableSlave):
     def _read_magnet(self) -> MagnetState:
         self.check_finite(MAGNET_NAMES)
         v = self.v
-        vec = lambda *names: np.array([v[n] for n in names])  # noqa: E731
-        mag = MagnetState(vec("magnet_x", "magnet_y", "magnet_z"), vec("magnet_vx", "magnet_vy", "magnet_vz"),
-                          vec("magnet_mx", "magnet_my", "magnet_mz"), vec("magnet_wx", "magnet_wy", "magnet_wz"))
+        u = np.array(self.values(MAGNET_NAMES), dtype=float)  # position, velocity, moment, spin
+        mag = MagnetState(u[0:3], u[3:6], u[6:9], u[9:12])
         if float(mag.moment @ mag.moment) == 0.0:
             if not v["zero_moment_no_magnet"]:
                 raise glue.FmuInputError("actuator dipole moment (magnet_mx, magnet_my, magnet_mz) = "

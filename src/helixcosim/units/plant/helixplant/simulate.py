@@ -37,6 +37,10 @@ NQ = len(ACTUATOR_PARAMS)
 TANGENT_SEEDS = PLANT_PARAMS
 #: the magnet inputs in the order of a direction's input tangents (``tan{k}_magnet_<name>``)
 MAGNET_INPUTS = ("x", "y", "z", "vx", "vy", "vz", "mx", "my", "mz", "wx", "wy", "wz")
+#: the derivative columns of a magnet without tangents: shape (3, 0), one array shared by all
+#: (it has no element to change; read only besides)
+NO_COLUMNS = np.zeros((3, 0))
+NO_COLUMNS.flags.writeable = False
 
 
 class ToleranceError(ArithmeticError):
@@ -69,10 +73,10 @@ class MagnetState:
     vel: np.ndarray
     moment: np.ndarray
     spin: np.ndarray
-    d_pos: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
-    d_vel: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
-    d_moment: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
-    d_spin: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
+    d_pos: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
+    d_vel: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
+    d_moment: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
+    d_spin: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
 
     # kept in Python: the C kernel applies the same law within a step (magnet_at in
     # csrc/helixplant_kernels.c), but that function is internal to hp_advance, not exported; the
@@ -202,8 +206,10 @@ class PlantIntegrator:
         (none given: zero; an integrator without directions ignores any)."""
         n = len(self.tangent_params)
         D = (mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin)
-        if n == 0 or (np.shape(mag.d_pos) == (3, 0) and np.shape(mag.d_vel) == (3, 0)
-                      and np.shape(mag.d_moment) == (3, 0) and np.shape(mag.d_spin) == (3, 0)):
+        if n == 0 or (mag.d_pos is NO_COLUMNS and mag.d_vel is NO_COLUMNS
+                      and mag.d_moment is NO_COLUMNS and mag.d_spin is NO_COLUMNS):
+            return self._no_columns
+        if all(np.shape(a) == (3, 0) for a in D):
             return self._no_columns
         for name, a in zip(("d_pos", "d_vel", "d_moment", "d_spin"), D):
             if np.shape(a) != (3, n):
