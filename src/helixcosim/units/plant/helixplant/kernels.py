@@ -315,10 +315,11 @@ def _stage(call, x, S, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens):
         mag[3:6] = vel
         mag[6:9] = M0
         mag[9:12] = Om
-        mag[12:12 + w] = np.ravel(dpos)
-        mag[12 + w:12 + 2 * w] = np.ravel(dvel)
-        mag[12 + 2 * w:12 + 3 * w] = np.ravel(dM0)
-        mag[12 + 3 * w:12 + 4 * w] = np.ravel(dOm)
+        if w or np.size(dvel) or np.size(dM0) or np.size(dOm):  # (none: nothing to copy)
+            mag[12:12 + w] = np.ravel(dpos)
+            mag[12 + w:12 + 2 * w] = np.ravel(dvel)
+            mag[12 + 2 * w:12 + 3 * w] = np.ravel(dM0)
+            mag[12 + 3 * w:12 + 4 * w] = np.ravel(dOm)
     except ValueError:
         raise _size_error((("pos", pos, 3), ("vel", vel, 3), ("M0", M0, 3), ("Om", Om, 3),
                            ("dpos", dpos, w), ("dvel", dvel, w), ("dM0", dM0, w), ("dOm", dOm, w))) or \
