@@ -69,3 +69,17 @@ def test_small_kernels_return_their_own_arrays_and_name_a_bad_argument():
         K.stalled(x, x[:5], [0.0, 1.0, 0.0])
     with pytest.raises(ValueError, match="phi must have 3 elements"):
         K.rodrigues([1.0, 2.0])
+
+
+def test_cross_is_the_same_arithmetic_for_arrays_and_sequences():
+    """kernels.cross computes float64 arrays with Python floats: the same IEEE products and
+    differences as numpy's scalars, so the bits equal those of the componentwise formula."""
+    from helixcosim.units.plant.helixplant import kernels as K
+    rng = np.random.default_rng(11)
+    for a, b in [rng.normal(size=(2, 3)) * 10.0 ** rng.integers(-150, 150, size=(2, 3))
+                 for _ in range(200)] + [(np.array([0.0, -0.0, np.inf]), np.array([np.nan, 1.0, -2.0]))]:
+        ref = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+        got = K.cross(a, b)
+        assert got.tobytes() == ref.tobytes() or (np.isnan(ref) == np.isnan(got)).all() and \
+            np.array_equal(got[~np.isnan(ref)], ref[~np.isnan(ref)])
+        assert np.array_equal(K.cross(list(a), tuple(b)), got, equal_nan=True)

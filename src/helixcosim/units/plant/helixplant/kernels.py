@@ -477,5 +477,7 @@ def skew(v) -> np.ndarray:
 
 def cross(a, b) -> np.ndarray:
     """a x b for 3-vectors."""
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype == np.float64:
+        a, b = a.tolist(), b.tolist()  # Python floats: the same double arithmetic, without numpy scalars
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
                      a[0] * b[1] - a[1] * b[0]], dtype=float)

@@ -325,8 +325,8 @@ class PlantModel:
         M = np.ascontiguousarray(M, dtype=float)
         Om = np.ascontiguousarray(Om, dtype=float)
         g = np.empty(6)
-        J = np.zeros((6, NZ))
-        a = np.zeros(K.N_AUX)
+        J = np.zeros((6, NZ)) if jac else None  # (written only when asked for)
+        a = np.zeros(K.N_AUX) if aux else None
         status = K.rhs(x, pm, M, Om, self.arrays, jac, aux, g, J, a)
         if status != K.OK:
             self.raise_status(status, x, pm)
@@ -341,7 +341,7 @@ class PlantModel:
                     "head_velocity": a[K.AUX_HEADV:K.AUX_HEADV + 3],
                     "eta_r": float(a[K.AUX_ETAR]),
                     "R": rotation_zyx(x[3], x[4], x[5], False)[0]}
-        return g, (J if jac else None), info
+        return g, J, info
 
     def step_opts(self, max_substeps: int) -> K.StepOpts:
         """The options of the error-controlled step (``hp_step``) for these parameters, made
