@@ -307,3 +307,25 @@ def test_start_at_rest_on_the_target():
         errs.append(float(np.max(np.abs(tan[:, 12:24] - fd)) / np.max(np.abs(fd))))
     RESULTS["start on the target"] = errs[-1]
     assert errs[0] < 5e-2 and errs[1] < errs[0] / 5 and errs[2] < errs[1] / 5, errs
+
+
+@pytest.mark.parametrize("params, seeds", [
+    (dict(mode=0, cmd_kind=0, axis_from_field=True, magnet0_x=0.01), ("", "arm_wn", "", "")),
+    (dict(mode=0, cmd_kind=0, axis_from_field=True, magnet0_x=0.01), ("", "", "", "")),
+    (dict(mode=0, cmd_kind=0), ("", "axis_tau", "", "")),
+])
+def test_no_input_tangents_is_the_same_as_zero_input_tangents(params, seeds):
+    """Without input tangents the spin-axis target's tangents are skipped (None) unless the arm
+    carries non-zero ones: every output and tangent must have the bits of the run given zero
+    input tangents, which computes them all."""
+    runs = []
+    for zero_tangents in (None, {n: [0.0] * 4 for n in INPUT_NAMES}):
+        model = RpmActuatorModel(ActuatorParams.from_mapping(params), seeds)
+        state, values = model.initial_state(), []
+        for k in range(N_STEPS):
+            u = ActuatorInputs.from_mapping(actuator_inputs(k * H, ""))
+            state, _ = model.step(state, u, H, zero_tangents)
+            out, tan = model.all_output_values(state)
+            values.append(np.array(out + tan).tobytes())
+        runs.append(values)
+    assert runs[0] == runs[1]

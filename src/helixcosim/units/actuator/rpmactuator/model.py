@@ -473,6 +473,8 @@ class RpmActuatorModel:
         def cols(prefix: str) -> NDArray[np.float64]:
             return np.array([self.input_columns(tangents, prefix + c) for c in _XYZ]).T
 
+        if not tangents and not (self.axis_from_field and any(any(s.s_y) for s in state.arm)):
+            return None  # every column below would be zero (no input tangents, the arm's zero)
         if self.axis_from_field:
             # t = unit(H ŵ), H = 3 r̂ r̂ᵀ − I, r = robot − magnet, ŵ = unit(field_axis)
             r_l = cols("robot_") - np.array([s.s_y for s in state.arm]).T
