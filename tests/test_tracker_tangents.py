@@ -298,3 +298,33 @@ def test_inactive_tangents_are_skipped_exactly():
         else:
             assert named_tangents(lazy) == te
     assert any(te.values())
+
+
+def test_slave_with_zero_input_tangents_is_the_model_given_zeros():
+    """The Tracker slave hands the model no tangents while they are inactive and its input
+    tangents are all zero; its outputs must have the bits of the model given the zeros, before
+    and after a non-zero input tangent turns the tangents on."""
+    from helixcosim.units.tracker.Tracker import Tracker
+    slave = Tracker(instance_name="t", resources=None)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    assert slave.exit_initialization_mode()
+    model = StereoTracker.from_parameters(default_parameters(), ("",) * N_TAN)
+    h = 0.01
+    for k in range(120):
+        pose = (1e-3 * k, 2e-4 * k, -1e-4 * k, 0.0, 0.01 * k, -0.02 * k)
+        tan = np.zeros((N_TAN, 6))
+        if k >= 80:
+            tan[1, 0] = 0.5  # d x / d λ_1 from step 80 on
+        slave.v.update(zip(("x", "y", "z", "alpha", "beta", "gamma"), pose))
+        slave.v.update((f"tan{j}_{n}", tan[j, i]) for j in range(N_TAN)
+                       for i, n in enumerate(("x", "y", "z", "alpha", "beta", "gamma")))
+        assert slave.do_step(k * h, h), slave.failed
+        model.advance(k * h, h, pose[:3], pose[3:], tan[:, :3], tan[:, 3:])
+        want = model.outputs()
+        assert all(np.array(slave.v[n]).tobytes() == np.array(v).tobytes() for n, v in want.items()
+                   if n in slave.v), k
+        if k >= 80:
+            d = model.output_tangents()
+            assert slave.v["tan1_cam1_x"] == float(d["cam1_x"][1])
+    assert model.tangents_active and slave.model.tangents_active

@@ -122,10 +122,14 @@ class Tracker(glue.TableSlave):
     def step(self, t: float, h: float) -> None:
         self.check_finite(_CHECKED_INPUTS)
         x, y, z, alpha, beta, gamma = self.values(_INPUT_NAMES)
-        tan = np.array(self.values(_TANGENT_INPUT_NAMES), dtype=float).reshape(N_TAN, 6)
+        values = self.values(_TANGENT_INPUT_NAMES)
+        if self.model.tangents_active or any(values):
+            tan = np.array(values, dtype=float).reshape(N_TAN, 6)
+            dpos, dang = tan[:, :3], tan[:, 3:]
+        else:  # all zero (and finite, checked above) while inactive: the model's default
+            dpos = dang = None
         try:
-            changed = self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), tan[:, :3],
-                                         tan[:, 3:])
+            changed = self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), dpos, dang)
         except ValueError as exc:  # a refused input or step (the message names it)
             raise glue.FmuInputError(str(exc)) from None
         if not changed:  # no frame became visible: the outputs hold (sample and hold)
