@@ -49,3 +49,37 @@ def test_compiled_kernels_equal_the_numba_reference(name):
         assert scale > 0, key
         err = float(np.abs(got - ref).max()) / scale
         assert err <= 1e-12, f"{key}: relative difference {err:.3e}"
+
+
+def test_small_kernels_return_their_own_arrays_and_name_a_bad_argument():
+    """rodrigues, rotation, stalled and reynolds pass their arguments through per-thread scratch
+    buffers: a result must never be the scratch itself (a later call would overwrite it), any
+    shape of the right number of values is accepted, and a wrong size is named."""
+    from helixcosim.units.plant.helixplant import kernels as K
+    R1 = K.rodrigues([0.1, 0.2, 0.3])
+    keep = R1.copy()
+    R2 = K.rodrigues(np.array([[1.0], [0.0], [0.0]]))
+    assert np.array_equal(R1, keep) and not np.array_equal(R1, R2)
+    (Ra, dRa), (Rb, _) = K.rotation(0.1, 0.2, 0.3, True), K.rotation(0.0, 0.0, 0.0, False)
+    assert np.array_equal(Rb, np.eye(3)) and not np.array_equal(Ra, Rb) and dRa.any()
+    x = np.arange(6.0)
+    assert K.stalled(x, x.copy(), [0.0, 1.0, 0.0]) and not K.stalled(x, x + 1e-300, [0.0, 1.0, 0.0])
+    assert not K.stalled(x, x, np.zeros(3))
+    with pytest.raises(ValueError, match="x_after must have 6 elements"):
+        K.stalled(x, x[:5], [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match="phi must have 3 elements"):
+        K.rodrigues([1.0, 2.0])
+
+
+def test_cross_is_the_same_arithmetic_for_arrays_and_sequences():
+    """kernels.cross computes float64 arrays with Python floats: the same IEEE products and
+    differences as numpy's scalars, so the bits equal those of the componentwise formula."""
+    from helixcosim.units.plant.helixplant import kernels as K
+    rng = np.random.default_rng(11)
+    for a, b in [rng.normal(size=(2, 3)) * 10.0 ** rng.integers(-150, 150, size=(2, 3))
+                 for _ in range(200)] + [(np.array([0.0, -0.0, np.inf]), np.array([np.nan, 1.0, -2.0]))]:
+        ref = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+        got = K.cross(a, b)
+        assert got.tobytes() == ref.tobytes() or (np.isnan(ref) == np.isnan(got)).all() and \
+            np.array_equal(got[~np.isnan(ref)], ref[~np.isnan(ref)])
+        assert np.array_equal(K.cross(list(a), tuple(b)), got, equal_nan=True)

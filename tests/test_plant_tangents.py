@@ -279,3 +279,43 @@ def test_internal_magnet_tangents(unzip):
             np.testing.assert_array_equal(np.array(r.get(tan_names)).reshape(N_TAN, 6).T, T[i])
     finally:
         r.close()
+
+
+def test_active_directions_are_the_seeded_and_the_non_zero_ones():
+    """active_directions tests all directions at once: it must give exactly the directions that
+    are seeded, or whose state tangent or any magnet-derivative column is non-zero (a NaN
+    counts as non-zero: it must reach the kernel and be reported, never be skipped)."""
+    integ = PlantIntegrator(PlantModel(params("pm1_one_medium")), np.zeros(6), ("", "eta2", "", "", ""))
+    mag = MagnetState(np.array([0.0, 0.0, 0.07]), np.zeros(3), np.array([0.0, 18.89, 0.0]),
+                      np.array([-10.0, 0.0, 0.0]))
+    assert integ.active_directions(mag) == (1,)  # no magnet columns: only the seeded one
+    d = np.zeros((5, 12))
+    d[3, 7] = 1e-300  # a moment tangent of direction 3
+    assert integ.active_directions(tangent_magnet(mag, d)) == (1, 3)
+    integ.T[4, 0] = 2.0  # a state tangent of direction 0
+    assert integ.active_directions(tangent_magnet(mag, d)) == (0, 1, 3)
+    d[4, 11] = np.nan
+    assert integ.active_directions(tangent_magnet(mag, d)) == (0, 1, 3, 4)
+
+
+def test_step_opts_made_once_per_max_substeps():
+    model = PlantModel(params("pm1_one_medium", max_step=2e-3))
+    a, b = model.step_opts(50), model.step_opts(7)
+    assert model.step_opts(50) is a and a is not b
+    assert (a.max_substeps, b.max_substeps, a.max_step, a.rtol) == (50, 7, 2e-3, model.params.rtol)
+
+
+def test_magnets_without_tangents_share_one_empty_column_array():
+    """A MagnetState made without derivative columns has the shared (3, 0) NO_COLUMNS (the
+    integrator recognises it without a shape test); a copy of it (a restored state) is
+    recognised by its shape."""
+    import copy
+    from helixcosim.units.plant.helixplant.simulate import NO_COLUMNS
+    mag = MagnetState(np.array([0.0, 0.0, 0.07]), np.zeros(3), np.array([0.0, 18.89, 0.0]),
+                      np.array([-10.0, 0.0, 0.0]))
+    assert mag.d_pos is NO_COLUMNS and mag.d_spin is NO_COLUMNS and NO_COLUMNS.shape == (3, 0)
+    assert not NO_COLUMNS.flags.writeable
+    integ = PlantIntegrator(PlantModel(params("pm1_one_medium")), np.zeros(6), ("",) * 3)
+    for m in (mag, copy.deepcopy(mag)):
+        assert integ.active_directions(m) == ()
+        assert all(a.shape == (3, 3) and not a.any() for a in integ._magnet_columns(m))

@@ -22,7 +22,7 @@ from .lifecycle import EXPECTED, INITIALISATION_MODE, INITIALISED, INSTANTIATED,
 from .model_description import complete_model_description
 from .pythonfmu_fixes import OnceSlaveMeta, guard_library_exit, register_at
 from .reporting import article, fmi_entry, safe_text
-from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems
+from .variables import BAD_VALUE, PY_TYPES, FmuInputError, Var, table_problems, value_picker
 
 __all__ = ["TableSlave", "STARTS_FILE"]
 
@@ -211,17 +211,25 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         return out
 
     def _set(self, call: str, typ: str, vrs, values) -> None:
-        spec = self._spec
+        spec, v, conv = self._spec, self.v, PY_TYPES[typ]
+        # inputs of a healthy initialised instance at once (as _assign would); the rest through it
+        inputs_ok = self.phase == INITIALISED and self.failed is None
         for vr, value in zip(vrs, values):
             var = spec.get(vr)
             if var is None or var.type != typ:
                 self._bad_reference(call, vr, typ)
+                inputs_ok = False
+            elif inputs_ok and var.causality == "input":
+                v[var.name] = conv(value)
             else:
                 self._assign(call, var, value)
+                inputs_ok = inputs_ok and self.failed is None
 
     def _assign(self, call: str, var: Var, value: Any) -> None:
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
-        if var.causality not in ("parameter", "input"):
+        if var.causality == "input" and self.phase == INITIALISED and self.failed is None:
+            self.v[var.name] = PY_TYPES[var.type](value)  # the usual case (every step's inputs)
+        elif var.causality not in ("parameter", "input"):
             self._refuse(call, f"{var.name} is {article(var.causality)} {var.causality} and cannot "
                                f"be set (attempted {value!r})")
         elif self.phase == TERMINATED:
@@ -287,14 +295,13 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
 
         return setter
 
-    def values(self, names: Sequence[str]) -> list[Any]:
-        return [self.v[n] for n in names]
+    def values(self, names: Sequence[str]) -> list[Any]:  # the values of ``names``, in order
+        return list(value_picker(tuple(names))(self.v))
 
     # ---------------------------------------------------------------- checks
     def check_finite(self, names: Sequence[str]) -> None:
         """Raise :class:`FmuInputError` naming the first non-finite variable."""
-        v = self.v
-        values = [v[n] for n in names]
+        values = value_picker(tuple(names))(self.v)
         if math.isfinite(sum(values)):  # the usual case in one pass (a NaN or inf propagates;
             return                      # an overflowing sum of finite values falls through)
         for n, x in zip(names, values):

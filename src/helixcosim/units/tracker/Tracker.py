@@ -25,6 +25,8 @@ _INPUT_NAMES = tuple(name for name, *_ in camtracker.INPUTS)
 _PARAM_NAMES = tuple(name for name, *_ in camtracker.PARAMETERS)
 _PARAM_TYPES = {name: typ for name, _, _, _, typ in camtracker.PARAMETERS}
 _TANGENT_INPUT_NAMES = tangents.tangent_names(camtracker.TANGENT_INPUT_NAMES)  # k-major, as x..gamma
+#: every input, checked finite at each step
+_CHECKED_INPUTS = _INPUT_NAMES + _TANGENT_INPUT_NAMES
 _UNITS = {name: unit for name, unit, *_ in camtracker.INPUTS + camtracker.OUTPUTS}
 _QUANT_NOTE = ("0 with quantisation on (rounding to pixels has derivative 0; set the camera "
                "resolution to inf to turn it off) except along a fov or resolution, where the "
@@ -118,13 +120,20 @@ class Tracker(glue.TableSlave):
         self.v.update(self._tangent_outputs())
 
     def step(self, t: float, h: float) -> None:
-        self.check_finite(_INPUT_NAMES + _TANGENT_INPUT_NAMES)
+        self.check_finite(_CHECKED_INPUTS)
         x, y, z, alpha, beta, gamma = self.values(_INPUT_NAMES)
-        tan = np.array(self.values(_TANGENT_INPUT_NAMES), dtype=float).reshape(N_TAN, 6)
+        values = self.values(_TANGENT_INPUT_NAMES)
+        if self.model.tangents_active or any(values):
+            tan = np.array(values, dtype=float).reshape(N_TAN, 6)
+            dpos, dang = tan[:, :3], tan[:, 3:]
+        else:  # all zero (and finite, checked above) while inactive: the model's default
+            dpos = dang = None
         try:
-            self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), tan[:, :3], tan[:, 3:])
+            changed = self.model.advance(t, h, (x, y, z), (alpha, beta, gamma), dpos, dang)
         except ValueError as exc:  # a refused input or step (the message names it)
             raise glue.FmuInputError(str(exc)) from None
+        if not changed:  # no frame became visible: the outputs hold (sample and hold)
+            return
         self.v.update(self.model.outputs())
         if self.model.tangents_active:  # else every tangent output is still the 0 of setup()
             self.v.update(self._tangent_outputs())

@@ -229,6 +229,11 @@ class _Scratch(threading.local):
         self.pS = self.S.ctypes.data
         self.done = ctypes.c_int64(0)
         self.pdone = ctypes.addressof(self.done)
+        # the small kernels' arguments: three 6-vectors in, a 3x3 and a 3x3x3 out
+        self.a, self.b, self.c = np.zeros(6), np.zeros(6), np.zeros(6)
+        self.R, self.dR = np.zeros((3, 3)), np.zeros((3, 3, 3))
+        self.pa, self.pb, self.pc = self.a.ctypes.data, self.b.ctypes.data, self.c.ctypes.data
+        self.pR, self.pdR = self.R.ctypes.data, self.dR.ctypes.data
 
 
 _SCR = _Scratch()
@@ -310,10 +315,11 @@ def _stage(call, x, S, pos, vel, M0, Om, dpos, dvel, dM0, dOm, sens):
         mag[3:6] = vel
         mag[6:9] = M0
         mag[9:12] = Om
-        mag[12:12 + w] = np.ravel(dpos)
-        mag[12 + w:12 + 2 * w] = np.ravel(dvel)
-        mag[12 + 2 * w:12 + 3 * w] = np.ravel(dM0)
-        mag[12 + 3 * w:12 + 4 * w] = np.ravel(dOm)
+        if w or np.size(dvel) or np.size(dM0) or np.size(dOm):  # (none: nothing to copy)
+            mag[12:12 + w] = np.ravel(dpos)
+            mag[12 + w:12 + 2 * w] = np.ravel(dvel)
+            mag[12 + 2 * w:12 + 3 * w] = np.ravel(dM0)
+            mag[12 + 3 * w:12 + 4 * w] = np.ravel(dOm)
     except ValueError:
         raise _size_error((("pos", pos, 3), ("vel", vel, 3), ("M0", M0, 3), ("Om", Om, 3),
                            ("dpos", dpos, w), ("dvel", dvel, w), ("dM0", dM0, w), ("dOm", dOm, w))) or \
@@ -373,18 +379,32 @@ def body_distance(p, c, axis, radius: float, height: float) -> float:
                                  float(height))
 
 
+def _scratch_in(buf: np.ndarray, v, n: int, name: str) -> None:
+    """Copy ``v`` (``n`` numbers) into the start of the scratch buffer ``buf``, or raise the
+    error :func:`_vec` raises (the small kernels read their inputs from the thread's scratch:
+    a copy costs less than asking numpy for the address of a new array)."""
+    try:
+        buf[:n] = v
+    except (ValueError, TypeError):  # another shape of n numbers, or the error naming the argument
+        buf[:n] = _vec(v, n, name).ravel()
+
+
 def reynolds(U, head_sigma: float, length: float, ma) -> float:
     """The robot's Reynolds number |U| length rho / eta (``hp_reynolds``), rho and eta of the
     medium the head is in (mixed linearly by its medium-2 weight ``head_sigma``)."""
     ma = _model(ma)
-    U = _vec(U, 3, "U")
-    return _LIB.hp_reynolds(ma.ref, _ptr(U), float(head_sigma), float(length))
+    s = _SCR
+    _scratch_in(s.a, U, 3, "U")
+    return _LIB.hp_reynolds(ma.ref, s.pa, float(head_sigma), float(length))
 
 
 def stalled(x_before, x_after, M) -> bool:
     """True when the six states are bit-identical over a step while the moment ``M`` is non-zero."""
-    a, b, M = _vec(x_before, 6, "x_before"), _vec(x_after, 6, "x_after"), _vec(M, 3, "M")
-    return bool(_LIB.hp_stalled(_ptr(a), _ptr(b), _ptr(M)))
+    s = _SCR
+    _scratch_in(s.a, x_before, 6, "x_before")
+    _scratch_in(s.b, x_after, 6, "x_after")
+    _scratch_in(s.c, M, 3, "M")
+    return bool(_LIB.hp_stalled(s.pa, s.pb, s.pc))
 
 
 def resistance_body(x, spin, ma) -> np.ndarray:
@@ -401,9 +421,9 @@ def resistance_body(x, spin, ma) -> np.ndarray:
 
 def rotation(a, b, c, want_d):
     """R = Rz(c) Ry(b) Rx(a) and dR/d(a, b, c) (zeros unless ``want_d``), shapes (3, 3), (3, 3, 3)."""
-    R, dR = np.empty((3, 3)), np.empty((3, 3, 3))
-    _LIB.hp_rotation(float(a), float(b), float(c), bool(want_d), _ptr(R), _ptr(dR))
-    return R, dR
+    s = _SCR
+    _LIB.hp_rotation(float(a), float(b), float(c), bool(want_d), s.pR, s.pdR)
+    return s.R.copy(), s.dR.copy()
 
 
 def dipole_field(d, M, want_jac):
@@ -426,10 +446,10 @@ def dipole_force(d, M, m, want_jac):
 
 def rodrigues(phi) -> np.ndarray:
     """exp([φ]x), the rotation by |φ| about φ/|φ|."""
-    out = np.empty((3, 3))
-    phi = _vec(phi, 3, "phi")  # held until the call returns
-    _LIB.hp_rodrigues(_ptr(phi), _ptr(out))
-    return out
+    s = _SCR
+    _scratch_in(s.a, phi, 3, "phi")
+    _LIB.hp_rodrigues(s.pa, s.pR)
+    return s.R.copy()
 
 
 def left_jacobian(phi) -> np.ndarray:
@@ -457,5 +477,7 @@ def skew(v) -> np.ndarray:
 
 def cross(a, b) -> np.ndarray:
     """a x b for 3-vectors."""
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype == np.float64:
+        a, b = a.tolist(), b.tolist()  # Python floats: the same double arithmetic, without numpy scalars
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
                      a[0] * b[1] - a[1] * b[0]], dtype=float)

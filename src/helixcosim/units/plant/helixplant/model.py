@@ -218,6 +218,7 @@ class PlantModel:
         if problems:
             raise ValueError("; ".join(problems))
         self.params = params
+        self._step_opts: dict[int, K.StepOpts] = {}
         geom = params.geometry
         self.disc = disc = discretise(geom, int(params.n_segments))
         ct, cn = local_coefficients(geom, params.drag_model, 1.0)
@@ -324,8 +325,8 @@ class PlantModel:
         M = np.ascontiguousarray(M, dtype=float)
         Om = np.ascontiguousarray(Om, dtype=float)
         g = np.empty(6)
-        J = np.zeros((6, NZ))
-        a = np.zeros(K.N_AUX)
+        J = np.zeros((6, NZ)) if jac else None  # (written only when asked for)
+        a = np.zeros(K.N_AUX) if aux else None
         status = K.rhs(x, pm, M, Om, self.arrays, jac, aux, g, J, a)
         if status != K.OK:
             self.raise_status(status, x, pm)
@@ -340,10 +341,17 @@ class PlantModel:
                     "head_velocity": a[K.AUX_HEADV:K.AUX_HEADV + 3],
                     "eta_r": float(a[K.AUX_ETAR]),
                     "R": rotation_zyx(x[3], x[4], x[5], False)[0]}
-        return g, (J if jac else None), info
+        return g, J, info
 
     def step_opts(self, max_substeps: int) -> K.StepOpts:
-        """The options of the error-controlled step (``hp_step``) for these parameters."""
+        """The options of the error-controlled step (``hp_step``) for these parameters, made
+        once per ``max_substeps`` (the kernel only reads them; do not change the one returned)."""
+        opts = self._step_opts.get(max_substeps)
+        if opts is None:
+            opts = self._step_opts[max_substeps] = self._new_step_opts(max_substeps)
+        return opts
+
+    def _new_step_opts(self, max_substeps: int) -> K.StepOpts:
         p, geom = self.params, self.params.geometry
         return K.StepOpts(float(p.rtol), float(p.atol), float(p.atol_angle), float(p.max_step),
                           int(max_substeps), float(p.magnet_radius), float(p.magnet_height),

@@ -37,6 +37,10 @@ NQ = len(ACTUATOR_PARAMS)
 TANGENT_SEEDS = PLANT_PARAMS
 #: the magnet inputs in the order of a direction's input tangents (``tan{k}_magnet_<name>``)
 MAGNET_INPUTS = ("x", "y", "z", "vx", "vy", "vz", "mx", "my", "mz", "wx", "wy", "wz")
+#: the derivative columns of a magnet without tangents: shape (3, 0), one array shared by all
+#: (it has no element to change; read only besides)
+NO_COLUMNS = np.zeros((3, 0))
+NO_COLUMNS.flags.writeable = False
 
 
 class ToleranceError(ArithmeticError):
@@ -69,10 +73,10 @@ class MagnetState:
     vel: np.ndarray
     moment: np.ndarray
     spin: np.ndarray
-    d_pos: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
-    d_vel: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
-    d_moment: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
-    d_spin: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
+    d_pos: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
+    d_vel: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
+    d_moment: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
+    d_spin: np.ndarray = field(default_factory=lambda: NO_COLUMNS)
 
     # kept in Python: the C kernel applies the same law within a step (magnet_at in
     # csrc/helixplant_kernels.c), but that function is internal to hp_advance, not exported; the
@@ -174,7 +178,14 @@ class PlantIntegrator:
         #: per direction, the z column of its seed (None: no seed)
         self._tan_seed = tuple(ITH + PLANT_PARAMS.index(p) if p else None
                                for p in self.tangent_params)
+        #: per direction, whether it is seeded (always integrated)
+        self._seeded = np.array([s is not None for s in self._tan_seed], dtype=bool)
         self.T = np.zeros((6, len(self.tangent_params)))
+        #: the magnet-derivative columns of a magnet without any: zero, made once (read only)
+        self._no_columns = tuple(np.zeros((3, len(self.tangent_params))) for _ in range(4))
+        self._empty_columns = tuple(np.zeros((3, 0)) for _ in range(4))
+        for a in self._no_columns + self._empty_columns:
+            a.flags.writeable = False
         self._tan_sens: dict[tuple[int, ...], K.SensIndex] = {}
 
     def _tangent_sens(self, dirs: tuple[int, ...]) -> K.SensIndex:
@@ -195,8 +206,11 @@ class PlantIntegrator:
         (none given: zero; an integrator without directions ignores any)."""
         n = len(self.tangent_params)
         D = (mag.d_pos, mag.d_vel, mag.d_moment, mag.d_spin)
-        if n == 0 or all(np.shape(a) == (3, 0) for a in D):
-            return tuple(np.zeros((3, n)) for _ in D)
+        if n == 0 or (mag.d_pos is NO_COLUMNS and mag.d_vel is NO_COLUMNS
+                      and mag.d_moment is NO_COLUMNS and mag.d_spin is NO_COLUMNS):
+            return self._no_columns
+        if all(np.shape(a) == (3, 0) for a in D):
+            return self._no_columns
         for name, a in zip(("d_pos", "d_vel", "d_moment", "d_spin"), D):
             if np.shape(a) != (3, n):
                 raise ValueError(f"the magnet's {name} has shape {np.shape(a)}: the integrator has "
@@ -206,10 +220,19 @@ class PlantIntegrator:
     def active_directions(self, mag: MagnetState) -> tuple[int, ...]:
         """The directions whose columns must be integrated: seeded, with a non-zero magnet
         tangent or a non-zero state tangent (the others stay exactly zero)."""
-        D = self._magnet_columns(mag)
-        return tuple(d for d in range(len(self.tangent_params))
-                     if self._tan_seed[d] is not None or np.any(self.T[:, d] != 0.0)
-                     or any(np.any(a[:, d] != 0.0) for a in D))
+        return self._active(self._magnet_columns(mag))
+
+    def _active(self, D: tuple) -> tuple[int, ...]:
+        """:meth:`active_directions` of the magnet-derivative columns ``D`` (one test per array
+        over all directions at once, not per direction: this runs at every step)."""
+        if not self.tangent_params:
+            return ()
+        if D is self._no_columns and not self._seeded.any() and not self.T.any():
+            return ()  # the open-loop case: nothing seeded, no columns, T zero (a NaN is truthy)
+        active = self._seeded | np.any(self.T != 0.0, axis=0)
+        for a in D:
+            active |= np.any(a != 0.0, axis=0)
+        return tuple(np.flatnonzero(active).tolist())
 
     def advance(self, h: float, mag: MagnetState, n: int | None = None) -> None:
         """Advance by ``h`` seconds with the magnet at ``mag`` at the step start (its tangent
@@ -261,10 +284,13 @@ class PlantIntegrator:
     def _columns(self, mag: MagnetState):
         """The kernel's columns for this step: (directions, x, T, the magnet-derivative columns
         D, the SensIndex), x and T copies of the directions integrated."""
-        dirs = self.active_directions(mag)
+        D = self._magnet_columns(mag)
+        dirs = self._active(D)
+        if not dirs:  # no column to integrate: the kernel gets empty ones
+            return dirs, self.x.copy(), np.zeros((6, 0)), self._empty_columns, self._tangent_sens(dirs)
         c = np.ascontiguousarray
         cols = list(dirs)
-        D = tuple(c(a[:, cols]) for a in self._magnet_columns(mag))
+        D = tuple(c(a[:, cols]) for a in D)
         return dirs, self.x.copy(), c(self.T[:, cols]), D, self._tangent_sens(dirs)
 
     def _store(self, dirs, x: np.ndarray, T: np.ndarray) -> None:
