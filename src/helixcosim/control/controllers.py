@@ -186,6 +186,48 @@ _OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or
 _INPUT_VARS = tuple(Var(k, "input", "", d, *((False, "Boolean") if k == "est_valid" else (0.0, "Real")),
                         variability="discrete") for k, d in _INPUTS.items())
 _OUTPUT_VARS = tuple(Var(k, "output", "", d, 0.0, variability="discrete") for k, d in _OUTPUTS.items())
+#: the magnet velocity commands, x, y, z
+_VEL_CMDS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z")
+#: the outputs that publish the signals fed to the core system, by signal
+_SIG_OUTPUTS = {n: f"sig_{n}" for n in _est.FILTERED}
+
+
+@dataclasses.dataclass(frozen=True)
+class StepSettings:
+    """The parameters a controller unit's step reads, as numbers, taken once at
+    :meth:`ControllerUnit.initialize` (they are fixed parameters: nothing changes them during a run).
+
+    Attributes
+    ----------
+    dt, p, k_follow, v_ff, max_angle, max_turn_rate, arm_v_max, bias_yaw, bias_pitch : float
+        The parameters of the same names (SI units, see :data:`_PARAMS`).
+    max_pitch : float
+        The pitch limit in force [rad]: ``max_pitch``, or ``max_angle`` where it is 0.
+    closed_loop, anti_windup : bool
+    """
+
+    dt: float
+    p: float
+    k_follow: float
+    v_ff: float
+    max_angle: float
+    max_pitch: float
+    max_turn_rate: float
+    arm_v_max: float
+    bias_yaw: float
+    bias_pitch: float
+    closed_loop: bool
+    anti_windup: bool
+
+    @classmethod
+    def of(cls, values: Mapping[str, Any]) -> "StepSettings":
+        """The settings of a unit's parameter ``values``."""
+        amax = float(values["max_angle"])
+        return cls(dt=float(values["dt"]), p=float(values["p"]), k_follow=float(values["k_follow"]),
+                   v_ff=float(values["v_ff"]), max_angle=amax, max_pitch=float(values["max_pitch"]) or amax,
+                   max_turn_rate=float(values["max_turn_rate"]), arm_v_max=float(values["arm_v_max"]),
+                   bias_yaw=float(values["bias_yaw"]), bias_pitch=float(values["bias_pitch"]),
+                   closed_loop=bool(values["closed_loop"]), anti_windup=bool(values["anti_windup"]))
 
 
 class ControllerUnit(_tan.UnitTangents):
@@ -254,6 +296,8 @@ class ControllerUnit(_tan.UnitTangents):
         self.values: dict[str, Any] = dict(self._defaults)
         self.values["field_axis_x"] = 1.0
         self._step = None
+        self._core_state: dict | None = None    # an LTI core's step state (x, x_before, u, matrices)
+        self.settings: StepSettings | None = None   # the parameters a step reads (initialize)
         self._h: float | None = None
         self._started = False
         self._seeds: list[str] = [""] * _tan.N_TAN
@@ -292,9 +336,11 @@ class ControllerUnit(_tan.UnitTangents):
         _check_io(sys, self._in, self._out, self.name)
         self.core = sys
         self._step, self._reset_core, nx = wrap_system(sys, float(v["dt"]), self.name)
+        self._core_state = getattr(self._step, "state", None)
+        self.settings = StepSettings.of(v)
         self._init_schedule()
         self._proj = project(self.path, float(v["est_x"]), float(v["est_y"]))  # not kept: the first
-        self._set_commands(self._proj, 0.0, 0.0, np.zeros(0), hold=True)    # frame searches anew
+        self._set_commands(self._proj, 0.0, 0.0, [], hold=True)             # frame searches anew
         self._init_estimator()
         self._init_tangents(nx)
         self._init_estimator_tangents()
@@ -323,12 +369,13 @@ class ControllerUnit(_tan.UnitTangents):
             raise ControllerError(f"{self.name}: the gel's design has other shapes than the oil's "
                                   f"{[a.shape for a in oil_m]} vs {[b.shape for b in gel_m]}")
         self._designs = (oil_m, gel_m)
+        self._interface_x = float(xi)
 
     def _choose_design(self) -> None:
         """The design of this step: the gel's once the tracked x has passed interface_x."""
         if self._designs is None:
             return
-        self._in_gel = float(self.values["est_x"]) >= float(self.values["interface_x"])
+        self._in_gel = float(self.values["est_x"]) >= self._interface_x
         self._step.state["matrices"] = self._designs[1 if self._in_gel else 0]
         self.values["gel_design"] = 1.0 if self._in_gel else 0.0
 
@@ -356,10 +403,10 @@ class ControllerUnit(_tan.UnitTangents):
     def _advance_plan(self, pr) -> None:
         """Turn the plan's heading towards the path's tangent at ``pr`` by at most max_turn_rate dt
         (at the first frame: onto it)."""
-        v = self.values
-        rate = float(v["max_turn_rate"])
+        st = self.settings
+        rate = st.max_turn_rate
         d = 0.0 if self._hff is None else wrap_angle(pr.heading - self._hff)
-        lim = rate * float(v["dt"])
+        lim = rate * st.dt
         self._slewed = self._hff is not None and rate > 0 and abs(d) > lim
         self._hff = wrap_angle(self._hff + math.copysign(lim, d)) if self._slewed else pr.heading
 
@@ -369,12 +416,15 @@ class ControllerUnit(_tan.UnitTangents):
         v = self.values
         return -1.0 if float(v["axis_x"]) * math.cos(heading) + float(v["axis_y"]) * math.sin(heading) < 0 else 1.0
 
-    def _set_commands(self, pr, e_y: float, e_z: float, u: np.ndarray, hold: bool) -> None:
-        v = self.values
+    def _set_commands(self, pr, e_y: float, e_z: float, u: Sequence[float], hold: bool) -> None:
+        """The outputs of this step: the plan's feed-forward plus the core system's outputs ``u``
+        (one per command the unit drives; none when ``hold``), clipped and the clips counted, and
+        the errors at the projection ``pr``."""
+        v, st = self.values, self.settings
         head = pr.heading if hold or self._hff is None else self._hff
         cmd = dict(zip(self._out, u)) if not hold else {}
-        amax = float(v["max_angle"])
-        pmax = float(v["max_pitch"]) or amax
+        amax = st.max_angle
+        pmax = st.max_pitch
         sat_a = 0
         dyaw = float(cmd.get("yaw", 0.0))
         pitch = float(cmd.get("pitch", 0.0))
@@ -385,29 +435,29 @@ class ControllerUnit(_tan.UnitTangents):
             pitch, sat_a = math.copysign(pmax, pitch), sat_a + 1
         yaw = head + dyaw
         # the axis the actuator really produces carries the plan's misalignment
-        ya, pa = yaw + float(v["bias_yaw"]), pitch + float(v["bias_pitch"])
+        ya, pa = yaw + st.bias_yaw, pitch + st.bias_pitch
         v.update(u_yaw=yaw, u_pitch=pitch, field_axis_x=math.cos(pa) * math.cos(ya),
                  field_axis_y=math.cos(pa) * math.sin(ya), field_axis_z=math.sin(pa),
                  err_y=e_y, err_z=e_z, ref_x=pr.foot[0], ref_y=pr.foot[1], ref_heading=pr.heading,
                  plan_heading=head,
                  progress=pr.s, ref_piece=float(pr.piece))
-        vmax = float(v["arm_v_max"])
+        vmax = st.arm_v_max
         sat_v = 0
-        ff = [float(v["v_ff"]) * math.cos(head), float(v["v_ff"]) * math.sin(head)]
+        ff = [st.v_ff * math.cos(head), st.v_ff * math.sin(head)]
         if hold:
             vel = [0.0, 0.0, 0.0]
-        elif not bool(v["closed_loop"]):
+        elif not st.closed_loop:
             vel = [ff[0], ff[1], 0.0]  # open loop: travel along the path's tangent at v_ff
         else:
-            k = float(v["k_follow"])
+            k = st.k_follow
             vel = [ff[0] + k * (v["est_x"] - v["magnet_x"]),
                    ff[1] + k * (v["est_y"] - v["magnet_y"]) + float(cmd.get("vel_y", 0.0)),
-                   k * (v["est_z"] + v["p"] - v["magnet_z"]) + float(cmd.get("vel_z", 0.0))]
-        for i, c in enumerate("xyz"):
+                   k * (v["est_z"] + st.p - v["magnet_z"]) + float(cmd.get("vel_z", 0.0))]
+        for i, name in enumerate(_VEL_CMDS):
             if abs(vel[i]) > vmax:
                 vel[i], sat_v = math.copysign(vmax, vel[i]), sat_v + 1
                 clip["vel"][i] = True
-            v[f"vel_cmd_{c}"] = vel[i]
+            v[name] = vel[i]
         v["sat_angle"] = v["sat_angle"] + sat_a
         v["sat_vel"] = v["sat_vel"] + sat_v
 
@@ -418,15 +468,15 @@ class ControllerUnit(_tan.UnitTangents):
         pr = self._projection() if pr is None else pr
         plan = pr.heading if self._hff is None else self._hff
         sg = self._axis_sign(plan)
-        ax, ay, az = (sg * float(v[f"axis_{c}"]) for c in "xyz")
+        ax, ay, az = sg * float(v["axis_x"]), sg * float(v["axis_y"]), sg * float(v["axis_z"])
         return {"e_y": pr.e_n, "e_z": v["est_z"] - self.path.z_ref,
                 "beta": -math.asin(max(-1.0, min(1.0, az))),
                 "gamma_err": wrap_angle(math.atan2(ay, ax) - plan),
                 "est_x": v["est_x"], "est_y": v["est_y"], "est_z": v["est_z"]}
 
     def do_step(self, t: float, h: float) -> None:
-        dt = float(self.values["dt"])
         if self._h is None:
+            dt = float(self.values["dt"])
             if not math.isclose(h, dt, rel_tol=1e-6):
                 raise ControllerError(f"{self.name}: stepped every {h!r} s but dt = {dt!r} s "
                                       "(set the component's every so that every * h = dt)")
@@ -442,20 +492,27 @@ class ControllerUnit(_tan.UnitTangents):
         self._advance_plan(pr)
         s = self._estimate(self.signals(pr))  # the state estimator, if on, replaces the raw signals
         self._choose_design()
-        u = np.array([s[n] for n in self._in], float)
-        y = np.asarray(self._step(u), float).ravel()
-        if not np.all(np.isfinite(y)):
-            raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
-        self._set_commands(pr, self._raw["e_y"], self._raw["e_z"],
-                           y if bool(v["closed_loop"]) else np.zeros_like(y), hold=False)
+        y = self._core_outputs(s, t)
+        st = self.settings
+        self._set_commands(pr, self._raw["e_y"], self._raw["e_z"], y if st.closed_loop else [0.0] * len(y),
+                           hold=False)
         # anti-windup (conditional integration): a clipped angle command holds the core's state
-        core = getattr(self._step, "state", None)
-        self._held = bool(v["anti_windup"] and core is not None and bool(v["closed_loop"])
+        core = self._core_state
+        self._held = bool(st.anti_windup and core is not None and st.closed_loop
                           and (self._clip["yaw"] or self._clip["pitch"]))
         if self._held:
             core["x"] = core["x_before"]
         self._estimator_predict()
         self._step_tangents(hold=False)
+
+    def _core_outputs(self, s: Mapping[str, float], t: float) -> list[float]:
+        """One step of the core system fed the signals ``s``: its outputs, one per command it
+        drives, checked finite (at time ``t`` [s], for the message)."""
+        y = np.asarray(self._step(np.array([s[n] for n in self._in], float)), float).ravel()
+        out = y.tolist()
+        if not all(map(math.isfinite, out)):
+            raise ControllerError(f"{self.name}: system output {y!r} is not finite at t = {t!r} s")
+        return out
 
     # -- the state estimator (helixcosim.control.estimator; parameter kalman)
     def _init_estimator(self) -> None:
@@ -495,8 +552,8 @@ class ControllerUnit(_tan.UnitTangents):
         if self._kf is not None:
             f = self._kf.update(np.array([s[n] for n in _est.FILTERED]))
             s = {**s, **dict(zip(_est.FILTERED, map(float, f)))}
-        for n in _est.FILTERED:
-            v[f"sig_{n}"] = s[n]
+        for n, name in _SIG_OUTPUTS.items():
+            v[name] = s[n]
         return s
 
     def _estimator_predict(self) -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -96,14 +97,17 @@ class Segment:
     back: bool = False
     fwd: bool = False
 
-    @property
+    # computed on first use and kept (the segment is frozen; a controller projects onto it every step)
+    @cached_property
     def direction(self) -> tuple[float, float]:
+        """The unit vector from ``p0`` to ``p1`` [1]."""
         dx, dy = self.p1[0] - self.p0[0], self.p1[1] - self.p0[1]
         n = math.hypot(dx, dy)
         return (dx / n, dy / n)
 
-    @property
+    @cached_property
     def length(self) -> float:
+        """|p1 - p0| [m]."""
         return math.hypot(self.p1[0] - self.p0[0], self.p1[1] - self.p0[1])
 
 
@@ -280,6 +284,8 @@ def project(path: RefPath, x: float, y: float, prev: Projection | None = None) -
     n = len(path.pieces)
     lo = 0 if prev is None else prev.piece
     hi = n if prev is None else min(n, prev.piece + 3)
+    if hi - lo == 1:  # one piece to search (a line, a sine, a path's last piece): its nearest point
+        return _piece_projection(path, lo, float(x), float(y), prev)
     cands = [_piece_projection(path, i, float(x), float(y), prev) for i in range(lo, hi)]
     dist = [p.distance(x, y) for p in cands]
     dmin = min(dist)

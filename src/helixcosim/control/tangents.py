@@ -30,6 +30,7 @@ What is differentiated, step by step, exactly as :meth:`ControllerUnit.do_step` 
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -51,6 +52,8 @@ TAN_OUTPUTS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z", "field_axis_x", "field_axi
 #: (made once: the unit reads them every camera frame)
 IN_NAMES = tuple({n: tangent_name(k, n) for n in TAN_INPUTS} for k in range(N_TAN))
 OUT_NAMES = tuple({n: tangent_name(k, n) for n in TAN_OUTPUTS} for k in range(N_TAN))
+#: per direction k, ``IN_VALUES[k](values)``: the values of its input tangents, in TAN_INPUTS' order
+IN_VALUES = tuple(operator.itemgetter(*names.values()) for names in IN_NAMES)
 #: parameters that cannot seed a direction, and why
 NOT_SEEDS = {"closed_loop": "a switch", "ref_kind": "a choice", "dt": "the sample time",
              "max_angle": "a clip (the derivative of the branch taken is 0 or 1)",
@@ -148,18 +151,18 @@ class UnitTangents:
                 self._dM[k] = tuple(dM)
 
     def _tangents_active(self) -> list[int]:
+        """The directions this step computes: those seeded here, and those with a non-zero input tangent."""
         v = self.values
-        return [k for k in range(N_TAN)
-                if self._seeds[k] or any(v[name] != 0.0 for name in IN_NAMES[k].values())]
+        return [k for k in range(N_TAN) if self._seeds[k] or any(IN_VALUES[k](v))]
 
     def _step_tangents(self, hold: bool) -> None:
         """The output tangents of this step (after :meth:`_set_commands`; see the module
         :mod:`helixcosim.control.tangents`)."""
-        v = self.values
+        v, st = self.values, self.settings
         active = self._tangents_active()
         if not active:
             return
-        state = getattr(self._step, "state", None)
+        state = self._core_state
         if state is None:
             raise ControllerError(f"{self.name}: tangents need an LTI core system, and "
                                   f"{type(self.core).__name__} is not one")
@@ -171,7 +174,7 @@ class UnitTangents:
         sa = self._axis_sign(plan)
         for k in active:
             seed = self._seeds[k]
-            t = {n: float(v[name]) for n, name in IN_NAMES[k].items()}
+            t = dict(zip(TAN_INPUTS, map(float, IN_VALUES[k](v))))
             one = lambda name: 1.0 if seed == name else 0.0  # noqa: E731
             # the projection's derivative: de_n/dp = n, dh/dp = dheading; y_ref shifts the path in y
             t_head = hx * t["est_x"] + hy * (t["est_y"] - one("y_ref"))
@@ -202,7 +205,7 @@ class UnitTangents:
                     ty = ty + dC @ xb + dD @ ub
                     txn = txn + dA @ xb + dB @ ub
                 self._tx[k] = tx if self._held else txn  # anti-windup: the state held
-                if not bool(v["closed_loop"]):
+                if not st.closed_loop:
                     ty = np.zeros_like(ty)
             tcmd = dict(zip(self._out, ty))
             t_dyaw = 0.0 if self._clip["yaw"] else float(tcmd.get("yaw", 0.0))
@@ -211,24 +214,24 @@ class UnitTangents:
                 self._estimator_predict_tangent(k, t_dyaw, t_pitch)
             t_yaw = t_plan + t_dyaw
             t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
-            ya, pa = v["u_yaw"] + v["bias_yaw"], v["u_pitch"] + v["bias_pitch"]
+            ya, pa = v["u_yaw"] + st.bias_yaw, v["u_pitch"] + st.bias_pitch
             out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
                    "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
                    "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
                    "field_axis_z": math.cos(pa) * t_pa}
-            vff, ch, sh = float(v["v_ff"]), math.cos(plan), math.sin(plan)
+            vff, ch, sh = st.v_ff, math.cos(plan), math.sin(plan)
             ff = [one("v_ff") * ch - vff * sh * t_plan, one("v_ff") * sh + vff * ch * t_plan]
             if hold:
                 vel = [0.0, 0.0, 0.0]
-            elif not bool(v["closed_loop"]):
+            elif not st.closed_loop:
                 vel = [ff[0], ff[1], 0.0]
             else:
-                kf = float(v["k_follow"])
+                kf = st.k_follow
                 dk = one("k_follow")
                 vel = [ff[0] + dk * (v["est_x"] - v["magnet_x"]) + kf * (t["est_x"] - t["magnet_x"]),
                        ff[1] + dk * (v["est_y"] - v["magnet_y"]) + kf * (t["est_y"] - t["magnet_y"])
                        + float(tcmd.get("vel_y", 0.0)),
-                       dk * (v["est_z"] + v["p"] - v["magnet_z"])
+                       dk * (v["est_z"] + st.p - v["magnet_z"])
                        + kf * (t["est_z"] + one("p") - t["magnet_z"])
                        + float(tcmd.get("vel_z", 0.0))]
             for i, c in enumerate("xyz"):
