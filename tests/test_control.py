@@ -312,3 +312,14 @@ def test_systems_without_a_timebase_are_accepted():
     stat = ct.nlsys(None, lambda t, x, u, params=None: 2.0 * u, inputs=2, outputs=2, dt=None)
     step, _, n = wrap_system(stat, dt, "c")
     assert n == 0 and np.allclose(step(np.array([0.5, -1.0])), [1.0, -2.0])
+
+
+def test_step_settings_are_the_parameters_taken_at_initialize():
+    """StepSettings: the numbers a step reads, taken once; max_pitch = 0 means max_angle."""
+    from helixcosim.control.controllers import PidUnit, StepSettings
+    u = PidUnit("controller")
+    u.initialize({"max_angle": 0.4, "max_pitch": 0.0, "bias_yaw": 0.01, "closed_loop": False}, 0.0)
+    st = u.settings
+    assert (st.max_angle, st.max_pitch, st.bias_yaw, st.closed_loop) == (0.4, 0.4, 0.01, False)
+    assert StepSettings.of({**u.values, "max_pitch": 0.3}).max_pitch == 0.3
+    assert all(isinstance(getattr(st, f), float) for f in ("dt", "p", "k_follow", "v_ff", "arm_v_max"))

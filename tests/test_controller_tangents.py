@@ -238,3 +238,28 @@ def test_anti_windup_tangents_match_differences(cls):
     # and the held state differs from the wound-up one: the option does something
     wound = run(cls, {"max_angle": lim, "max_pitch": lim})
     assert np.abs(wound[:, :len(TAN_OUTPUTS)] - base[:, :len(TAN_OUTPUTS)]).max() > 0
+
+
+def test_input_tangents_set_through_a_setter_made_before_initialize_are_seen():
+    """The master makes its setters once, before the run: a direction whose input tangents come
+    through such a setter is computed (the unit notes every setter that names an input tangent),
+    and a unit no setter gave input tangents publishes zero tangents."""
+    names = [f"tan0_{n}" for n in TAN_INPUTS]
+    outs = [f"tan0_{n}" for n in TAN_OUTPUTS]
+    got = {}
+    for wired in (True, False):
+        u = PidUnit("controller")
+        set_tangents = u.setter(names) if wired else None
+        u.reset()
+        u.initialize({"dt": H}, 0.0)
+        set_inputs = u.setter(list(TAN_INPUTS) + ["est_valid"])
+        for i in range(5):
+            vals = inputs_at(i, False)
+            set_inputs([vals[n] for n in TAN_INPUTS] + [True])
+            if wired:
+                d = direction_at(i)
+                set_tangents([d[n] for n in TAN_INPUTS])
+            u.do_step(i * H, H)
+        got[wired] = np.array(u.get(outs))
+    assert np.abs(got[True]).max() > 0
+    assert not got[False].any()

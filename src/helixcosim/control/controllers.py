@@ -186,8 +186,6 @@ _OUTPUTS.update(_est.OUTPUTS)  # the signals fed to the core system (filtered or
 _INPUT_VARS = tuple(Var(k, "input", "", d, *((False, "Boolean") if k == "est_valid" else (0.0, "Real")),
                         variability="discrete") for k, d in _INPUTS.items())
 _OUTPUT_VARS = tuple(Var(k, "output", "", d, 0.0, variability="discrete") for k, d in _OUTPUTS.items())
-#: the magnet velocity commands, x, y, z
-_VEL_CMDS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z")
 #: the outputs that publish the signals fed to the core system, by signal
 _SIG_OUTPUTS = {n: f"sig_{n}" for n in _est.FILTERED}
 
@@ -282,6 +280,7 @@ class ControllerUnit(_tan.UnitTangents):
         for var in _tan.tangent_variables(len(table), _INPUTS, _OUTPUTS):
             self.variables[var.name] = var
         self._defaults = {k: v.start for k, v in self.variables.items()}
+        self._tangent_inputs_written = False  # no input tangent set yet (UnitTangents._note_inputs)
         self.reset()
 
     def _extra_params(self) -> tuple[Var, ...]:
@@ -319,6 +318,7 @@ class ControllerUnit(_tan.UnitTangents):
             if k not in self.variables:
                 raise ControllerError(f"{self.name}: {self.model} has no variable {k!r}")
             self.values[k] = v
+        self._note_inputs(start_values)
         v = self.values
         if not (isinstance(v["max_pitch"], (int, float)) and math.isfinite(v["max_pitch"]) and v["max_pitch"] >= 0):
             raise ControllerError(f"{self.name}: max_pitch = {v['max_pitch']!r} must be a finite number >= 0 [rad]")
@@ -380,6 +380,7 @@ class ControllerUnit(_tan.UnitTangents):
         self.values["gel_design"] = 1.0 if self._in_gel else 0.0
 
     def setter(self, names: Sequence[str]) -> Callable:
+        self._note_inputs(names)
         return lambda values, time=None: self.values.update(zip(names, values))
 
     def getter(self, names: Sequence[str]) -> Callable:
@@ -453,7 +454,7 @@ class ControllerUnit(_tan.UnitTangents):
             vel = [ff[0] + k * (v["est_x"] - v["magnet_x"]),
                    ff[1] + k * (v["est_y"] - v["magnet_y"]) + float(cmd.get("vel_y", 0.0)),
                    k * (v["est_z"] + st.p - v["magnet_z"]) + float(cmd.get("vel_z", 0.0))]
-        for i, name in enumerate(_VEL_CMDS):
+        for i, name in enumerate(_tan.VEL_CMDS):
             if abs(vel[i]) > vmax:
                 vel[i], sat_v = math.copysign(vmax, vel[i]), sat_v + 1
                 clip["vel"][i] = True

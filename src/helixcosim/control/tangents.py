@@ -48,12 +48,16 @@ TAN_INPUTS = ("est_x", "est_y", "est_z", "axis_x", "axis_y", "axis_z", "magnet_x
 #: the outputs whose tangents it publishes
 TAN_OUTPUTS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z", "field_axis_x", "field_axis_y", "field_axis_z",
                "u_yaw", "u_pitch")
+#: the magnet velocity commands, x, y, z
+VEL_CMDS = ("vel_cmd_x", "vel_cmd_y", "vel_cmd_z")
 #: per direction k, the variable names of its input tangents {input: tan<k>_input} and outputs
 #: (made once: the unit reads them every camera frame)
 IN_NAMES = tuple({n: tangent_name(k, n) for n in TAN_INPUTS} for k in range(N_TAN))
 OUT_NAMES = tuple({n: tangent_name(k, n) for n in TAN_OUTPUTS} for k in range(N_TAN))
 #: per direction k, ``IN_VALUES[k](values)``: the values of its input tangents, in TAN_INPUTS' order
 IN_VALUES = tuple(operator.itemgetter(*names.values()) for names in IN_NAMES)
+#: every input tangent's variable name
+IN_TANGENTS = frozenset(name for names in IN_NAMES for name in names.values())
 #: parameters that cannot seed a direction, and why
 NOT_SEEDS = {"closed_loop": "a switch", "ref_kind": "a choice", "dt": "the sample time",
              "max_angle": "a clip (the derivative of the branch taken is 0 or 1)",
@@ -150,8 +154,16 @@ class UnitTangents:
                     dM.append(design_derivatives(build_gel, dict(v), name, self.name))
                 self._dM[k] = tuple(dM)
 
+    def _note_inputs(self, names) -> None:
+        """Called with the names of every setter made and every start value: once one names an
+        input tangent, each step looks at the input tangents' values (until then they are all 0)."""
+        if not self._tangent_inputs_written and not IN_TANGENTS.isdisjoint(names):
+            self._tangent_inputs_written = True
+
     def _tangents_active(self) -> list[int]:
         """The directions this step computes: those seeded here, and those with a non-zero input tangent."""
+        if not self._tangent_inputs_written:
+            return [k for k in range(N_TAN) if self._seeds[k]]
         v = self.values
         return [k for k in range(N_TAN) if self._seeds[k] or any(IN_VALUES[k](v))]
 
@@ -172,6 +184,10 @@ class UnitTangents:
         plan = pr.heading if hold else self._hff
         ax, ay, az = float(v["axis_x"]), float(v["axis_y"]), float(v["axis_z"])
         sa = self._axis_sign(plan)
+        # the field axis's angles and the plan's heading, the same in every direction
+        ya, pa = v["u_yaw"] + st.bias_yaw, v["u_pitch"] + st.bias_pitch
+        sya, cya, spa, cpa = math.sin(ya), math.cos(ya), math.sin(pa), math.cos(pa)
+        vff, ch, sh = st.v_ff, math.cos(plan), math.sin(plan)
         for k in active:
             seed = self._seeds[k]
             t = dict(zip(TAN_INPUTS, map(float, IN_VALUES[k](v))))
@@ -214,12 +230,10 @@ class UnitTangents:
                 self._estimator_predict_tangent(k, t_dyaw, t_pitch)
             t_yaw = t_plan + t_dyaw
             t_ya, t_pa = t_yaw + one("bias_yaw"), t_pitch + one("bias_pitch")
-            ya, pa = v["u_yaw"] + st.bias_yaw, v["u_pitch"] + st.bias_pitch
             out = {"u_yaw": t_yaw, "u_pitch": t_pitch,
-                   "field_axis_x": -math.sin(pa) * math.cos(ya) * t_pa - math.cos(pa) * math.sin(ya) * t_ya,
-                   "field_axis_y": -math.sin(pa) * math.sin(ya) * t_pa + math.cos(pa) * math.cos(ya) * t_ya,
-                   "field_axis_z": math.cos(pa) * t_pa}
-            vff, ch, sh = st.v_ff, math.cos(plan), math.sin(plan)
+                   "field_axis_x": -spa * cya * t_pa - cpa * sya * t_ya,
+                   "field_axis_y": -spa * sya * t_pa + cpa * cya * t_ya,
+                   "field_axis_z": cpa * t_pa}
             ff = [one("v_ff") * ch - vff * sh * t_plan, one("v_ff") * sh + vff * ch * t_plan]
             if hold:
                 vel = [0.0, 0.0, 0.0]
@@ -234,7 +248,7 @@ class UnitTangents:
                        dk * (v["est_z"] + st.p - v["magnet_z"])
                        + kf * (t["est_z"] + one("p") - t["magnet_z"])
                        + float(tcmd.get("vel_z", 0.0))]
-            for i, c in enumerate("xyz"):
-                out[f"vel_cmd_{c}"] = 0.0 if self._clip["vel"][i] else vel[i]
+            for i, name in enumerate(VEL_CMDS):
+                out[name] = 0.0 if self._clip["vel"][i] else vel[i]
             names = OUT_NAMES[k]
             v.update({names[n]: val for n, val in out.items()})
