@@ -263,3 +263,14 @@ def test_linearisation_in_the_gel():
     v = gel_speed_ratio(PlantParams(eta1=5.0, eta_gel=4.39, E_gel=950.0), 2.0, 0.082)
     assert 1.0 / v["ratio"] == pytest.approx(5.0, rel=0.05)
     assert r == pytest.approx(1.0 / v["ratio"], rel=0.35), (r, v)
+
+
+def test_projection_from_the_last_piece_stays_on_it():
+    """Searched from the last piece on (one candidate), the nearest point stays on that piece even
+    where an earlier piece is nearer (monotone progress); searched anew, the earlier piece wins."""
+    path = make_path(2, radius=0.01, sweep=1.0, x_start=0.0)
+    end = project(path, 0.05, 0.05)
+    assert end.piece == 2
+    back = project(path, -0.02, 0.0, end)
+    assert back.piece == 2 and back.clamped and back.foot == path.pieces[2].p0
+    assert project(path, -0.02, 0.0).piece == 0

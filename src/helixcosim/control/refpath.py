@@ -279,12 +279,13 @@ def project(path: RefPath, x: float, y: float, prev: Projection | None = None) -
     -------
     Projection
         The nearest candidate; within 1e-12 m of it an unclamped foot wins over a clamped one,
-        then the later piece.
+        then the later piece.  With one piece to search (a line, a sine; from a path's last
+        piece on), that piece's nearest point.
     """
     n = len(path.pieces)
     lo = 0 if prev is None else prev.piece
     hi = n if prev is None else min(n, prev.piece + 3)
-    if hi - lo == 1:  # one piece to search (a line, a sine, a path's last piece): its nearest point
+    if hi - lo == 1:  # one candidate: no search among candidates
         return _piece_projection(path, lo, float(x), float(y), prev)
     cands = [_piece_projection(path, i, float(x), float(y), prev) for i in range(lo, hi)]
     dist = [p.distance(x, y) for p in cands]
