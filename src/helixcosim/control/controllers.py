@@ -6,7 +6,8 @@ commands, schedule, estimator hooks); the built-in units beside it keep their sc
 ``python:helixcosim.control.controllers:*``.
 
 :class:`ControllerUnit` and the built-in :class:`PidUnit`, :class:`LqrUnit`, :class:`MpcUnit`,
-:class:`UserUnit` and :class:`OpenLoopUnit`.  Beside it: the core system's stepping
+:class:`UserUnit` and :class:`OpenLoopUnit`; :class:`StepSettings`, the parameters a step reads,
+taken once at initialize.  Beside it: the core system's stepping
 (:mod:`helixcosim.control.coresystem`), the unit's tangents (:mod:`helixcosim.control.tangents`,
 its base class) and the built-in units' designs (:mod:`helixcosim.control.factories`).  The rest of
 closed-loop control is re-exported here, so ``helixcosim.control.controllers`` stays the one import
@@ -81,7 +82,7 @@ from helixcosim.control import tangents as _tan
 from helixcosim.control import estimator as _est
 from helixcosim.units.glue.variables import Var, numbered
 
-__all__ = ["ControllerError", "ControllerUnit", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
+__all__ = ["ControllerError", "ControllerUnit", "StepSettings", "PidUnit", "LqrUnit", "MpcUnit", "UserUnit", "OpenLoopUnit",
            "ActuatorSettings", "linearise", "steady_state", "pid_controller", "lqr_controller",
            "reference", "path_metrics", "SIGNALS", "COMMANDS", "import_controller", "user_controller"]
 
