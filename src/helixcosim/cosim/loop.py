@@ -2,12 +2,14 @@
 
 :func:`helixcosim.cosim.master.run_scenario` loads and initialises the units and then composes these:
 
-* :class:`LinkTable` -- the value and tangent connections into each unit, grouped by source, with
-  their getters and setters resolved once (by name, never by hard-coded value references);
+* :class:`LinkTable` -- the value and tangent connections into each unit, grouped by source into
+  :class:`Link` objects resolved once (by name, never by hard-coded value references); between two
+  FMUs a link moves its values in one ctypes array (one fmi2GetReal, one fmi2SetReal per step);
 * :class:`OutputGuard` -- where each unit's outputs come from (initialisation or the step index its
   last step ended at) and the refusal of a non-finite value where the run reads it;
 * :class:`EventSchedule` -- the scenario's events (set or ramp an input from a step on);
-* :class:`Recorder` -- the recorded columns, every ``outputs.decimate`` steps;
+* :class:`Recorder` -- the recorded columns, every ``outputs.decimate`` steps, into one
+  preallocated array;
 * :class:`SteppingLoop` -- the macro steps ``t_k = start + k h``: Gauss-Seidel in ``order`` or
   Jacobi, each unit every ``every`` steps, its outcome outputs read after its step, then the row,
   the progress, a pending signal and the wall-clock timeout.
@@ -30,7 +32,7 @@ from helixcosim.cosim.clock import RunClock
 from helixcosim.cosim.units import CosimError
 
 __all__ = ["CALLS", "call_name", "C_LOAD", "C_INIT", "C_SET", "C_GET", "C_STEP", "C_EVENT", "C_RECORD",
-           "C_FREE", "OutputGuard", "LinkTable", "EventState", "EventSchedule", "Recorder",
+           "C_FREE", "OutputGuard", "Link", "LinkTable", "EventState", "EventSchedule", "Recorder",
            "SteppingLoop", "recorded_by_default", "TANGENT"]
 
 #: the calls the master makes on a unit, by code (see ``monitor`` of
@@ -95,16 +97,74 @@ class OutputGuard:
                          f"output {bad[0]} = {bad[1]!r} is not finite after the {after}")
 
 
+def _bulk(unit: Any, names: Sequence[str]):
+    """``unit.real_reader(names)`` (an FMU's bulk read into a ctypes buffer), or None when the unit
+    has none or cannot (a variable that is not Real)."""
+    reader = getattr(unit, "real_reader", None)
+    return None if reader is None else reader(names)
+
+
+class Link:
+    """The connections from one source unit into one destination unit, moved as one group.
+
+    :meth:`pull` reads the source's variables (checked by the guard) and :meth:`push` sets them
+    on the destination; with Jacobi every link is pulled first, then each pushed as its unit steps.
+    Between two FMUs whose variables are all Real the values stay in one ctypes array made here:
+    one fmi2GetReal into it, one fmi2SetReal from it, no Python list per step.  Otherwise through
+    the units' getter and setter (a list)."""
+
+    def __init__(self, src: int, src_name: str, src_unit: Any, svars: list[str], dst_unit: Any,
+                 dvars: list[str], guard: OutputGuard):
+        self.src, self.src_name, self.svars, self.guard = src, src_name, svars, guard
+        bulk = _bulk(src_unit, svars)
+        writer = getattr(dst_unit, "real_writer", None)
+        write = None if bulk is None or writer is None else writer(dvars, bulk[1])
+        if write is not None:
+            self._read, self.values = bulk
+            self._write = write
+            self._get = self._set = None
+        else:
+            self._get, self._set = src_unit.getter(svars), dst_unit.setter(dvars)
+            self.values: Any = [0.0] * len(svars)
+
+    @property
+    def bulk(self) -> bool:
+        """The values move in a ctypes array, FMU to FMU."""
+        return self._get is None
+
+    def pull(self, t: float) -> None:
+        """Read the source's variables at ``t`` [s] (a non-finite one raises the guard's CosimError)."""
+        if self._get is None:
+            self._read(t)
+            self.guard.checked(self.src_name, self.svars, self.values)
+        else:
+            self.values = self.guard.checked(self.src_name, self.svars, self._get(t))
+
+    def zero(self) -> None:
+        """Zeros in place of the values pulled (Jacobi's first step with ``initial_inputs = "zero"``)."""
+        if self._get is None:
+            self.values[:] = [0.0] * len(self.svars)  # once per run
+        else:
+            self.values = [0.0] * len(self.svars)
+
+    def push(self, t: float) -> None:
+        """Set the destination's variables to the values pulled last."""
+        if self._set is None:
+            self._write(t)
+        else:
+            self._set(self.values, t)
+
+
 class LinkTable:
     """The connections into each unit, grouped by source unit and resolved once.
 
-    ``into[dst]`` is a list of ``(source index, getter, setter, source variables)``: one getter of
-    the source's variables and one setter of the destination's per (source, destination) pair,
-    in the order of the connections."""
+    ``into[dst]`` is a list of :class:`Link`, one per (source, destination) pair, in the order of
+    the connections."""
 
-    def __init__(self, units: Mapping[str, Any], connections: Sequence[Any]):
-        uindex = {n: i for i, n in enumerate(units)}
-        self.into: dict[str, list] = {n: [] for n in units}
+    def __init__(self, units: Mapping[str, Any], connections: Sequence[Any], guard: OutputGuard):
+        names = list(units)
+        uindex = {n: i for i, n in enumerate(names)}
+        self.into: dict[str, list[Link]] = {n: [] for n in units}
         for dst in units:
             by_src: dict[str, tuple[list[str], list[str]]] = {}
             for c in connections:
@@ -113,8 +173,7 @@ class LinkTable:
                     g[0].append(c.src_var)
                     g[1].append(c.dst_var)
             for src, (svars, dvars) in by_src.items():
-                self.into[dst].append((uindex[src], units[src].getter(svars), units[dst].setter(dvars),
-                                       svars))
+                self.into[dst].append(Link(uindex[src], src, units[src], svars, units[dst], dvars, guard))
 
 
 class EventState:
@@ -154,14 +213,31 @@ class EventSchedule:
                 u.set([ev.var], [ev.value_at(t, lambda: u.get([ev.var], t)[0])], t)
 
 
+class _Segment:
+    """One unit's recorded variables: their columns ``a:b`` of a row, read in bulk from an FMU
+    (a ctypes array seen as a numpy array, copied into the row) or through its getter."""
+
+    def __init__(self, i: int, name: str, unit: Any, names: list[str], a: int):
+        self.i, self.name, self.names, self.a, self.b = i, name, names, a, a + len(names)
+        bulk = _bulk(unit, names)
+        if bulk is not None:
+            self.read, self.buf = bulk
+            self.view = np.frombuffer(self.buf, dtype=np.float64)
+            self.get = None
+        else:
+            self.get = unit.getter(names)
+
+
 class Recorder:
     """The recorded columns: ``outputs.variables`` (default: every output but the tangents) and the
     tangents of the directions the scenario asks for, one row every ``outputs.decimate`` steps.
 
-    ``sink(names, row)``, if given, gets every row as it is recorded (a study's monitor)."""
+    The rows go into one preallocated float64 array (room for ``capacity`` rows, doubled when
+    full); ``sink(names, row)``, if given, gets every row as it is recorded (a study's monitor; the
+    row is a view of that array, not changed afterwards)."""
 
     def __init__(self, scenario: Any, units: Mapping[str, Any], guard: OutputGuard, where: list,
-                 sink: Callable | None = None):
+                 sink: Callable | None = None, capacity: int = 64):
         if scenario.outputs.variables is None:
             rec = {n: recorded_by_default(u.outputs()) for n, u in units.items()}
         else:
@@ -176,29 +252,43 @@ class Recorder:
                 rec.setdefault(n, []).extend(more)
         uindex = {n: i for i, n in enumerate(units)}
         self.rec = rec
-        self.getters = [(uindex[n], units[n].getter(vs)) for n, vs in rec.items()]
+        self.segments: list[_Segment] = []
+        col = 1
+        for n, vs in rec.items():
+            self.segments.append(_Segment(uindex[n], n, units[n], vs, col))
+            col += len(vs)
         self.names = ["time"] + [f"{n}.{v}" for n, vs in rec.items() for v in vs]
         self.start = scenario.experiment.start
         self.guard, self.where, self.sink = guard, where, sink
-        self.rows: list[list[float]] = []
+        self.data = np.empty((max(1, capacity), len(self.names)), dtype=np.float64)
+        self.n_rows = 0
 
     def record(self, k: int) -> None:
-        """Append the row of step index ``k`` (time ``start + k h``)."""
+        """Write the row of step index ``k`` (time ``start + k h``)."""
         cur, checked = self.where, self.guard.checked
-        row = [self.start + k * self.guard.h]
+        if self.n_rows == len(self.data):
+            self.data = np.concatenate([self.data, np.empty_like(self.data)])
+        row = self.data[self.n_rows]
+        t = self.start + k * self.guard.h
+        row[0] = t
         cur[1], cur[2] = C_GET, k
-        for (i, g), (n, vs) in zip(self.getters, self.rec.items()):
-            cur[0] = i
-            row.extend(checked(n, vs, g(row[0])))
-        self.rows.append(row)
+        for s in self.segments:
+            cur[0] = s.i
+            if s.get is None:
+                s.read(t)
+                checked(s.name, s.names, s.buf)
+                row[s.a:s.b] = s.view
+            else:
+                row[s.a:s.b] = checked(s.name, s.names, s.get(t))
+        self.n_rows += 1
         if self.sink is not None:
             self.sink(self.names, row)
 
     def columns(self) -> dict[str, np.ndarray]:
         """The rows so far as one array per column (empty if none was recorded)."""
-        if not self.rows:
+        if not self.n_rows:
             return {}
-        arr = np.array(self.rows, dtype=float)
+        arr = self.data[:self.n_rows]
         return {n: arr[:, i] for i, n in enumerate(self.names)}
 
 
@@ -267,41 +357,40 @@ class SteppingLoop:
                 cur[0] = i
                 self.ended = self.watch.check(i, self.start) or self.ended
 
-    def _snapshot(self, k: int, t: float) -> dict:
-        """Jacobi: every connected output at the start of the macro step (zeros at the first step
-        with ``initial_inputs = "zero"``)."""
-        cur, checked = self.where, self.guard.checked
+    def _pull_all(self, k: int, t: float) -> None:
+        """Jacobi: every connected output read at the start of the macro step (zeros at the first
+        step with ``initial_inputs = "zero"``)."""
+        cur = self.where
         cur[1] = C_GET
-        snap = {}
-        for dst, ls in self.links.items():
-            for i, (src, get, _, svars) in enumerate(ls):
-                cur[0] = src
-                snap[(dst, i)] = checked(self.unames[src], svars, get(t))
+        for ls in self.links.values():
+            for link in ls:
+                cur[0] = link.src
+                link.pull(t)
         if k == 0 and self.zero_start:
-            snap = {key: [0.0] * len(vals) for key, vals in snap.items()}
-        return snap
+            for ls in self.links.values():
+                for link in ls:
+                    link.zero()
 
     def _macro_step(self, k: int) -> None:
         t = self.start + k * self.h
         self.where[2] = k
-        snap = self._snapshot(k, t) if self.jacobi else None
+        if self.jacobi:
+            self._pull_all(k, t)
         self._slow = (0.0, -1)
         for u in self.order:
             if k % self.every[u.name]:
                 continue
-            self._step_unit(u, k, t, snap)
+            self._step_unit(u, k, t)
 
-    def _step_unit(self, u: Any, k: int, t: float, snap: dict | None) -> None:
+    def _step_unit(self, u: Any, k: int, t: float) -> None:
         """Set unit ``u``'s connected inputs and its events, step it, read its outcome outputs."""
-        cur, checked, ui, every = self.where, self.guard.checked, self.uindex[u.name], self.every[u.name]
-        for i, (src, get, set_, svars) in enumerate(self.links[u.name]):
-            if snap is not None:
-                vals = snap[(u.name, i)]
-            else:
-                cur[0], cur[1] = src, C_GET
-                vals = checked(self.unames[src], svars, get(t))
+        cur, ui, every, jacobi = self.where, self.uindex[u.name], self.every[u.name], self.jacobi
+        for link in self.links[u.name]:
+            if not jacobi:
+                cur[0], cur[1] = link.src, C_GET
+                link.pull(t)
             cur[0], cur[1] = ui, C_SET
-            set_(vals, t)
+            link.push(t)
         cur[0], cur[1] = ui, C_EVENT
         self.events.apply(u, k, t)
         cur[1] = C_STEP

@@ -356,9 +356,10 @@ def _stepping_loop(scenario: Scenario, us: _Units, links: tuple, clock: RunClock
     """The run's parts composed: links, output guard, events, recorder, the stepping loop."""
     ex, units = scenario.experiment, us.units
     every = {n: scenario.components[n].every for n in units}
-    table = LinkTable(units, scenario.connections + links)
     guard = OutputGuard(us.unames, every, us.is_fmu, ex.start, h)
-    recorder = Recorder(scenario, units, guard, us.where, sink)
+    table = LinkTable(units, scenario.connections + links, guard)
+    # the rows: the first, every decimate-th step, the last and the step a unit ended the run
+    recorder = Recorder(scenario, units, guard, us.where, sink, n_steps // scenario.outputs.decimate + 3)
     events = EventSchedule(scenario.events, us.unames, ex.start, h)
     return SteppingLoop(units, ex.order, every, table, guard, events, recorder, watch, clock, us.where, ex,
                         h, n_steps, scenario.outputs.decimate, progress)

@@ -224,40 +224,69 @@ class FmuUnit(UnitBase):
                 self._fatal = True
             raise CosimError(self.name, fname, time, self.last_errors())
 
-    def setter(self, names: Sequence[str]):
-        """A fast setter for a fixed list of variables: ``f(values, time=None)``."""
-        if any(self.info(n).type != "Real" for n in names) or self._raw("fmi2SetReal") is None:
-            return lambda values, time=None: self.set(names, values, time)
+    def real_reader(self, names: Sequence[str]):
+        """A bulk reader of the Real variables ``names``: ``(read, buf)``, where ``read(time=None)``
+        fills the ctypes array ``buf`` with one fmi2GetReal (value references and buffer made once,
+        nothing allocated per call); None when one of them is not Real or this fmpy does not
+        expose the bare call."""
+        fn = self._raw("fmi2GetReal")
+        if fn is None or any(self.info(x).type != "Real" for x in names):
+            return None
         from fmpy.fmi2 import fmi2Real, fmi2ValueReference
         n = len(names)
         vrs = (fmi2ValueReference * n)(*[self.info(x).vr for x in names])
         buf = (fmi2Real * n)()
-        fn, comp = self._raw("fmi2SetReal"), self.fmu.component
+        comp, status = self.fmu.component, self._raw_status
+
+        def read(time=None) -> None:
+            status("fmi2GetReal", fn(comp, vrs, n, buf), time)
+        return read, buf
+
+    def real_writer(self, names: Sequence[str], buf):
+        """A bulk writer of the Real variables ``names``: ``write(time=None)`` sets them from the
+        ctypes array ``buf`` with one fmi2SetReal (``buf`` may be a reader's: a link then moves
+        values from unit to unit without a Python list); None as :meth:`real_reader`."""
+        fn = self._raw("fmi2SetReal")
+        if fn is None or any(self.info(x).type != "Real" for x in names):
+            return None
+        from fmpy.fmi2 import fmi2ValueReference
+        n = len(names)
+        vrs = (fmi2ValueReference * n)(*[self.info(x).vr for x in names])
+        comp, status = self.fmu.component, self._raw_status
+
+        def write(time=None) -> None:
+            status("fmi2SetReal", fn(comp, vrs, n, buf), time)
+        return write
+
+    def setter(self, names: Sequence[str]):
+        """A fast setter for a fixed list of variables: ``f(values, time=None)``."""
+        from fmpy.fmi2 import fmi2Real
+        buf = (fmi2Real * len(names))()
+        write = self.real_writer(names, buf)
+        if write is None:
+            return lambda values, time=None: self.set(names, values, time)
 
         def set_(values, time=None):
-            buf[:] = [float(v) for v in values]
-            self._raw_status("fmi2SetReal", fn(comp, vrs, n, buf), time)
+            buf[:] = values  # ctypes converts each value to a double, as float() would
+            write(time)
         return set_
 
     def getter(self, names: Sequence[str]):
         """A fast getter for a fixed list of variables: ``f(time=None) -> list``."""
+        bulk = self.real_reader(names)
+        if bulk is not None:
+            read, buf = bulk
+
+            def get_real(time=None):
+                read(time)
+                return buf[:]
+            return get_real
         by_type: dict[str, list[int]] = {}
         order = []
         for n in names:
             info = self.info(n)
             by_type.setdefault(info.type, []).append(info.vr)
             order.append((info.type, len(by_type[info.type]) - 1))
-        if set(by_type) == {"Real"} and self._raw("fmi2GetReal") is not None:
-            from fmpy.fmi2 import fmi2Real, fmi2ValueReference
-            n = len(names)
-            vrs = (fmi2ValueReference * n)(*by_type["Real"])
-            buf = (fmi2Real * n)()
-            fn, comp = self._raw("fmi2GetReal"), self.fmu.component
-
-            def get_real(time=None):
-                self._raw_status("fmi2GetReal", fn(comp, vrs, n, buf), time)
-                return buf[:]
-            return get_real
         if "String" not in by_type and all(self._raw(f"fmi2Get{t}") is not None for t in by_type):
             return self._raw_getter(names, by_type, order)
         fns = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
