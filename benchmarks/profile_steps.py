@@ -56,7 +56,8 @@ class Accumulators:
 
 
 def instrument(unit: Any, acc: Accumulators) -> Any:
-    """Wrap ``unit``'s do_step, get, set and the getters and setters it makes (once per unit)."""
+    """Wrap ``unit``'s do_step, get, set and the getters and setters it makes, and an FMU's bulk
+    readers and writers (once per unit)."""
     if getattr(unit, "_profile_steps", False):
         return unit
     n = unit.name
@@ -66,6 +67,17 @@ def instrument(unit: Any, acc: Accumulators) -> Any:
     unit.set = acc.timed((n, "set"), unit.set)
     unit.getter = lambda names: acc.timed((n, "get"), getter(names))
     unit.setter = lambda names: acc.timed((n, "set"), setter(names))
+    reader, writer = getattr(unit, "real_reader", None), getattr(unit, "real_writer", None)
+    if reader is not None:  # an FMU's bulk calls (the master's links and recorder use them)
+        def timed_reader(names):
+            bulk = reader(names)
+            return None if bulk is None else (acc.timed((n, "get"), bulk[0]), bulk[1])
+        unit.real_reader = timed_reader
+    if writer is not None:
+        def timed_writer(names, buf):
+            write = writer(names, buf)
+            return None if write is None else acc.timed((n, "set"), write)
+        unit.real_writer = timed_writer
     unit._profile_steps = True
     return unit
 

@@ -136,7 +136,8 @@ class Link:
         """Read the source's variables at ``t`` [s] (a non-finite one raises the guard's CosimError)."""
         if self._get is None:
             self._read(t)
-            self.guard.checked(self.src_name, self.svars, self.values)
+            # checked on a copy: summing a list is 3x faster than iterating the ctypes array
+            self.guard.checked(self.src_name, self.svars, self.values[:])
         else:
             self.values = self.guard.checked(self.src_name, self.svars, self._get(t))
 
@@ -276,7 +277,8 @@ class Recorder:
             cur[0] = s.i
             if s.get is None:
                 s.read(t)
-                checked(s.name, s.names, s.buf)
+                if not math.isfinite(s.view.sum()):  # one numpy pass; the guard names the value
+                    checked(s.name, s.names, s.buf[:])
                 row[s.a:s.b] = s.view
             else:
                 row[s.a:s.b] = checked(s.name, s.names, s.get(t))
@@ -329,8 +331,11 @@ class SteppingLoop:
                  decimate: int, progress: Callable[[int, int], None] | None = None):
         self.unames = list(units)
         self.uindex = {n: i for i, n in enumerate(units)}
-        self.order = [units[n] for n in order]
         self.every, self.links, self.guard, self.events = every, links.into, guard, events
+        #: per unit in stepping order, what its step needs, looked up once: (unit, index, every,
+        #: its links, whether events drive it, whether it declares the outcome outputs)
+        self.plan = [(units[n], self.uindex[n], every[n], links.into[n], bool(events.by_unit[n]),
+                      watch.getters[self.uindex[n]] is not None) for n in order]
         self.recorder, self.watch, self.clock, self.where = recorder, watch, clock, where
         self.start, self.h, self.n_steps, self.decimate = experiment.start, h, n_steps, decimate
         self.jacobi = experiment.algorithm == "jacobi"
@@ -377,22 +382,25 @@ class SteppingLoop:
         if self.jacobi:
             self._pull_all(k, t)
         self._slow = (0.0, -1)
-        for u in self.order:
-            if k % self.every[u.name]:
+        for entry in self.plan:
+            if k % entry[2]:
                 continue
-            self._step_unit(u, k, t)
+            self._step_unit(entry, k, t)
 
-    def _step_unit(self, u: Any, k: int, t: float) -> None:
-        """Set unit ``u``'s connected inputs and its events, step it, read its outcome outputs."""
-        cur, ui, every, jacobi = self.where, self.uindex[u.name], self.every[u.name], self.jacobi
-        for link in self.links[u.name]:
+    def _step_unit(self, entry: tuple, k: int, t: float) -> None:
+        """Set a unit's connected inputs and its events, step it, read its outcome outputs
+        (``entry``: its line of ``plan``)."""
+        u, ui, every, links, has_events, watched = entry
+        cur, jacobi = self.where, self.jacobi
+        for link in links:
             if not jacobi:
                 cur[0], cur[1] = link.src, C_GET
                 link.pull(t)
             cur[0], cur[1] = ui, C_SET
             link.push(t)
         cur[0], cur[1] = ui, C_EVENT
-        self.events.apply(u, k, t)
+        if has_events:
+            self.events.apply(u, k, t)
         cur[1] = C_STEP
         t0 = _time.perf_counter()
         u.do_step(t, every * self.h)
@@ -401,7 +409,7 @@ class SteppingLoop:
             self._slow = (took, ui)
         self.clock.check_alarm()
         self.guard.stepped_to[u.name] = k + every
-        if self.watch.getters[ui] is not None:
+        if watched:
             cur[1] = C_GET
             self.ended = self.watch.check(ui, self.start + (k + every) * self.h) or self.ended
 

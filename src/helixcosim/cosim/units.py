@@ -303,19 +303,18 @@ class FmuUnit(UnitBase):
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
         ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
         conv = {"Real": float, "Integer": int, "Boolean": bool}
-        comp = self.fmu.component
-        calls = []
+        comp, status = self.fmu.component, self._raw_status
+        calls, bufs = [], {}
         for t, vrs in by_type.items():
             m = len(vrs)
-            calls.append((t, f"fmi2Get{t}", self._raw(f"fmi2Get{t}"), (fmi2ValueReference * m)(*vrs), m,
-                          (ctype[t] * m)(), conv[t]))
+            bufs[t] = (ctype[t] * m)()
+            calls.append((f"fmi2Get{t}", self._raw(f"fmi2Get{t}"), (fmi2ValueReference * m)(*vrs), m, bufs[t]))
+        picks = [(bufs[t], i, conv[t]) for t, i in order]  # per name: its buffer, index, conversion
 
         def get(time=None):
-            vals = {}
-            for t, fname, fn, vrs, m, buf, cv in calls:
-                self._raw_status(fname, fn(comp, vrs, m, buf), time)
-                vals[t] = [cv(x) for x in buf]
-            return [vals[t][i] for t, i in order]
+            for fname, fn, vrs, m, buf in calls:
+                status(fname, fn(comp, vrs, m, buf), time)
+            return [cv(buf[i]) for buf, i, cv in picks]
         return get
 
     def get(self, names: Sequence[str], time: float | None = None) -> list[Any]:
