@@ -354,6 +354,20 @@ def test_study_survives_a_worker_that_dies(fmus):
     assert_rows_until(results[0], 0.05)
 
 
+def test_a_run_that_kills_its_worker_inside_a_chunk_is_reported_as_itself(fmus):
+    """Short runs go several per Dask task (the engine's chunking): the worker dying in one of
+    them fails that run alone (with its own rows, no others'), the rest of its chunk completes."""
+    kinds = [OK] * 12
+    kinds[9] = CRASH
+    results = run_many(scenario(sweep={"fault.kind": kinds}).runs(), jobs=2, fmu_dir=fmus, timeout=60.0)
+    assert [r.complete for r in results] == [k == OK for k in kinds]
+    assert results[9].error.startswith("fault: do_step failed at t = 0.05 s: the worker process died "
+                                       "during this call; the rows recorded until then are kept")
+    assert_rows_until(results[9], 0.05)
+    for r in results[:9] + results[10:]:
+        assert r.columns["time"][-1] == pytest.approx(0.1)
+
+
 def test_study_interrupts_a_python_stall_itself(fmus):
     """Inside a worker the run's own alarm ends an interruptible stall at the timeout: the result
     is the run's own (every row, the unit's error), the worker lives on for the next run."""

@@ -43,7 +43,8 @@ from typing import Any
 
 from helixcosim.cosim.interrupts import check
 
-__all__ = ["Engine", "EngineError", "Progress", "usable_cpus", "KILL_GRACE", "EVENT_TOPIC"]
+__all__ = ["Engine", "EngineError", "Progress", "usable_cpus", "KILL_GRACE", "EVENT_TOPIC", "CHUNK_SECONDS",
+           "MAX_CHUNK"]
 
 #: seconds (plus 10 % of the limit) a run gets past its timeout before its worker is restarted:
 #: the run normally ends itself at the timeout (it is checked after every call)
@@ -51,6 +52,11 @@ KILL_GRACE = 2.0
 #: the scheduler event topic on which workers report their runs in progress
 EVENT_TOPIC = "helixcosim-running"
 _REPORT_MS = 500
+#: the wall time [s] of the work a chunk of short tasks is made of (``chunking`` of
+#: :meth:`Engine.run`): a Dask task costs a few ms of scheduling, shared by the runs of a chunk
+CHUNK_SECONDS = 0.25
+#: the most tasks in one chunk
+MAX_CHUNK = 16
 #: the Dask configuration of the engine's local cluster (set the same on a cluster of your own)
 LOCAL_CONFIG = {"distributed.scheduler.allowed-failures": 0,
                 "distributed.worker.profile.enabled": False}
@@ -119,6 +125,11 @@ class _Monitor:
             import ctypes
             import mmap
             self._base = os.path.join(scratch, str(i))
+            for ext in (".names", ".rows"):  # a run again (its chunk failed): not the old rows
+                try:
+                    os.unlink(self._base + ext)
+                except OSError:
+                    pass
             with open(self._base + ".where", "w+b") as fh:
                 fh.write(b"\0" * 24)
                 fh.flush()
@@ -183,6 +194,19 @@ def _task(fn: Callable, token: str, i: int, payload: Any, keep_rows: bool,
         with _RUN_LOCK:
             _RUNNING.pop((token, i), None)
         mon.close()
+
+
+def _chunk_task(fn: Callable, token: str, indices: Sequence[int], payloads: Sequence[Any],
+                keep_rows: Sequence[bool], scratch: str | None = None) -> list[tuple[Any, float]]:
+    """Several runs in one task, one after the other, each registered as itself (its own monitor,
+    scratch files and in-progress record, as :func:`_task`): [(result, seconds on this worker)],
+    in the order of ``indices``."""
+    out = []
+    for i, payload, keep in zip(indices, payloads, keep_rows):
+        t0 = _time.perf_counter()
+        res = _task(fn, token, i, payload, keep, scratch)
+        out.append((res, _time.perf_counter() - t0))
+    return out
 
 
 def _from_scratch(scratch: str | None, i: int):
@@ -344,7 +368,8 @@ class Engine:
     # -- the runs
     def run(self, fn: Callable, tasks: Sequence[Any], *, limits: Sequence[float | None] | None = None,
             done: Callable[[int, Any], None], lost: Callable[[int, list[int], str, Any], Any],
-            window: int | None = None, keep_rows: bool = False, broadcast: Any = None) -> None:
+            window: int | None = None, keep_rows: bool = False, broadcast: Any = None,
+            chunking: bool = False) -> None:
         """Run ``fn(task, monitor)`` for every task; call ``done(i, result)`` as each completes
         (in completion order).
 
@@ -366,6 +391,12 @@ class Engine:
             Tasks kept in flight (default 2 per worker thread).
         keep_rows : bool
             Keep each run's rows on its worker too, so a stalled run's rows can be fetched.
+        chunking : bool
+            On a cluster, hand short tasks out several at a time (:class:`_ClusterRun`: about
+            :data:`CHUNK_SECONDS` of work per Dask task, measured on the first ones, at most
+            :data:`MAX_CHUNK`), so that the scheduler's cost per task is shared.  Each task still
+            runs, is watched and is reported as itself; the tasks of a chunk that failed on the
+            cluster are run again one by one, so that the one that failed is reported as itself.
         """
         n = len(tasks)
         limits = list(limits) if limits is not None else [None] * n
@@ -380,7 +411,7 @@ class Engine:
         if self._scratch is None:
             import tempfile
             self._scratch = tempfile.mkdtemp(prefix="helixcosim_engine_")
-        batch = _ClusterRun(self, cl, fn, tasks, limits, done, lost, keep_rows)
+        batch = _ClusterRun(self, cl, fn, tasks, limits, done, lost, keep_rows, chunking, self.n_slots())
         batch.fill(window or 2 * self.n_slots())
         last_poll = 0.0
         any_limit = any(x is not None for x in limits)
@@ -446,73 +477,142 @@ class Engine:
 
 
 class _ClusterRun:
-    """One :meth:`Engine.run` on a cluster: the tasks in flight (``futures``: future -> task
-    index), those finished, where each run is (``seen``: i -> (start of its phase on our clock,
-    worker, where, phase: 0 loading, 1 running)), and what to do as they end."""
+    """One :meth:`Engine.run` on a cluster: the tasks in flight (``futures``: future -> the task
+    indices of its chunk, one or several), those finished, where each run is (``seen``: i ->
+    (start of its phase on our clock, worker, where, phase: 0 loading, 1 running)), and what to do
+    as they end.
+
+    With ``chunking`` the first tasks go one per Dask task; from their wall times on the workers
+    the next ones go in chunks of about :data:`CHUNK_SECONDS` (at most :data:`MAX_CHUNK`, and no
+    more than an even share of what is left per slot).  A chunk that failed on the cluster (its
+    worker died, a task raised) has its unfinished tasks queued again one by one: the failing one
+    then fails alone and is reported as itself.  A stalled task of a chunk (the one of its tasks
+    that started last) is failed as before, and the rest of its chunk queued again one by one.
+    A task lost before it started (queued on a worker that another task killed) is queued once
+    more instead of being failed."""
 
     def __init__(self, engine: Engine, client, fn: Callable, tasks: Sequence[Any],
                  limits: list[float | None], done: Callable[[int, Any], None],
-                 lost: Callable[[int, list[int], str, Any], Any], keep_rows: bool):
+                 lost: Callable[[int, list[int], str, Any], Any], keep_rows: bool,
+                 chunking: bool = False, slots: int = 1):
         self.engine, self.client, self.fn, self.tasks, self.limits = engine, client, fn, tasks, limits
         self.done, self.lost, self.keep_rows = done, lost, keep_rows
+        self.chunking, self.slots = chunking, max(1, slots)
         self.scratch = engine._scratch
-        self.queue = iter(range(len(tasks)))
-        self.futures: dict[Any, int] = {}
+        self.queue: list[int] = list(range(len(tasks)))[::-1]  # popped from the end
+        self.singles: set[int] = set()  # queued again after their chunk failed: alone from now on
+        self.retried: set[int] = set()  # lost on the cluster before they started: queued once more
+        self.futures: dict[Any, list[int]] = {}
         self.finished: set[int] = set()
         self.seen: dict[int, tuple[float, str, list[int], int]] = {}
+        self._measured = [0, 0.0]  # tasks timed on the workers, their seconds
+        self._n_submitted = 0
 
-    def submit(self, i: int) -> None:
-        """Submit task ``i`` to the cluster."""
-        f = self.client.submit(_task, self.fn, self.engine.token, i, self.tasks[i],
-                               bool(self.keep_rows and self.limits[i] is not None), self.scratch,
-                               pure=False, key=f"helixcosim-{self.engine.token}-{i}")
-        self.futures[f] = i
+    def chunk_size(self) -> int:
+        """How many queued tasks the next Dask task takes (1 until some were timed)."""
+        n, secs = self._measured
+        if not self.chunking or n == 0 or not self.queue or self.queue[-1] in self.singles:
+            return 1
+        per_task = max(secs / n, 1e-6)
+        share = -(-len(self.queue) // self.slots)  # ceil: the rest spread over the slots
+        return max(1, min(MAX_CHUNK, int(CHUNK_SECONDS / per_task), share))
+
+    def submit(self, indices: list[int]) -> None:
+        """Submit the tasks ``indices`` to the cluster as one Dask task."""
+        keep = [bool(self.keep_rows and self.limits[i] is not None) for i in indices]
+        self._n_submitted += 1
+        f = self.client.submit(_chunk_task, self.fn, self.engine.token, indices,
+                               [self.tasks[i] for i in indices], keep, self.scratch, pure=False,
+                               key=f"helixcosim-{self.engine.token}-{indices[0]}-{self._n_submitted}")
+        self.futures[f] = indices
+
+    def _take(self) -> list[int]:
+        """The next chunk from the queue (a task queued again goes alone)."""
+        size = self.chunk_size()
+        out: list[int] = []
+        while self.queue and len(out) < size:
+            if out and self.queue[-1] in self.singles:
+                break
+            out.append(self.queue.pop())
+            if out[-1] in self.singles:
+                break
+        return out
 
     def fill(self, window: int) -> None:
-        """Submit the first ``window`` tasks."""
-        for i in self.queue:
-            self.submit(i)
-            if len(self.futures) >= window:
-                break
+        """Submit the first ``window`` chunks."""
+        while self.queue and len(self.futures) < window:
+            self.submit(self._take())
 
     def submit_next(self) -> None:
-        """Submit the next task in the queue, if any is left."""
-        nxt = next(self.queue, None)
-        if nxt is not None:
-            self.submit(nxt)
+        """Submit the next chunk in the queue, if any is left."""
+        if self.queue:
+            self.submit(self._take())
+
+    def _requeue(self, indices: Sequence[int]) -> None:
+        """Queue the unfinished ``indices`` again, next, one by one."""
+        again = [i for i in indices if i not in self.finished]
+        self.singles.update(again)
+        self.queue.extend(reversed(again))
 
     def collect(self, f) -> None:
-        """A task that ended: its result (or ``lost``'s, when it failed on the cluster) to
-        ``done``, and the next task in."""
-        i = self.futures.pop(f)
+        """A chunk that ended: each task's result to ``done`` (or, for a task alone that failed on
+        the cluster, ``lost``'s), a failed chunk's tasks queued again one by one, the next chunk in."""
+        indices = self.futures.pop(f)
+        if f.status == "finished":
+            for i, (out, secs) in zip(indices, f.result()):
+                self._measured[0] += 1
+                self._measured[1] += secs
+                if i not in self.finished:
+                    self.finished.add(i)
+                    self.done(i, out)
+            f.release()
+            self.submit_next()
+            return
+        if len(indices) > 1:
+            f.release()
+            self._requeue(indices)
+            self.submit_next()
+            return
+        i = indices[0]
         if i in self.finished:
+            f.release()
+            return
+        where, rows = _from_scratch(self.scratch, i)
+        if where is None and i not in self.seen and i not in self.retried:
+            # it never started: queued on a worker that another task killed; run it once more
+            f.release()
+            self.retried.add(i)
+            self._requeue([i])
+            self.submit_next()
             return
         self.finished.add(i)
-        if f.status == "finished":
-            out = f.result()
-        else:
-            exc = f.exception() if f.status == "error" else None
-            where, rows = _from_scratch(self.scratch, i)
-            if where is None:
-                where = self.seen.get(i, (0, "", [-1, 0, 0], 1))[2]
-            why = (("the worker process died during this call"
-                    + ("; the rows recorded until then are kept" if rows else ""))
-                   if _killed(exc)
-                   else f"the task failed on the cluster: {type(exc).__name__}: {exc}"
-                   if exc is not None else f"the task was {f.status}")
-            out = self.lost(i, where, why, rows)
+        exc = f.exception() if f.status == "error" else None
+        if where is None:
+            where = self.seen.get(i, (0, "", [-1, 0, 0], 1))[2]
+        why = (("the worker process died during this call"
+                + ("; the rows recorded until then are kept" if rows else ""))
+               if _killed(exc)
+               else f"the task failed on the cluster: {type(exc).__name__}: {exc}"
+               if exc is not None else f"the task was {f.status}")
+        out = self.lost(i, where, why, rows)
         f.release()
         self.done(i, out)
         self.submit_next()
 
+    def _current(self, indices: list[int]) -> int | None:
+        """The task of a chunk that is running: the one that started last (they run in turn)."""
+        started = [i for i in indices if i in self.seen and i not in self.finished]
+        return max(started, key=lambda i: self.seen[i][0]) if started else None
+
     def fail_overdue(self, now: float) -> None:
         """Fail every run past its limit (or its load budget) by more than the grace, with the
-        rows it recorded, and restart its worker."""
+        rows it recorded, restart its worker and queue the rest of its chunk again."""
         from helixcosim.cosim.master import LOAD_TIMEOUT
-        for f, i in list(self.futures.items()):
-            lim = self.limits[i]
-            if lim is None or i not in self.seen or i in self.finished:
+        for f, indices in list(self.futures.items()):
+            i = self._current(indices)
+            if i is None or self.limits[i] is None:
                 continue
+            lim = self.limits[i]
             start, addr, where, phase = self.seen[i]
             over = now - start
             budget = lim if phase else LOAD_TIMEOUT
@@ -531,6 +631,7 @@ class _ClusterRun:
                        + ("; the rows recorded until then are kept" if rows else ""))
                 self.done(i, self.lost(i, where, why, rows))
                 self.engine._restart(addr)
+                self._requeue(indices)
                 self.submit_next()
 
     def cancel(self) -> None:

@@ -230,7 +230,7 @@ def run_many(points: list[tuple[dict[str, Any], Scenario]], jobs: int | None = N
 
     try:
         if tasks:
-            eng.run(_scenario_task, tasks, limits=limits, done=done, lost=lost, keep_rows=True)
+            eng.run(_scenario_task, tasks, limits=limits, done=done, lost=lost, keep_rows=True, chunking=True)
     finally:
         if own:
             eng.close()
