@@ -145,11 +145,14 @@ def test_the_recorder_adds_the_tangents_of_the_asked_directions_only():
 
 
 @pytest.mark.parametrize("cls", [Stub, BulkStub])
-def test_the_recorder_fills_its_preallocated_rows_and_grows_past_them(cls):
+def test_the_recorder_fills_its_preallocated_rows_and_grows_past_them(cls, monkeypatch):
+    from helixcosim.cosim import loop
+    monkeypatch.setattr(loop, "PREALLOCATED_BYTES", 8 * 3 * 3)  # 3 rows of 3 columns at most
     sc = parse_scenario({"experiment": {"stop": 0.1, "order": ["u"]},
                          "components": {"u": {"fmu": "python:m:C"}}})
     u = cls("u", outputs=["y", "z"])
-    rec = Recorder(sc, {"u": u}, OutputGuard(["u"], {"u": 1}, [False], 0.0, 0.01), [0, 0, 0], capacity=2)
+    rec = Recorder(sc, {"u": u}, OutputGuard(["u"], {"u": 1}, [False], 0.0, 0.01), [0, 0, 0], capacity=10**9)
+    assert rec.data.shape == (3, 3)
     for k in range(5):
         u.values.update(y=float(k), z=-float(k))
         rec.record(k)

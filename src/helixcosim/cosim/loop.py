@@ -33,7 +33,7 @@ from helixcosim.cosim.units import CosimError
 
 __all__ = ["CALLS", "call_name", "C_LOAD", "C_INIT", "C_SET", "C_GET", "C_STEP", "C_EVENT", "C_RECORD",
            "C_FREE", "OutputGuard", "Link", "LinkTable", "EventState", "EventSchedule", "Recorder",
-           "SteppingLoop", "recorded_by_default", "TANGENT"]
+           "SteppingLoop", "recorded_by_default", "TANGENT", "PREALLOCATED_BYTES"]
 
 #: the calls the master makes on a unit, by code (see ``monitor`` of
 #: :func:`helixcosim.cosim.master.run_scenario`)
@@ -43,6 +43,8 @@ _FMI_CALLS = {"load": "fmi2Instantiate", "initialize": "initialisation", "set": 
               "record": "fmi2GetReal (recording)", "free": "fmi2FreeInstance"}
 C_LOAD, C_INIT, C_SET, C_GET, C_STEP, C_EVENT, C_RECORD, C_FREE = range(len(CALLS))
 
+#: the most a recorder allocates before its first row [bytes] (a run of millions of rows grows to them)
+PREALLOCATED_BYTES = 64 * 2**20
 #: an output of a tangent direction, ``tan<k>_<variable>`` (units/TANGENTS.md)
 TANGENT = re.compile(r"tan\d+_")
 
@@ -233,8 +235,8 @@ class Recorder:
     """The recorded columns: ``outputs.variables`` (default: every output but the tangents) and the
     tangents of the directions the scenario asks for, one row every ``outputs.decimate`` steps.
 
-    The rows go into one preallocated float64 array (room for ``capacity`` rows, doubled when
-    full); ``sink(names, row)``, if given, gets every row as it is recorded (a study's monitor; the
+    The rows go into one preallocated float64 array (room for ``capacity`` rows, at most
+    :data:`PREALLOCATED_BYTES`, doubled when full); ``sink(names, row)``, if given, gets every row as it is recorded (a study's monitor; the
     row is a view of that array, not changed afterwards)."""
 
     def __init__(self, scenario: Any, units: Mapping[str, Any], guard: OutputGuard, where: list,
@@ -261,7 +263,9 @@ class Recorder:
         self.names = ["time"] + [f"{n}.{v}" for n, vs in rec.items() for v in vs]
         self.start = scenario.experiment.start
         self.guard, self.where, self.sink = guard, where, sink
-        self.data = np.empty((max(1, capacity), len(self.names)), dtype=np.float64)
+        # preallocated up to PREALLOCATED_BYTES; a longer run's rows double it as they come
+        rows = min(capacity, PREALLOCATED_BYTES // (8 * len(self.names)))
+        self.data = np.empty((max(1, rows), len(self.names)), dtype=np.float64)
         self.n_rows = 0
 
     def record(self, k: int) -> None:
