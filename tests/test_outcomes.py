@@ -130,6 +130,8 @@ def test_a_terminated_unit_ends_the_run_after_its_step(tmp_path, decimate):
     back = read_run(tmp_path, res.scenario, {})
     assert (back.outcome, back.outcome_time, back.outcome_unit, back.valid) == ("terminated", 0.05, "a", True)
     assert back.scorable() == res.scorable()
+    with pytest.raises(RuntimeError, match=r"^the check's run cannot be scored: the run terminated at t = 0.05 s"):
+        res.require_scorable("the check's run")
 
 
 def test_an_invalid_unit_marks_the_run_invalid_from_the_event(tmp_path):
@@ -141,6 +143,9 @@ def test_an_invalid_unit_marks_the_run_invalid_from_the_event(tmp_path):
     np.testing.assert_array_equal(res.physics_mask(), res.columns["time"] < 0.03 - 1e-9)
     ok, why = res.scorable()
     assert not ok and why == "the run is invalid from t = 0.03 s (a: the Reynolds number exceeded 0.1 at t = 0.03 s)"
+    with pytest.raises(RuntimeError, match=r"^x cannot be scored: the run is invalid from t = 0.03 s"):
+        res.require_scorable("x")
+    run_scenario(scenario(NONE)).require_scorable("a completed valid run")  # no error
     # the recorded valid flag turns false at the event's row, not before
     v = res.columns["a.valid"]
     assert v[:3].all() and not v[3:].any()
@@ -183,6 +188,8 @@ def test_a_failed_run_says_failed_with_its_unit_and_time():
                     "a: do_step failed at t = 0.02 s: RuntimeError: boom")
     assert res.outcome == "failed" and res.outcome_unit == "a" and res.outcome_time == pytest.approx(0.02)
     assert res.scorable() == (False, "the run failed: a: do_step failed at t = 0.02 s: RuntimeError: boom")
+    with pytest.raises(RuntimeError, match=r"^y failed: a: do_step failed at t = 0.02 s: RuntimeError: boom$"):
+        res.require_scorable("y")
 
 
 def test_a_sweep_with_one_terminated_point(tmp_path):

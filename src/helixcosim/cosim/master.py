@@ -156,6 +156,16 @@ class RunResult:
                            f"({self.invalid['unit']}: {_first_line(self.invalid['reason'])})")
         return True, ""
 
+    def require_scorable(self, what: str) -> None:
+        """Raise RuntimeError unless a study may score this run: "<what> failed: <error>" for a
+        failed run, "<what> cannot be scored: <reason>" (:meth:`scorable`) for one that ended early
+        or left its model."""
+        if self.outcome == "failed":
+            raise RuntimeError(f"{what} failed: {self.error}")
+        ok, why = self.scorable()
+        if not ok:
+            raise RuntimeError(f"{what} cannot be scored: {why}")
+
     def physics_mask(self) -> np.ndarray:
         """The recorded rows that are physics (a prefix): every row of a valid run (a terminated
         run's rows up to the event are physics; a failed run's rows before the failed call), the

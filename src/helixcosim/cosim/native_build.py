@@ -130,13 +130,8 @@ def model_description_xml(guid: str, model: str = NATIVE_MODEL) -> bytes:
     root = slave.to_xml({"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
                          "canHandleVariableCommunicationStepSize": True,
                          "needsExecutionTool": False})
-    root.set("modelName", model)
-    root.set("guid", guid)
-    from helixcosim import __version__
-    root.set("generationTool", f"helixcosim {__version__} (native C plant)")
-    cs = root.find("CoSimulation")
-    cs.set("modelIdentifier", model)
-    cs.set("needsExecutionTool", "false")
+    from helixcosim.cosim.native_fmi3 import as_native
+    cs = as_native(root, model, "guid", guid)
     for child in list(cs):
         cs.remove(child)  # (no SourceFiles: the binary is built)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from xml.etree.ElementTree import tostring
 
-__all__ = ["model_description_xml3", "time_value_reference"]
+__all__ = ["model_description_xml3", "time_value_reference", "as_native"]
 
 
 def _helixplant3_xml():
@@ -26,15 +26,23 @@ def time_value_reference(root=None) -> int:
     raise ValueError("the FMI 3 model description has no independent variable")
 
 
-def model_description_xml3(guid: str, model: str) -> bytes:
-    root = _helixplant3_xml()
-    root.set("modelName", model)
-    root.set("instantiationToken", guid)
+def as_native(root, model: str, token_attribute: str, token: str):
+    """Make the pythonfmu plant's model description ``root`` (FMI 2 or 3) the native plant's: its
+    model name and identifier, its GUID / instantiation token (``token_attribute``), the generation
+    tool, ``needsExecutionTool="false"``; returns the ``CoSimulation`` element."""
     from helixcosim import __version__
+    root.set("modelName", model)
+    root.set(token_attribute, token)
     root.set("generationTool", f"helixcosim {__version__} (native C plant)")
     cs = root.find("CoSimulation")
     cs.set("modelIdentifier", model)
     cs.set("needsExecutionTool", "false")
+    return cs
+
+
+def model_description_xml3(guid: str, model: str) -> bytes:
+    root = _helixplant3_xml()
+    cs = as_native(root, model, "instantiationToken", guid)
     cs.set("canGetAndSetFMUState", "true")
     cs.set("canSerializeFMUState", "true")
     cs.set("canHandleVariableCommunicationStepSize", "true")

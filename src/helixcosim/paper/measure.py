@@ -72,11 +72,7 @@ def measure_step_out(fig3: Scenario, eta: float, quick: bool, errs: list[str],
         stop = round(an.T_SKIP + turns / f, 2)
         sc = scenario_variant(base, stop=stop, params={"actuator": {"f": float(f)}})
         res = run_scenario(sc, fmu_dir=fmu_dir)
-        if res.outcome == "failed":
-            raise RuntimeError(f"the run at f = {f:g} Hz failed: {res.error}")
-        ok, why = res.scorable()
-        if not ok:  # ended early or left its model (units/OUTCOMES.md): not measured
-            raise RuntimeError(f"the run at f = {f:g} Hz cannot be scored: {why}")
+        res.require_scorable(f"the run at f = {f:g} Hz")  # ended early or left its model: not measured
         return res.columns
 
     def go():

@@ -43,11 +43,7 @@ def robustness(spec: str = "line", params: Sequence[str] = ("plant.eta_gel", "pl
     for label, sc in scenarios.items():
         sc = dataclasses.replace(without_pixel_rounding(sc), tangents=tuple(params))
         res = run_scenario(sc, fmu_dir=fmu_dir)
-        if res.outcome == "failed":
-            raise RuntimeError(f"the {label}-loop run failed: {res.error}")
-        ok, why = res.scorable()
-        if not ok:  # ended early or left its model (units/OUTCOMES.md): not scored
-            raise RuntimeError(f"the {label}-loop run cannot be scored: {why}")
+        res.require_scorable(f"the {label}-loop run")  # ended early or left its model: not scored
         rows = {}
         for k, q in enumerate(params):
             unit, var = q.split(".", 1)

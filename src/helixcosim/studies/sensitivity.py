@@ -349,11 +349,7 @@ def _ranking(analytic: np.ndarray, params: tuple[str, ...], nominal: dict[str, f
 def _check_open_loop_twin(opens: Sequence[RunResult]) -> None:
     """The open-loop twin's analytic runs must have run and be scorable (a RuntimeError says why)."""
     for o in opens:
-        if o.outcome == "failed":
-            raise RuntimeError(f"the open-loop twin's analytic run failed: {o.error}")
-        ok, why = o.scorable()
-        if not ok:
-            raise RuntimeError(f"the open-loop twin's analytic run cannot be scored: {why}")
+        o.require_scorable("the open-loop twin's analytic run")
 
 
 #: the controller's reference parameters -> the path keywords of helixcosim.control.refpath.path_from_ref

@@ -211,19 +211,13 @@ class TableSlave(Fmi2Slave, metaclass=OnceSlaveMeta):
         return out
 
     def _set(self, call: str, typ: str, vrs, values) -> None:
-        spec, v, conv = self._spec, self.v, PY_TYPES[typ]
-        # inputs of a healthy initialised instance at once (as _assign would); the rest through it
-        inputs_ok = self.phase == INITIALISED and self.failed is None
+        spec = self._spec
         for vr, value in zip(vrs, values):
             var = spec.get(vr)
             if var is None or var.type != typ:
                 self._bad_reference(call, vr, typ)
-                inputs_ok = False
-            elif inputs_ok and var.causality == "input":
-                v[var.name] = conv(value)
             else:
-                self._assign(call, var, value)
-                inputs_ok = inputs_ok and self.failed is None
+                self._assign(call, var, value)  # its first branch: a healthy instance's inputs
 
     def _assign(self, call: str, var: Var, value: Any) -> None:
         """Set one variable, or refuse (logged) when its causality or the phase forbids it."""
