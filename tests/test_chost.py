@@ -50,6 +50,10 @@ def host(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def host_env() -> dict:
+    return readme_host_env()
+
+
+def readme_host_env() -> dict:
     """The README's recipe: the Python library preloaded, this interpreter's venv first on PATH."""
     info = probe(sys.executable)
     lib, _ = find_libpython(info)

@@ -47,14 +47,9 @@ def host(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def host_env() -> dict:
-    """The README's recipe for this interpreter (as in test_chost)."""
-    lib, _ = find_libpython(probe(sys.executable))
-    if lib is None:
-        pytest.skip(f"{sys.executable} has no shared libpython (built without --enable-shared)")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
-    env["LD_PRELOAD"] = str(lib)
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    return env
+    """The README's recipe for this interpreter (test_chost's)."""
+    from test_chost import readme_host_env
+    return readme_host_env()
 
 
 def _rewrite(src: Path, dst: Path, drop=(), add=None, record=None) -> Path:
